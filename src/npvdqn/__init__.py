@@ -1,0 +1,13 @@
+"""npvdqn: NPV-DQN and DQN in JAX, the paper's two test beds, and tools to test its claims.
+
+Importing the package registers the patrol gridworld with Gymnasium as `npvdqn/PatrolGrid-v0`.
+"""
+
+from npvdqn import envs  # noqa: F401  (registers npvdqn/PatrolGrid-v0)
+from npvdqn.api import train
+from npvdqn.config import Config, ConfigError
+from npvdqn.results import RunResult, read_run, write_run
+from npvdqn.trainer import make_train
+
+__all__ = ["Config", "ConfigError", "RunResult", "make_train", "read_run", "train", "write_run"]
+__version__ = "0.1.0"

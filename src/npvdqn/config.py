@@ -1,0 +1,210 @@
+"""The one typed, frozen configuration of a training run, and its validation.
+
+Every hyperparameter of SPEC.md §2 is a field here with the paper-faithful default. The
+dataclass doubles as the CLI (tyro reads the field docstrings as `--help` text). Nothing writes
+into a Config after it is built; derived values are properties.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from typing import Literal
+
+ENVS = ("cartpole", "gridworld")
+ALGOS = ("dqn", "npv")
+RULES = ("paper", "intent")
+AMBIGUITIES = ("range", "gap")
+LAYOUTS = ("separate", "shared")
+LOSSES = ("mse", "huber")
+
+
+class ConfigError(ValueError):
+    """A config field holds a value that is not allowed; the message names field and range."""
+
+    def __init__(self, field: str, value: object, allowed: str):
+        self.field = field
+        self.value = value
+        self.allowed = allowed
+        super().__init__(f"invalid {field}={value!r}: {allowed}")
+
+
+@dataclass(frozen=True)
+class Config:
+    """NPV-DQN / DQN training configuration (defaults: the paper's settings, SPEC.md §2)."""
+
+    env: Literal["cartpole", "gridworld"] = "cartpole"
+    """Test bed: `cartpole` (Gymnasium CartPole-v1 dynamics) or `gridworld` (the patrol grid)."""
+    algo: Literal["dqn", "npv"] = "npv"
+    """`dqn`: one Q-function; `npv`: adds the short-horizon Q' and the NPV action selector."""
+    seeds: int = 10
+    """Number of independent runs (restarts), batched in one compiled program. >= 1."""
+    seed: int = 0
+    """First seed; the runs use seeds `seed, seed+1, …, seed+seeds-1`. >= 0."""
+    steps: int = 100_000
+    """Environment steps per run. A multiple of `eval_every`, > `learning_starts`."""
+
+    gamma: float = 0.99
+    """Discount of the long-horizon Q-function, in (0, 1]."""
+    gamma_short: float = 0.7
+    """Discount γ' of the short-horizon Q-function (npv only), in (0, gamma)."""
+    k: float = 2.0
+    """Exponent k of eq. 10 in the probability of taking Q''s action. > 0."""
+    rule: Literal["paper", "intent"] = "paper"
+    """Selector rule: `paper` = eq. 10 as printed, `intent` = the text's intent (SPEC.md §2)."""
+    ambiguity: Literal["range", "gap"] = "range"
+    """Ambiguity measure: `range` = eq. 11's ratio, `gap` = exp(-(1-γ)(max-second)/tau)."""
+    tau: float = 1.0
+    """Scale of the `gap` ambiguity, in reward units. > 0."""
+    layout: Literal["separate", "shared"] = "separate"
+    """`separate`: Q and Q' are two networks of the DQN's size; `shared`: one trunk, two heads."""
+
+    hidden: tuple[int, ...] = (120, 84)
+    """Hidden layer sizes of the ReLU MLP. Each >= 1."""
+    lr: float = 1e-4
+    """Adam learning rate. > 0."""
+    loss: Literal["mse", "huber"] = "mse"
+    """TD loss: `mse` (the paper's squared TD error) or `huber`."""
+    huber_delta: float = 1.0
+    """Huber loss threshold (loss=huber only). > 0."""
+    double_q: bool = False
+    """Double DQN targets (argmax by the online network, value by the target network)."""
+
+    buffer_size: int = 10_000
+    """Replay memory capacity, in transitions (uniform sampling). >= batch_size."""
+    batch_size: int = 32
+    """Minibatch size of each gradient step. >= 1."""
+    learning_starts: int = 1_000
+    """Environment steps before the first gradient step. >= batch_size."""
+    train_every: int = 1
+    """One gradient step every `train_every` environment steps. >= 1."""
+    target_update_every: int = 500
+    """Hard copy of the online networks into the target networks every C steps. >= 1."""
+
+    eps_start: float = 1.0
+    """Initial ε of ε-greedy exploration, in [0, 1]."""
+    eps_end: float = 0.05
+    """Final ε, in [0, eps_start]."""
+    exploration_fraction: float = 0.5
+    """Fraction of `steps` over which ε falls linearly from eps_start to eps_end, in (0, 1]."""
+
+    eval_every: int = 5_000
+    """Greedy evaluation (ε = 0, NPV keeps its selector) every this many steps. >= 1."""
+    eval_episodes: int = 10
+    """Greedy evaluation episodes per seed at each evaluation. >= 1."""
+    log_every: int = 1_000
+    """Training metrics (losses, TD-target variances) are averaged over bins of this many steps."""
+
+    grid_half_width: int = 3
+    """Gridworld: half-width of the grid (positions in [-w, w]²). >= 1."""
+    grid_goals: int = 20
+    """Gridworld: goals to collect before the episode terminates. >= 1."""
+    grid_max_steps: int = 1_000
+    """Gridworld: step limit (a truncation). >= 1."""
+
+    # ---- derived values ----
+    @property
+    def num_horizons(self) -> int:
+        """1 for DQN (Q only), 2 for NPV-DQN (Q and Q')."""
+        return 2 if self.algo == "npv" else 1
+
+    @property
+    def gammas(self) -> tuple[float, ...]:
+        """The discount of each Q-function, long horizon first."""
+        return (self.gamma, self.gamma_short)[: self.num_horizons]
+
+    @property
+    def num_evals(self) -> int:
+        return self.steps // self.eval_every
+
+    @property
+    def exploration_steps(self) -> int:
+        return max(1, int(self.exploration_fraction * self.steps))
+
+    @property
+    def seed_list(self) -> list[int]:
+        return list(range(self.seed, self.seed + self.seeds))
+
+    # ---- validation and serialisation ----
+    def __post_init__(self) -> None:
+        validate(self)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> Config:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(unknown[0], data[unknown[0]], f"unknown field; known: {sorted(known)}")
+        data = dict(data)
+        if "hidden" in data:
+            data["hidden"] = tuple(data["hidden"])
+        return cls(**data)
+
+
+def _choice(cfg: Config, field: str, allowed: tuple[str, ...]) -> None:
+    value = getattr(cfg, field)
+    if value not in allowed:
+        raise ConfigError(field, value, f"allowed: {', '.join(allowed)}")
+
+
+def _at_least(cfg: Config, field: str, low: int, why: str = "") -> None:
+    value = getattr(cfg, field)
+    if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        raise ConfigError(field, value, f"must be an integer >= {low}{why}")
+
+
+def _in_range(cfg: Config, field: str, low: float, high: float, *, low_open: bool,
+              high_open: bool) -> None:
+    value = getattr(cfg, field)
+    ok = isinstance(value, int | float) and not isinstance(value, bool)
+    if ok:
+        ok = (value > low if low_open else value >= low) and (
+            value < high if high_open else value <= high)
+    if not ok:
+        lo, hi = "(" if low_open else "[", ")" if high_open else "]"
+        raise ConfigError(field, value, f"must be in {lo}{low}, {high}{hi}")
+
+
+def validate(cfg: Config) -> None:
+    """Raise ConfigError on the first field that is out of range."""
+    _choice(cfg, "env", ENVS)
+    _choice(cfg, "algo", ALGOS)
+    _choice(cfg, "rule", RULES)
+    _choice(cfg, "ambiguity", AMBIGUITIES)
+    _choice(cfg, "layout", LAYOUTS)
+    _choice(cfg, "loss", LOSSES)
+    _at_least(cfg, "seeds", 1)
+    _at_least(cfg, "seed", 0)
+    _in_range(cfg, "gamma", 0.0, 1.0, low_open=True, high_open=False)
+    _in_range(cfg, "gamma_short", 0.0, cfg.gamma, low_open=True, high_open=True)
+    _in_range(cfg, "k", 0.0, float("inf"), low_open=True, high_open=True)
+    _in_range(cfg, "tau", 0.0, float("inf"), low_open=True, high_open=True)
+    _in_range(cfg, "lr", 0.0, float("inf"), low_open=True, high_open=True)
+    _in_range(cfg, "huber_delta", 0.0, float("inf"), low_open=True, high_open=True)
+    if not cfg.hidden or any(isinstance(h, bool) or not isinstance(h, int) or h < 1
+                             for h in cfg.hidden):
+        raise ConfigError("hidden", cfg.hidden, "must be one or more integers >= 1")
+    _at_least(cfg, "batch_size", 1)
+    _at_least(cfg, "buffer_size", cfg.batch_size, " (batch_size)")
+    _at_least(cfg, "learning_starts", cfg.batch_size, " (batch_size)")
+    _at_least(cfg, "train_every", 1)
+    _at_least(cfg, "target_update_every", 1)
+    _in_range(cfg, "eps_start", 0.0, 1.0, low_open=False, high_open=False)
+    _in_range(cfg, "eps_end", 0.0, cfg.eps_start, low_open=False, high_open=False)
+    _in_range(cfg, "exploration_fraction", 0.0, 1.0, low_open=True, high_open=False)
+    _at_least(cfg, "eval_every", 1)
+    _at_least(cfg, "eval_episodes", 1)
+    _at_least(cfg, "log_every", 1)
+    _at_least(cfg, "steps", cfg.learning_starts + 1, " (learning_starts + 1)")
+    if cfg.steps % cfg.eval_every:
+        raise ConfigError("steps", cfg.steps, f"must be a multiple of eval_every={cfg.eval_every}")
+    _at_least(cfg, "grid_half_width", 1)
+    _at_least(cfg, "grid_goals", 1)
+    _at_least(cfg, "grid_max_steps", 1)

@@ -1,0 +1,51 @@
+"""The two test beds as pure JAX environments, a lookup by name, and a Gymnasium front end.
+
+Importing this package registers the Gymnasium id ``npvdqn/PatrolGrid-v0``.
+"""
+
+import gymnasium
+
+from npvdqn.envs.cartpole import CartPole, CartPoleParams, CartPoleState
+from npvdqn.envs.gridworld import (
+    PatrolGrid,
+    PatrolGridParams,
+    PatrolGridState,
+    optimal_return,
+    random_policy_return,
+)
+from npvdqn.envs.gymnasium_wrapper import GymnasiumEnv, PatrolGridGymnasium
+
+__all__ = [
+    "CartPole",
+    "CartPoleParams",
+    "CartPoleState",
+    "GymnasiumEnv",
+    "PatrolGrid",
+    "PatrolGridGymnasium",
+    "PatrolGridParams",
+    "PatrolGridState",
+    "make_env",
+    "optimal_return",
+    "random_policy_return",
+]
+
+_ENVS = {"cartpole": CartPole, "gridworld": PatrolGrid}
+
+PATROL_GRID_ID = "npvdqn/PatrolGrid-v0"
+
+
+def make_env(name: str):
+    """Returns ``(env, env.default_params())`` for ``name`` in {"cartpole", "gridworld"}."""
+    if name not in _ENVS:
+        raise ValueError(f"unknown environment {name!r}; allowed values: {sorted(_ENVS)}")
+    env = _ENVS[name]()
+    return env, env.default_params()
+
+
+# A reload of this module would otherwise register the id twice, which Gymnasium warns about.
+if PATROL_GRID_ID not in gymnasium.registry:
+    gymnasium.register(
+        id=PATROL_GRID_ID,
+        entry_point="npvdqn.envs.gymnasium_wrapper:PatrolGridGymnasium",
+        kwargs={"half_width": 3, "num_goals": 20, "max_steps": 1000},
+    )

@@ -1,0 +1,234 @@
+"""NPV-DQN's action selector: how ambiguous a Q-vector's maximum is, and which network acts.
+
+The paper (Algorithm 2) keeps a long-horizon action-value function Q (discount `gamma`) and a
+short-horizon one Q' (discount `gamma_short`). When Q' has the clearer maximum, the agent
+takes `argmax Q'` with a probability P (eq. 10), built from an ambiguity measure of each
+Q-vector (eq. 11). The decisions of SPEC.md section 2 are implemented here:
+
+- ratio with all values equal (0/0 in the paper) is 1: every action ties;
+- with one action, every ambiguity measure is 1 (there is nothing to choose between);
+- two rules for P: `"paper"` (eq. 10 as printed) and `"intent"` (what the text describes);
+- two ambiguity measures: `"range"` (eq. 11, the default) and `"gap"`, which, unlike eq. 11,
+  is informative with two actions.
+
+Ties between greedy actions are broken by `jnp.argmax`, i.e. towards the lowest index.
+
+Functions reduce the last (action) axis and accept any leading batch shape, except
+`select_action`, which acts in one state and is meant to be `jax.vmap`-ed.
+"""
+
+import jax
+import jax.numpy as jnp
+
+AMBIGUITY_MEASURES = ("range", "gap")
+SELECTION_RULES = ("paper", "intent")
+
+
+def _as_float(q: jax.Array) -> jax.Array:
+    q = jnp.asarray(q)
+    if not jnp.issubdtype(q.dtype, jnp.floating):
+        q = q.astype(jnp.float32)
+    return q
+
+
+def _check_has_action_axis(q: jax.Array, name: str) -> None:
+    if q.ndim < 1 or q.shape[-1] < 1:
+        raise ValueError(f"{name} must have a non-empty last (action) axis, got shape {q.shape}.")
+
+
+def _check_measure(measure: str) -> None:
+    if measure not in AMBIGUITY_MEASURES:
+        raise ValueError(f"ambiguity measure must be one of {AMBIGUITY_MEASURES}, got {measure!r}.")
+
+
+def _top_two_and_min(q: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Returns (max, second-highest, min) over the last axis; `second == max` at a tie."""
+    sorted_q = jnp.sort(q, axis=-1)
+    return sorted_q[..., -1], sorted_q[..., -2], sorted_q[..., 0]
+
+
+def ratio(q: jax.Array) -> jax.Array:
+    """Eq. 11: `(second(q) - min(q)) / (max(q) - min(q))` over the last axis.
+
+    `second` is the second-highest value counted with multiplicity, so a tie at the top
+    gives `second == max` and ratio 1; a clear maximum gives a ratio near 0. Where all
+    values are equal (0/0 in the paper) the ratio is 1 (SPEC.md section 2), computed with
+    a safe denominator so that no NaN appears in either branch. With two actions
+    `second == min`, so the ratio is 0 whenever the two values differ. With one action the
+    ratio is defined as 1.
+
+    Args:
+      q: action values, shape `[..., A]`.
+
+    Returns:
+      the ratio in [0, 1], shape `[...]`.
+    """
+    q = _as_float(q)
+    _check_has_action_axis(q, "q")
+    if q.shape[-1] == 1:
+        return jnp.ones(q.shape[:-1], q.dtype)
+    q_max, q_second, q_min = _top_two_and_min(q)
+    value_range = q_max - q_min
+    has_range = value_range > 0
+    safe_range = jnp.where(has_range, value_range, 1.0)
+    return jnp.where(has_range, (q_second - q_min) / safe_range, 1.0)
+
+
+def gap_ambiguity(q: jax.Array, *, gamma: float, tau: float = 1.0) -> jax.Array:
+    """The `gap` measure (SPEC.md section 2): `exp(-(1 - gamma) * (max(q) - second(q)) / tau)`.
+
+    1 at a tie at the top, towards 0 for a clear maximum. The factor `(1 - gamma)` turns a
+    gap between discounted returns into per-step reward units, so that Q (`gamma`) and Q'
+    (`gamma_short`) are compared on one scale; `tau > 0` is the temperature in reward units.
+    Unlike eq. 11, it does not vanish identically for two actions. With one action
+    `second == max`, so the measure is 1.
+
+    Args:
+      q: action values, shape `[..., A]`.
+      gamma: the discount factor the values were learnt with.
+      tau: temperature, in reward units, > 0.
+
+    Returns:
+      the ambiguity in (0, 1], shape `[...]`.
+    """
+    q = _as_float(q)
+    _check_has_action_axis(q, "q")
+    if q.shape[-1] == 1:
+        return jnp.ones(q.shape[:-1], q.dtype)
+    q_max, q_second, _ = _top_two_and_min(q)
+    return jnp.exp(-(1.0 - gamma) * (q_max - q_second) / tau)
+
+
+def ambiguity(q: jax.Array, *, gamma: float, measure: str = "range", tau: float = 1.0) -> jax.Array:
+    """How ambiguous the maximum of `q` is: `"range"` is eq. 11's ratio, `"gap"` the gap measure.
+
+    Args:
+      q: action values, shape `[..., A]`.
+      gamma: the discount factor the values were learnt with (used by `"gap"` only).
+      measure: `"range"` or `"gap"`; a Python string (static under `jax.jit`).
+      tau: the `"gap"` temperature, in reward units.
+
+    Returns:
+      the ambiguity in [0, 1], shape `[...]`; 1 is a tie at the top.
+    """
+    _check_measure(measure)
+    if measure == "range":
+        return ratio(q)
+    return gap_ambiguity(q, gamma=gamma, tau=tau)
+
+
+# `short_probability` and `select_action` take an argument named `ambiguity` (the measure's
+# name, as in the config), which shadows the function inside them.
+_ambiguity = ambiguity
+
+
+def short_probability(
+    q_long: jax.Array,
+    q_short: jax.Array,
+    k: float = 2.0,
+    rule: str = "paper",
+    ambiguity: str = "range",
+    *,
+    gamma: float = 0.99,
+    gamma_short: float = 0.7,
+    tau: float = 1.0,
+) -> jax.Array:
+    """Probability of acting with `argmax q_short` (Algorithm 2, eq. 10).
+
+    With `r = ambiguity(q_long; gamma)` and `r' = ambiguity(q_short; gamma_short)`,
+    P is 0 unless `r' < r` (Q' has the clearer maximum); otherwise
+      - rule `"paper"`, eq. 10 as printed: `P = (1 - r / (r + r'))^k = (r' / (r + r'))^k`,
+        which is below `0.5^k` and falls as Q' becomes more decisive;
+      - rule `"intent"`, what the paper's text describes: `P = (r / (r + r'))^k`, which rises
+        towards 1 as Q' becomes more decisive than Q.
+    `r' < r` implies `r + r' > 0`; the denominator is still made safe so that no NaN appears
+    in the unselected branch either.
+
+    Args:
+      q_long: long-horizon action values Q, shape `[..., A]`.
+      q_short: short-horizon action values Q', shape `[..., A]`.
+      k: the exponent, > 0 (2 in the paper); may be traced.
+      rule: `"paper"` or `"intent"`; a Python string.
+      ambiguity: `"range"` (eq. 11) or `"gap"`; a Python string.
+      gamma: Q's discount factor.
+      gamma_short: Q''s discount factor.
+      tau: the `"gap"` temperature, in reward units.
+
+    Returns:
+      P in [0, 1], shape `[...]`.
+    """
+    if rule not in SELECTION_RULES:
+        raise ValueError(f"rule must be one of {SELECTION_RULES}, got {rule!r}.")
+    r_long = _ambiguity(q_long, gamma=gamma, measure=ambiguity, tau=tau)
+    r_short = _ambiguity(q_short, gamma=gamma_short, measure=ambiguity, tau=tau)
+    short_is_clearer = r_short < r_long
+    total = r_long + r_short
+    safe_total = jnp.where(short_is_clearer, total, 1.0)
+    numerator = r_short if rule == "paper" else r_long
+    return jnp.where(short_is_clearer, (numerator / safe_total) ** k, 0.0)
+
+
+def select_action(
+    key: jax.Array,
+    q_long: jax.Array,
+    q_short: jax.Array | None,
+    epsilon: float,
+    *,
+    k: float = 2.0,
+    rule: str = "paper",
+    ambiguity: str = "range",
+    gamma: float = 0.99,
+    gamma_short: float = 0.7,
+    tau: float = 1.0,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """NPV-DQN's ε-greedy action in one state (Algorithm 2); DQN's when `q_short` is None.
+
+    With probability `epsilon` a uniformly random action; otherwise, with probability
+    `P = short_probability(...)`, `argmax q_short`, else `argmax q_long`. Greedy ties go to
+    the lowest index (`jnp.argmax`). `rule` and `ambiguity` are Python strings (static under
+    `jax.jit`); `k`, `epsilon` and the discounts may be traced.
+
+    Args:
+      key: a PRNG key.
+      q_long: long-horizon action values Q(s, ·), shape `[A]`.
+      q_short: short-horizon action values Q'(s, ·), shape `[A]`, or None for plain DQN.
+      epsilon: exploration probability in [0, 1].
+      k, rule, ambiguity, gamma, gamma_short, tau: as in `short_probability`.
+
+    Returns:
+      `(action, took_short, differed)`: the action (int32); whether the Bernoulli draw chose
+      Q' (whether or not the two argmaxes coincide); and whether it did so with an action
+      different from `argmax q_long`. Both flags are False on exploring steps and for DQN.
+    """
+    q_long = _as_float(q_long)
+    if q_long.ndim != 1:
+        raise ValueError(f"q_long must have shape [A] (one state), got {q_long.shape}.")
+    explore_key, action_key, choice_key = jax.random.split(key, 3)
+    num_actions = q_long.shape[0]
+    explores = jax.random.uniform(explore_key) < epsilon
+    random_action = jax.random.randint(action_key, (), 0, num_actions, dtype=jnp.int32)
+    long_action = jnp.argmax(q_long).astype(jnp.int32)
+    if q_short is None:
+        action = jnp.where(explores, random_action, long_action)
+        return action, jnp.bool_(False), jnp.bool_(False)
+    q_short = _as_float(q_short)
+    if q_short.shape != q_long.shape:
+        raise ValueError(
+            f"q_short must have the shape of q_long {q_long.shape}, got {q_short.shape}."
+        )
+    p_short = short_probability(
+        q_long,
+        q_short,
+        k,
+        rule,
+        ambiguity,
+        gamma=gamma,
+        gamma_short=gamma_short,
+        tau=tau,
+    )
+    short_action = jnp.argmax(q_short).astype(jnp.int32)
+    took_short = jnp.logical_and(~explores, jax.random.bernoulli(choice_key, p_short))
+    greedy_action = jnp.where(took_short, short_action, long_action)
+    action = jnp.where(explores, random_action, greedy_action)
+    differed = jnp.logical_and(took_short, short_action != long_action)
+    return action, took_short, differed

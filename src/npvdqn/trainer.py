@@ -1,0 +1,286 @@
+"""The compiled trainer: `make_train(config) -> train(keys)` runs whole trainings, all seeds at once.
+
+One `jax.jit` program holds everything: environment steps, acting with the NPV selector,
+replay, gradient steps on Q (γ) and Q' (γ') from the same minibatch, target copies and the
+greedy evaluations. The run is an outer `lax.scan` over evaluation periods, each an inner
+`lax.scan` over `eval_every` environment steps followed by one evaluation. Seeds are a `vmap`
+inside the step functions; the global step counter stays a scalar outside the `vmap`, so that
+"learning has started" and "copy the targets now" are real branches, not selects.
+
+DQN is the same program with one horizon (H = 1); NPV-DQN has two (H = 2, long first).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import optax
+
+from npvdqn import losses, replay, selection
+from npvdqn.config import Config
+from npvdqn.envs import make_env
+from npvdqn.networks import QNetwork, make_q_network
+
+
+@flax.struct.dataclass
+class AgentState:
+    params: Any  # online networks, all horizons
+    target_params: Any  # target networks, all horizons
+    opt_state: Any
+
+
+@flax.struct.dataclass
+class EpisodeStats:
+    """Running totals of the episode in progress."""
+
+    ret: jax.Array  # float32
+    length: jax.Array  # int32
+    short_steps: jax.Array  # int32: steps that took Q''s action
+    differ_steps: jax.Array  # int32: of those, steps where it differed from argmax Q
+
+
+@flax.struct.dataclass
+class RunnerState:
+    """Everything one seed carries from step to step."""
+
+    agent: AgentState
+    buffer: replay.ReplayBuffer
+    env_state: Any
+    obs: jax.Array  # [D]
+    episode: EpisodeStats
+    key: jax.Array
+
+
+class StepRecord(NamedTuple):
+    """Per environment step; the episode fields are meaningful where `done`."""
+
+    done: jax.Array  # bool: an episode ended at this step
+    terminated: jax.Array  # bool: ...by a true termination (else truncation)
+    episode_return: jax.Array  # float32
+    episode_length: jax.Array  # int32
+    episode_short_frac: jax.Array  # float32
+    episode_differ_frac: jax.Array  # float32
+    took_short: jax.Array  # bool: this step took Q''s action
+    differed: jax.Array  # bool: ...and it differed from argmax Q
+
+
+class UpdateMetrics(NamedTuple):
+    """Per environment step; meaningful where `updated`."""
+
+    updated: jax.Array  # bool
+    loss: jax.Array  # [H] TD loss of each horizon
+    target_var: jax.Array  # [H] minibatch variance of each horizon's own TD target
+    target_var_short_sameq: jax.Array  # Var[r + γ' max Q̂(s')] with the long target net
+    q_mean: jax.Array  # [H] mean predicted Q of the taken actions
+
+
+class TrainOutput(NamedTuple):
+    """What `train` returns; every leaf has a leading seed axis."""
+
+    steps: StepRecord  # [S, T]
+    metrics: UpdateMetrics  # [S, T, ...]
+    eval_returns: jax.Array  # [S, num_evals, eval_episodes]
+    eval_lengths: jax.Array  # [S, num_evals, eval_episodes]
+    final: RunnerState  # [S, ...]
+
+
+def epsilon_at(config: Config, step: jax.Array) -> jax.Array:
+    """Linear ε schedule from eps_start to eps_end over the first exploration_steps steps."""
+    frac = jnp.minimum(1.0, step / config.exploration_steps)
+    return config.eps_start + frac * (config.eps_end - config.eps_start)
+
+
+def make_train(config: Config, *,
+               on_period: Callable[[Any, Any], None] | None = None
+               ) -> Callable[[jax.Array], TrainOutput]:
+    """Build `train(keys[S]) -> TrainOutput` for the config; jit it to compile the whole run.
+
+    `on_period(period_index, mean_return)` is called from inside the program after each
+    evaluation period (a host callback for progress bars; it does not change any result).
+    """
+    env, env_params = env_for(config)
+    num_actions = env.num_actions(env_params)
+    obs_shape = env.observation_shape(env_params)
+    max_episode_steps = int(env_params.max_steps)
+    network = make_q_network(num_actions, config.hidden, num_horizons=config.num_horizons,
+                             layout=config.layout)
+    optimizer = optax.adam(config.lr)
+    gammas = jnp.asarray(config.gammas, jnp.float32)  # [H]
+    select_kwargs = dict(k=config.k, rule=config.rule, ambiguity=config.ambiguity,
+                         gamma=config.gamma, gamma_short=config.gamma_short, tau=config.tau)
+
+    def act(key, params, obs, epsilon):
+        q = network.apply(params, obs)  # [H, A]
+        q_short = q[1] if config.num_horizons == 2 else None
+        return selection.select_action(key, q[0], q_short, epsilon, **select_kwargs)
+
+    def init_runner(key) -> RunnerState:
+        net_key, env_key, run_key = jax.random.split(key, 3)
+        obs, env_state = env.reset(env_key, env_params)
+        params = network.init(net_key, obs)
+        agent = AgentState(params, params, optimizer.init(params))
+        zeros = EpisodeStats(jnp.float32(0), jnp.int32(0), jnp.int32(0), jnp.int32(0))
+        return RunnerState(agent, replay.init_buffer(config.buffer_size, obs_shape),
+                           env_state, obs, zeros, run_key)
+
+    def env_step(runner: RunnerState, epsilon) -> tuple[RunnerState, StepRecord]:
+        key, act_key, step_key, reset_key = jax.random.split(runner.key, 4)
+        action, took_short, differed = act(act_key, runner.agent.params, runner.obs, epsilon)
+        next_obs, env_state, reward, terminated, truncated = env.step(
+            step_key, runner.env_state, action, env_params)
+        buffer = replay.add(runner.buffer, replay.Transition(
+            runner.obs, action, reward, next_obs, terminated))
+        ep = runner.episode
+        ep = EpisodeStats(ep.ret + reward, ep.length + 1, ep.short_steps + took_short,
+                          ep.differ_steps + differed)
+        done = terminated | truncated
+        record = StepRecord(done, terminated, ep.ret, ep.length,
+                            ep.short_steps / ep.length, ep.differ_steps / ep.length,
+                            took_short, differed)
+        reset_obs, reset_state = env.reset(reset_key, env_params)
+        env_state = jax.tree.map(lambda r, s: jnp.where(done, r, s), reset_state, env_state)
+        obs = jnp.where(done, reset_obs, next_obs)
+        ep = jax.tree.map(lambda x: jnp.where(done, jnp.zeros_like(x), x), ep)
+        return runner.replace(buffer=buffer, env_state=env_state, obs=obs, episode=ep,
+                              key=key), record
+
+    def td_targets(batch, target_params, params, gamma_per_head):
+        q_next = network.apply(target_params, batch.next_obs)  # [H, B, A]
+        if config.double_q:
+            q_next_online = network.apply(params, batch.next_obs)  # [H, B, A]
+            per_transition = jax.vmap(
+                lambda r, d, qt, qo, g: losses.double_q_learning_target(r, d, qt, qo, gamma=g),
+                in_axes=(0, 0, 0, 0, None))
+            per_head = jax.vmap(per_transition, in_axes=(None, None, 0, 0, 0))
+            return per_head(batch.reward, batch.terminated, q_next, q_next_online,
+                            gamma_per_head), q_next
+        per_transition = jax.vmap(
+            lambda r, d, qt, g: losses.q_learning_target(r, d, qt, gamma=g),
+            in_axes=(0, 0, 0, None))
+        per_head = jax.vmap(per_transition, in_axes=(None, None, 0, 0))
+        return per_head(batch.reward, batch.terminated, q_next, gamma_per_head), q_next  # [H, B]
+
+    def learn(runner: RunnerState) -> tuple[RunnerState, UpdateMetrics]:
+        key, sample_key = jax.random.split(runner.key)
+        batch = replay.sample(runner.buffer, sample_key, config.batch_size)
+        agent = runner.agent
+        targets, q_next = td_targets(batch, agent.target_params, agent.params, gammas)
+
+        def loss_fn(params):
+            q = network.apply(params, batch.obs)  # [H, B, A]
+            q_taken = jnp.take_along_axis(q, batch.action[None, :, None], axis=-1)[..., 0]
+            per_head = losses.td_loss(q_taken, targets, loss=config.loss,
+                                      huber_delta=config.huber_delta).mean(axis=1)  # [H]
+            # Separate networks share no parameter, so the summed loss trains each on its own
+            # loss; Adam is elementwise, so one Adam over both is two independent Adams.
+            return per_head.sum(), (per_head, q_taken.mean(axis=1))
+
+        grads, (per_head, q_mean) = jax.grad(loss_fn, has_aux=True)(agent.params)
+        updates, opt_state = optimizer.update(grads, agent.opt_state, agent.params)
+        params = optax.apply_updates(agent.params, updates)
+        not_done = 1.0 - batch.terminated.astype(jnp.float32)
+        same_q_short = batch.reward + config.gamma_short * not_done * q_next[0].max(axis=-1)
+        metrics = UpdateMetrics(jnp.bool_(True), per_head, targets.var(axis=1),
+                                same_q_short.var(), q_mean)
+        return runner.replace(agent=agent.replace(params=params, opt_state=opt_state),
+                              key=key), metrics
+
+    def skip_learn(runner: RunnerState) -> tuple[RunnerState, UpdateMetrics]:
+        h = config.num_horizons
+        zeros = jnp.zeros((h,), jnp.float32)
+        return runner, UpdateMetrics(jnp.bool_(False), zeros, zeros, jnp.float32(0), zeros)
+
+    def copy_targets(runner: RunnerState) -> RunnerState:
+        return runner.replace(agent=runner.agent.replace(target_params=runner.agent.params))
+
+    def train_step(runners: RunnerState, step) -> tuple[RunnerState, tuple]:
+        """One environment step (and maybe a gradient step) for every seed; `step` is 0-based."""
+        runners, record = jax.vmap(env_step, in_axes=(0, None))(runners, epsilon_at(config, step))
+        learning = (step + 1 >= config.learning_starts) & ((step + 1) % config.train_every == 0)
+        runners, metrics = jax.lax.cond(learning, jax.vmap(learn), jax.vmap(skip_learn), runners)
+        runners = jax.lax.cond((step + 1) % config.target_update_every == 0,
+                               jax.vmap(copy_targets), lambda r: r, runners)
+        return runners, (record, metrics)
+
+    def eval_episode(params, key) -> tuple[jax.Array, jax.Array]:
+        """One greedy episode (ε = 0; NPV keeps its selector): its return and length."""
+        reset_key, key = jax.random.split(key)
+        obs, state = env.reset(reset_key, env_params)
+
+        def running(carry):
+            return ~carry[-1] & (carry[4] < max_episode_steps)
+
+        def body(carry):
+            obs, state, key, ret, length, done = carry
+            key, act_key, step_key = jax.random.split(key, 3)
+            action, _, _ = act(act_key, params, obs, 0.0)
+            obs, state, reward, terminated, truncated = env.step(step_key, state, action,
+                                                                 env_params)
+            return obs, state, key, ret + reward, length + 1, terminated | truncated
+
+        carry = (obs, state, key, jnp.float32(0), jnp.int32(0), jnp.bool_(False))
+        carry = jax.lax.while_loop(running, body, carry)
+        return carry[3], carry[4]
+
+    def evaluate(runner: RunnerState, seed_key, period) -> tuple[jax.Array, jax.Array]:
+        # Evaluation draws from its own key stream, so its settings never change training.
+        keys = jax.random.split(jax.random.fold_in(seed_key, period), config.eval_episodes)
+        return jax.vmap(eval_episode, in_axes=(None, 0))(runner.agent.params, keys)
+
+    def train(keys: jax.Array) -> TrainOutput:
+        runners = jax.vmap(init_runner)(keys)
+        eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1 << 30))(keys)
+
+        def period(runners, period_index):
+            steps = period_index * config.eval_every + jnp.arange(config.eval_every)
+            runners, (records, metrics) = jax.lax.scan(train_step, runners, steps)
+            returns, lengths = jax.vmap(evaluate, in_axes=(0, 0, None))(
+                runners, eval_keys, period_index)
+            if on_period is not None:
+                finished = records.done.sum()
+                mean_return = (records.episode_return * records.done).sum() / jnp.maximum(
+                    finished, 1)
+                jax.debug.callback(on_period, period_index, mean_return)
+            return runners, (records, metrics, returns, lengths)
+
+        runners, (records, metrics, returns, lengths) = jax.lax.scan(
+            period, runners, jnp.arange(config.num_evals))
+
+        def seed_major(x):  # [P, E, S, ...] -> [S, P*E, ...]
+            x = jnp.moveaxis(x, 2, 0)
+            return x.reshape(x.shape[0], -1, *x.shape[3:])
+
+        return TrainOutput(
+            steps=jax.tree.map(seed_major, records),
+            metrics=jax.tree.map(seed_major, metrics),
+            eval_returns=jnp.moveaxis(returns, 1, 0),  # [P, S, E] -> [S, P, E]
+            eval_lengths=jnp.moveaxis(lengths, 1, 0),
+            final=runners,
+        )
+
+    return train
+
+
+def seed_keys(config: Config) -> jax.Array:
+    """One key per seed, from the seed number alone (seed i is the same run in any batch)."""
+    return jnp.stack([jax.random.key(s) for s in config.seed_list])
+
+
+def env_for(config: Config) -> tuple[Any, Any]:
+    """The config's environment and its parameters (the gridworld's from the grid_* fields)."""
+    env, env_params = make_env(config.env)
+    if config.env == "gridworld":
+        env_params = env_params.replace(half_width=config.grid_half_width,
+                                        num_goals=config.grid_goals,
+                                        max_steps=config.grid_max_steps)
+    return env, env_params
+
+
+def network_for(config: Config) -> QNetwork:
+    env, env_params = env_for(config)
+    return make_q_network(env.num_actions(env_params), config.hidden,
+                          num_horizons=config.num_horizons, layout=config.layout)

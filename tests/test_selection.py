@@ -1,0 +1,399 @@
+"""Tests of npvdqn.selection: eq. 11's ratio, the gap measure, eq. 10's P and the selector."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from npvdqn.selection import (
+    ambiguity,
+    gap_ambiguity,
+    ratio,
+    select_action,
+    short_probability,
+)
+
+RULES = ("paper", "intent")
+MEASURES = ("range", "gap")
+
+
+# ---------------------------------------------------------------- ratio (eq. 11)
+
+
+@pytest.mark.parametrize(
+    ("q", "expected"),
+    [
+        ([1.0, 2.0, 3.0], 0.5),  # (2 - 1) / (3 - 1)
+        ([3.0, 3.0, 1.0], 1.0),  # tie at the top: second == max
+        ([5.0, 5.0, 5.0], 1.0),  # all equal: 0/0 decided as 1
+        ([0.0, -1.0, 10.0, 4.0], 5.0 / 11.0),  # (4 - (-1)) / (10 - (-1))
+        ([1.0, 3.0], 0.0),  # two actions: second == min
+        ([3.0, 1.0], 0.0),
+        ([2.0, 2.0], 1.0),  # two equal actions
+        ([7.0], 1.0),  # one action: defined as 1
+        ([4.0, 1.0, 1.0], 0.0),  # (1 - 1) / (4 - 1): a clear maximum
+    ],
+)
+def test_ratio_literal(q, expected):
+    np.testing.assert_allclose(ratio(jnp.array(q)), expected, rtol=1e-6)
+
+
+def test_ratio_of_integers_is_float():
+    # (2 - 1) / (3 - 1), not integer division
+    np.testing.assert_allclose(ratio(jnp.array([1, 2, 3])), 0.5)
+
+
+def test_ratio_all_equal_has_no_nan():
+    q = jnp.zeros((4, 3))
+    np.testing.assert_array_equal(ratio(q), jnp.ones(4))
+
+
+def test_ratio_batched_equals_loop():
+    q = jnp.array([[1.0, 2.0, 3.0], [3.0, 3.0, 1.0]])  # -> [0.5, 1.0]
+    batched = ratio(q)
+    looped = jnp.stack([ratio(row) for row in q])
+    np.testing.assert_allclose(batched, [0.5, 1.0], rtol=1e-6)
+    np.testing.assert_allclose(batched, looped, rtol=1e-6)
+
+
+def test_ratio_deep_batch_equals_loop():
+    q = jax.random.normal(jax.random.key(0), (2, 5, 4))
+    looped = np.array([[ratio(q[i, j]) for j in range(5)] for i in range(2)])
+    np.testing.assert_allclose(ratio(q), looped, rtol=1e-6)
+
+
+def test_ratio_jit_equals_no_jit():
+    q = jnp.array([[1.0, 2.0, 3.0], [3.0, 3.0, 1.0], [5.0, 5.0, 5.0], [0.0, -1.0, 10.0]])
+    np.testing.assert_allclose(jax.jit(ratio)(q), ratio(q), rtol=1e-6)
+
+
+def test_ratio_rejects_empty_action_axis():
+    with pytest.raises(ValueError, match="action"):
+        ratio(jnp.zeros((3, 0)))
+
+
+# ---------------------------------------------------------------- gap measure
+
+
+def test_gap_ambiguity_literal():
+    # exp(-(1 - 0.99) * (1.1 - 1.0) / 1) = exp(-0.001) = 0.9990004998...
+    np.testing.assert_allclose(
+        gap_ambiguity(jnp.array([1.0, 1.1]), gamma=0.99), 0.999000499833375, rtol=1e-6
+    )
+    # exp(-(1 - 0.7) * (1 - 0) / 1) = exp(-0.3) = 0.7408182206...
+    np.testing.assert_allclose(
+        gap_ambiguity(jnp.array([0.0, 1.0]), gamma=0.7), 0.7408182206817179, rtol=1e-6
+    )
+    # exp(-(1 - 0.7) * (4 - 1) / 2) = exp(-0.45) = 0.6376281516...
+    np.testing.assert_allclose(
+        gap_ambiguity(jnp.array([0.0, 1.0, 4.0]), gamma=0.7, tau=2.0), math.exp(-0.45), rtol=1e-6
+    )
+
+
+def test_gap_ambiguity_is_one_at_a_tie_and_for_one_action():
+    np.testing.assert_allclose(gap_ambiguity(jnp.array([3.0, 3.0, 1.0]), gamma=0.99), 1.0)
+    np.testing.assert_allclose(gap_ambiguity(jnp.array([2.0, 2.0, 2.0]), gamma=0.99), 1.0)
+    np.testing.assert_allclose(gap_ambiguity(jnp.array([2.0]), gamma=0.99), 1.0)
+
+
+def test_ambiguity_dispatches():
+    q = jnp.array([0.0, 1.0, 4.0])
+    np.testing.assert_allclose(ambiguity(q, gamma=0.7), ratio(q))  # default "range"
+    np.testing.assert_allclose(ambiguity(q, gamma=0.7, measure="range"), 0.25)  # (1-0)/(4-0)
+    np.testing.assert_allclose(
+        ambiguity(q, gamma=0.7, measure="gap", tau=2.0), gap_ambiguity(q, gamma=0.7, tau=2.0)
+    )
+
+
+def test_ambiguity_rejects_unknown_measure():
+    with pytest.raises(ValueError, match="range.*gap"):
+        ambiguity(jnp.array([1.0, 2.0]), gamma=0.99, measure="entropy")
+
+
+# ---------------------------------------------------------------- P (eq. 10)
+
+Q_LONG_HALF = [1.0, 2.0, 3.0]  # ratio 0.5
+
+
+@pytest.mark.parametrize(
+    ("q_long", "q_short", "rule", "expected"),
+    [
+        # r = 0.5, r' = (0 - 0) / (4 - 0) = 0: paper (0 / 0.5)^2 = 0, intent (0.5 / 0.5)^2 = 1
+        (Q_LONG_HALF, [0.0, 0.0, 4.0], "paper", 0.0),
+        (Q_LONG_HALF, [0.0, 0.0, 4.0], "intent", 1.0),
+        # r = 0.5, r' = (1 - 0) / (4 - 0) = 0.25: paper (0.25 / 0.75)^2 = 1/9,
+        # intent (0.5 / 0.75)^2 = 4/9
+        (Q_LONG_HALF, [0.0, 1.0, 4.0], "paper", 1.0 / 9.0),
+        (Q_LONG_HALF, [0.0, 1.0, 4.0], "intent", 4.0 / 9.0),
+        # r' = (3 - 0) / (4 - 0) = 0.75 >= r = 0.5: Q' is not clearer, P = 0
+        (Q_LONG_HALF, [0.0, 3.0, 4.0], "paper", 0.0),
+        (Q_LONG_HALF, [0.0, 3.0, 4.0], "intent", 0.0),
+        # r' = r = 0.5 (same vector): not strictly clearer, P = 0
+        (Q_LONG_HALF, Q_LONG_HALF, "paper", 0.0),
+        (Q_LONG_HALF, Q_LONG_HALF, "intent", 0.0),
+        # all-equal Q: r = 1; r' = 0.25: paper (0.25 / 1.25)^2 = 0.04, intent (1 / 1.25)^2 = 0.64
+        ([2.0, 2.0, 2.0], [0.0, 1.0, 4.0], "paper", 0.04),
+        ([2.0, 2.0, 2.0], [0.0, 1.0, 4.0], "intent", 0.64),
+        # all-equal Q, r' = 0: paper 0, intent (1 / 1)^2 = 1
+        ([2.0, 2.0, 2.0], [0.0, 0.0, 4.0], "paper", 0.0),
+        ([2.0, 2.0, 2.0], [0.0, 0.0, 4.0], "intent", 1.0),
+        # both all-equal: r = r' = 1, P = 0 (and no NaN)
+        ([2.0, 2.0, 2.0], [5.0, 5.0, 5.0], "paper", 0.0),
+        ([2.0, 2.0, 2.0], [5.0, 5.0, 5.0], "intent", 0.0),
+    ],
+)
+def test_short_probability_literal(q_long, q_short, rule, expected):
+    p = short_probability(jnp.array(q_long), jnp.array(q_short), rule=rule)
+    np.testing.assert_allclose(p, expected, rtol=1e-6, atol=1e-7)
+
+
+@pytest.mark.parametrize(("rule", "expected"), [("paper", 1.0 / 3.0), ("intent", 2.0 / 3.0)])
+def test_short_probability_k_one(rule, expected):
+    # r = 0.5, r' = 0.25: paper 0.25 / 0.75 = 1/3, intent 0.5 / 0.75 = 2/3
+    p = short_probability(jnp.array(Q_LONG_HALF), jnp.array([0.0, 1.0, 4.0]), k=1.0, rule=rule)
+    np.testing.assert_allclose(p, expected, rtol=1e-6)
+
+
+def test_paper_rule_equals_eq_10_as_printed():
+    # (1 - r / (r + r'))^k with r = 0.5, r' = 0.25, k = 3: (1 - 0.5 / 0.75)^3 = 1/27
+    p = short_probability(jnp.array(Q_LONG_HALF), jnp.array([0.0, 1.0, 4.0]), k=3.0)
+    np.testing.assert_allclose(p, (1.0 - 0.5 / 0.75) ** 3, rtol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("rule", "expected"),
+    [
+        # r = exp(-0.01 * 0.1) = 0.9990004998, r' = exp(-0.3 * 1) = 0.7408182207,
+        # r + r' = 1.7398187205; paper (0.7408182207 / 1.7398187205)^2 = 0.4258019597^2
+        # = 0.1813073089; intent (0.9990004998 / 1.7398187205)^2 = 0.5741980403^2 = 0.3297033895
+        ("paper", 0.18130730886656526),
+        ("intent", 0.32970338950835726),
+    ],
+)
+def test_gap_measure_gives_two_actions_a_chance(rule, expected):
+    p = short_probability(
+        jnp.array([1.0, 1.1]),
+        jnp.array([0.0, 1.0]),
+        rule=rule,
+        ambiguity="gap",
+        gamma=0.99,
+        gamma_short=0.7,
+        tau=1.0,
+    )
+    np.testing.assert_allclose(p, expected, rtol=1e-5)
+
+
+two_action_values = st.lists(
+    st.floats(min_value=-1e6, max_value=1e6, allow_nan=False, width=32), min_size=2, max_size=2
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(q_long=two_action_values, q_short=two_action_values)
+def test_range_measure_never_picks_short_with_two_actions(q_long, q_short):
+    # With two actions ratio is 0 (values differ) or 1 (equal), so r' < r only when Q ties
+    # exactly and Q' does not (r = 1, r' = 0): paper (0 / 1)^k = 0, intent (1 / 1)^k = 1.
+    # Otherwise P = 0 for both rules.
+    q_long, q_short = jnp.array(q_long), jnp.array(q_short)
+    p_paper = short_probability(q_long, q_short, rule="paper")
+    assert float(p_paper) == 0.0
+    p_intent = short_probability(q_long, q_short, rule="intent")
+    long_tied = q_long[0] == q_long[1]
+    short_tied = q_short[0] == q_short[1]
+    expected_intent = 1.0 if (long_tied and not short_tied) else 0.0
+    assert float(p_intent) == expected_intent
+
+
+@settings(max_examples=100, deadline=None)
+@given(q_long=two_action_values, q_short=two_action_values)
+def test_gap_measure_probability_is_finite_and_bounded(q_long, q_short):
+    for rule in RULES:
+        p = float(
+            short_probability(jnp.array(q_long), jnp.array(q_short), rule=rule, ambiguity="gap")
+        )
+        assert 0.0 <= p <= 1.0
+
+
+def test_range_measure_two_distinct_actions_is_dqn():
+    # SPEC.md section 2: with two actions and distinct values, both ratios are 0, so r' < r
+    # never holds and P = 0 for both rules.
+    for rule in RULES:
+        p = short_probability(jnp.array([0.3, 0.2]), jnp.array([-5.0, 9.0]), rule=rule)
+        assert float(p) == 0.0
+
+
+def test_short_probability_batched_equals_loop():
+    q_long = jnp.array([[1.0, 2.0, 3.0], [2.0, 2.0, 2.0], [1.0, 2.0, 3.0]])
+    q_short = jnp.array([[0.0, 1.0, 4.0], [0.0, 1.0, 4.0], [0.0, 3.0, 4.0]])
+    for measure in MEASURES:
+        for rule in RULES:
+            batched = short_probability(q_long, q_short, rule=rule, ambiguity=measure)
+            looped = jnp.stack(
+                [
+                    short_probability(ql, qs, rule=rule, ambiguity=measure)
+                    for ql, qs in zip(q_long, q_short, strict=True)
+                ]
+            )
+            np.testing.assert_allclose(batched, looped, rtol=1e-6)
+    # paper: [1/9, 0.04, 0]
+    np.testing.assert_allclose(
+        short_probability(q_long, q_short), [1.0 / 9.0, 0.04, 0.0], rtol=1e-6, atol=1e-7
+    )
+
+
+def test_short_probability_jit_equals_no_jit_with_traced_k():
+    q_long = jax.random.normal(jax.random.key(1), (64, 4))
+    q_short = 3.0 * jax.random.normal(jax.random.key(2), (64, 4))
+    jitted = jax.jit(short_probability, static_argnames=("rule", "ambiguity"))
+    for measure in MEASURES:
+        for rule in RULES:
+            for k in (1.0, 2.0):
+                np.testing.assert_allclose(
+                    jitted(q_long, q_short, jnp.float32(k), rule=rule, ambiguity=measure),
+                    short_probability(q_long, q_short, k, rule=rule, ambiguity=measure),
+                    rtol=1e-6,
+                )
+
+
+def test_short_probability_has_no_nan_on_equal_values():
+    equal = jnp.full((3, 4), 2.0)
+    for measure in MEASURES:
+        for rule in RULES:
+            for q_long, q_short in [(equal, equal), (equal, -equal), (jnp.zeros((3, 1)),) * 2]:
+                p = short_probability(q_long, q_short, rule=rule, ambiguity=measure)
+                assert not np.any(np.isnan(p))
+                np.testing.assert_array_equal(p, 0.0)
+
+
+def test_short_probability_rejects_unknown_rule():
+    with pytest.raises(ValueError, match="paper.*intent"):
+        short_probability(jnp.array([1.0, 2.0]), jnp.array([1.0, 2.0]), rule="inverse")
+
+
+# ---------------------------------------------------------------- select_action
+
+
+def _select_many(num_keys, q_long, q_short, epsilon, **kwargs):
+    keys = jax.random.split(jax.random.key(42), num_keys)
+    q_long = jnp.array(q_long)
+    q_short = None if q_short is None else jnp.array(q_short)
+    select = jax.vmap(lambda key: select_action(key, q_long, q_short, epsilon, **kwargs))
+    return jax.jit(select)(keys)
+
+
+def test_epsilon_one_is_uniform():
+    actions, took_short, differed = _select_many(
+        20_000, [0.0, 1.0, 5.0, 2.0], [9.0, 0.0, 0.0, 0.0], 1.0, rule="intent"
+    )
+    frequencies = np.bincount(np.asarray(actions), minlength=4) / 20_000
+    np.testing.assert_allclose(frequencies, 0.25, atol=0.02)
+    assert not np.any(took_short)
+    assert not np.any(differed)
+
+
+def test_epsilon_zero_and_p_zero_is_greedy_on_q_long():
+    # paper rule, r = 0.5, r' = 0: P = 0
+    actions, took_short, differed = _select_many(1_000, Q_LONG_HALF, [9.0, 0.0, 0.0], 0.0)
+    np.testing.assert_array_equal(actions, 2)
+    assert not np.any(took_short)
+    assert not np.any(differed)
+
+
+def test_p_one_always_takes_argmax_q_short():
+    # intent rule, Q all equal (r = 1, argmax 0 by first index), r' = 0: P = (1 / 1)^2 = 1
+    actions, took_short, differed = _select_many(
+        1_000, [2.0, 2.0, 2.0], [0.0, 0.0, 4.0], 0.0, rule="intent"
+    )
+    np.testing.assert_array_equal(actions, 2)
+    assert np.all(took_short)
+    assert np.all(differed)
+
+
+def test_took_short_but_same_action_did_not_differ():
+    # intent rule, Q = [3, 3, 1] (r = 1, argmax 0), Q' = [4, 0, 0] (r' = 0, argmax 0): P = 1
+    actions, took_short, differed = _select_many(
+        1_000, [3.0, 3.0, 1.0], [4.0, 0.0, 0.0], 0.0, rule="intent"
+    )
+    np.testing.assert_array_equal(actions, 0)
+    assert np.all(took_short)
+    assert not np.any(differed)
+
+
+@pytest.mark.parametrize(("rule", "p"), [("paper", 1.0 / 9.0), ("intent", 4.0 / 9.0)])
+def test_took_short_frequency_matches_p(rule, p):
+    # r = 0.5 (argmax 2), r' = 0.25 (argmax 0): P = 1/9 (paper) or 4/9 (intent)
+    actions, took_short, differed = _select_many(
+        20_000, Q_LONG_HALF, [4.0, 1.0, 0.0], 0.0, rule=rule
+    )
+    assert abs(float(np.mean(took_short)) - p) < 0.01
+    np.testing.assert_array_equal(actions, np.where(took_short, 0, 2))
+    np.testing.assert_array_equal(differed, took_short)
+
+
+def test_exploration_and_short_choice_combine():
+    # epsilon = 0.5, intent P = 4/9: took_short only on greedy steps, so about 0.5 * 4/9 = 2/9
+    _, took_short, _ = _select_many(20_000, Q_LONG_HALF, [4.0, 1.0, 0.0], 0.5, rule="intent")
+    assert abs(float(np.mean(took_short)) - 2.0 / 9.0) < 0.01
+
+
+def test_no_short_network_is_epsilon_greedy():
+    actions, took_short, differed = _select_many(1_000, [0.0, 3.0, 1.0], None, 0.0)
+    np.testing.assert_array_equal(actions, 1)
+    assert not np.any(took_short)
+    assert not np.any(differed)
+    # epsilon = 0.5 over 3 actions: a non-greedy action with probability 0.5 * 2/3 = 1/3
+    actions, _, _ = _select_many(20_000, [0.0, 3.0, 1.0], None, 0.5)
+    assert abs(float(np.mean(actions != 1)) - 1.0 / 3.0) < 0.015
+
+
+def test_dqn_is_npvdqn_when_p_is_zero():
+    # Same key, P = 0 (two distinct-valued actions under "range"): identical actions to DQN.
+    keys = jax.random.split(jax.random.key(7), 500)
+    q_long, q_short = jnp.array([0.2, 0.1]), jnp.array([-3.0, 4.0])
+    npv = jax.vmap(lambda key: select_action(key, q_long, q_short, 0.3)[0])(keys)
+    dqn = jax.vmap(lambda key: select_action(key, q_long, None, 0.3)[0])(keys)
+    np.testing.assert_array_equal(npv, dqn)
+
+
+def test_select_action_jit_equals_no_jit_with_traced_k_and_epsilon():
+    key = jax.random.key(3)
+    q_long, q_short = jnp.array(Q_LONG_HALF), jnp.array([4.0, 1.0, 0.0])
+    jitted = jax.jit(select_action, static_argnames=("rule", "ambiguity"))
+    for sub_key in jax.random.split(key, 20):
+        for measure in MEASURES:
+            expected = select_action(
+                sub_key, q_long, q_short, 0.2, k=1.0, rule="intent", ambiguity=measure
+            )
+            got = jitted(
+                sub_key,
+                q_long,
+                q_short,
+                jnp.float32(0.2),
+                k=jnp.float32(1.0),
+                rule="intent",
+                ambiguity=measure,
+            )
+            for e, g in zip(expected, got, strict=True):
+                np.testing.assert_array_equal(e, g)
+
+
+def test_select_action_dtypes_and_shapes():
+    action, took_short, differed = select_action(
+        jax.random.key(0), jnp.array(Q_LONG_HALF), jnp.array([4.0, 1.0, 0.0]), 0.1
+    )
+    assert action.dtype == jnp.int32 and action.shape == ()
+    assert took_short.dtype == jnp.bool_ and took_short.shape == ()
+    assert differed.dtype == jnp.bool_ and differed.shape == ()
+    action, took_short, _ = select_action(jax.random.key(0), jnp.array(Q_LONG_HALF), None, 0.1)
+    assert action.dtype == jnp.int32 and took_short.dtype == jnp.bool_
+
+
+def test_select_action_rejects_batched_or_mismatched_input():
+    with pytest.raises(ValueError, match="one state"):
+        select_action(jax.random.key(0), jnp.zeros((2, 3)), None, 0.1)
+    with pytest.raises(ValueError, match="shape"):
+        select_action(jax.random.key(0), jnp.zeros(3), jnp.zeros(4), 0.1)
