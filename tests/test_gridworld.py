@@ -5,6 +5,7 @@ import heapq
 import importlib
 import itertools
 import math
+import time
 import warnings
 
 import gymnasium
@@ -19,6 +20,7 @@ from npvdqn.envs import (
     PatrolGrid,
     PatrolGridParams,
     PatrolGridState,
+    discounted_optimal_return,
     make_env,
     optimal_return,
     random_policy_return,
@@ -294,6 +296,142 @@ def test_reference_returns_reject_bad_params():
         optimal_return(PatrolGridParams(half_width=0))
     with pytest.raises(ValueError, match="max_steps"):
         random_policy_return(PatrolGridParams(max_steps=0))
+
+
+# The start-to-hover path of a discounted learner (default params): the staircase towards (-3, 3)
+# with ties to the lower action index, then up into the border next to the goal, forever.
+# Rewards: (0, 1) sqrt(13), (-1, 1) sqrt(8), (-1, 2) sqrt(5), (-2, 2) sqrt(2), (-2, 3) 1, then
+# 995 bumps at (-2, 3), 1 each: -(sqrt(13) + sqrt(8) + sqrt(5) + sqrt(2)) - 1 * (1000 - 4)
+# = -(3.60555 + 2.82843 + 2.23607 + 1.41421) - 996 = -10.08426 - 996 = -1006.08426.
+_HOVER_ACTIONS = [UP, LEFT, UP, LEFT, UP] + [UP] * 995
+_HOVER_RETURN = -(math.sqrt(13) + math.sqrt(8) + math.sqrt(5) + math.sqrt(2)) - 996
+
+
+def _patrol_break_even_discount() -> float:
+    """The discount at which hovering next to the first goal and collecting it are worth the same.
+
+    Hovering at (-2, 3) is worth -1 / (1 - g). Collecting scores 0 and leaves 19 sides of the
+    square, each scoring 5, 4, 3, 2, 1, 0 over 6 moves, the last one terminal: worth
+    g * -(5 + 4g + 3g² + 2g³ + g⁴) * (1 - g^114) / (1 - g^6). Bisection on the difference.
+    """
+
+    def collect_minus_hover(g):
+        side = 5 + 4 * g + 3 * g**2 + 2 * g**3 + g**4
+        return -g * side * (1 - g**114) / (1 - g**6) + 1 / (1 - g)
+
+    lo, hi = 0.99, 0.9999
+    assert collect_minus_hover(lo) < 0 < collect_minus_hover(hi)
+    for _ in range(60):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if collect_minus_hover(mid) < 0 else (lo, mid)
+    return (lo + hi) / 2
+
+
+def _value_iteration_return(params: PatrolGridParams, gamma: float, sweeps: int) -> float:
+    """Independent check: plain Q value iteration over (x, y, goals collected) built by loops,
+    greedy rollout with ties to the lowest action index."""
+    hw, goals = params.half_width, params.num_goals
+    corners = [(-hw, hw), (hw, hw), (hw, -hw), (-hw, -hw)]
+    moves = [(0, 1), (-1, 0), (0, -1), (1, 0)]
+    cells = [(x, y) for x in range(-hw, hw + 1) for y in range(-hw, hw + 1)]
+    states = [(x, y, c) for c in range(goals) for x, y in cells]
+    index = {state: i for i, state in enumerate(states)}
+    terminal = len(states)
+    reward = np.zeros((terminal, 4))
+    successor = np.zeros((terminal, 4), dtype=int)
+    for (x, y, c), i in index.items():
+        gx, gy = corners[c % 4]
+        for a, (dx, dy) in enumerate(moves):
+            nx, ny = min(max(x + dx, -hw), hw), min(max(y + dy, -hw), hw)
+            reward[i, a] = -math.hypot(nx - gx, ny - gy)
+            nc = c + ((nx, ny) == (gx, gy))
+            successor[i, a] = terminal if nc == goals else index[(nx, ny, nc)]
+    value = np.zeros(terminal + 1)
+    for _ in range(sweeps):
+        q = reward + gamma * value[successor]
+        value[:terminal] = q.max(axis=1)
+    q = reward + gamma * value[successor]
+    state, total = index[(0, 0, 0)], 0.0
+    for _ in range(params.max_steps):
+        action = int(np.argmax(q[state] >= q[state].max() - 1e-9))
+        total += reward[state, action]
+        state = successor[state, action]
+        if state == terminal:
+            break
+    return total
+
+
+def test_discounted_optimal_return_near_one_is_the_undiscounted_optimum():
+    # -(sqrt(13) + sqrt(8) + sqrt(5) + sqrt(2) + 1 + 19 * 15) = -296.0843.
+    for gamma in (0.997, 0.999, 0.9999):
+        assert discounted_optimal_return(gamma) == pytest.approx(optimal_return(), abs=1e-9)
+    assert discounted_optimal_return(0.9999) == pytest.approx(-296.08425994008, abs=1e-9)
+
+
+def test_discounted_optimal_return_at_0_99_hovers_next_to_the_first_goal():
+    got = discounted_optimal_return(0.99)
+    assert got == pytest.approx(_HOVER_RETURN, abs=1e-9)
+    assert got == pytest.approx(-1006.08426, abs=1e-5)
+    # The hand-traced hovering path really scores that in the environment itself (float32).
+    hover = _episode_returns(PARAMS, jnp.array([_HOVER_ACTIONS], dtype=jnp.int32))[0]
+    assert hover == pytest.approx(_HOVER_RETURN, abs=1e-3)
+    # Why: at (-2, 3) hovering is worth -1 / (1 - 0.99) = -100, collecting and patrolling
+    # 0.99 * -(5 + 4g + 3g² + 2g³ + g⁴) (1 - g^114) / (1 - g^6) = -170.78 (see the break-even
+    # helper); the discounted learner's optimum is 710 points worse than the undiscounted one:
+    # 996 hover steps cost 996 where patrolling the rest costs 1 + 19 * 15 = 286.
+    assert optimal_return() - got == pytest.approx(996 - 1 - 285, abs=1e-9)
+    assert discounted_optimal_return(0.999) >= got
+
+
+def test_discounted_optimal_return_switches_at_the_hand_computed_break_even():
+    break_even = _patrol_break_even_discount()
+    assert break_even == pytest.approx(0.995533, abs=1e-6)
+    assert discounted_optimal_return(break_even - 1e-6) == pytest.approx(_HOVER_RETURN, abs=1e-9)
+    assert discounted_optimal_return(break_even + 1e-6) == pytest.approx(optimal_return(), abs=1e-9)
+    # Every discount below the break-even hovers (0 is myopic: greedily reaches each goal).
+    for gamma in (0.5, 0.7, 0.8, 0.9, 0.95, 0.995):
+        assert discounted_optimal_return(gamma) == pytest.approx(_HOVER_RETURN, abs=1e-9)
+    assert discounted_optimal_return(0.0) == pytest.approx(optimal_return(), abs=1e-9)
+    assert discounted_optimal_return(0.996) == pytest.approx(optimal_return(), abs=1e-9)
+
+
+@pytest.mark.parametrize("gamma", [0.1, 0.5, 0.9, 0.99, 0.999])
+def test_discounted_optimal_return_goes_straight_to_a_single_goal(gamma):
+    # With one goal, collecting it is terminal (value 0), which beats any hovering
+    # (-1 / (1 - gamma)): up to (0, 1) scores -1, left reaches (-1, 1). Likewise -11.0843 (the
+    # staircase sqrt(13) + sqrt(8) + sqrt(5) + sqrt(2) + 1) on the default 7×7 grid.
+    small = PatrolGridParams(half_width=1, num_goals=1, max_steps=10)
+    assert discounted_optimal_return(gamma, small) == pytest.approx(-1.0)
+    assert discounted_optimal_return(gamma, small) == pytest.approx(optimal_return(small))
+    one_goal = PatrolGridParams(half_width=3, num_goals=1, max_steps=1000)
+    assert discounted_optimal_return(gamma, one_goal) == pytest.approx(optimal_return(one_goal))
+
+
+@pytest.mark.parametrize("gamma", [0.3, 0.6, 0.9, 0.95])
+@pytest.mark.parametrize(
+    "params",
+    [
+        PatrolGridParams(half_width=2, num_goals=3, max_steps=200),
+        PatrolGridParams(half_width=1, num_goals=5, max_steps=7),
+        PatrolGridParams(half_width=3, num_goals=4, max_steps=50),
+    ],
+)
+def test_discounted_optimal_return_equals_plain_value_iteration(params, gamma):
+    expected = _value_iteration_return(params, gamma, sweeps=1500)
+    assert discounted_optimal_return(gamma, params) == pytest.approx(expected, abs=1e-9)
+
+
+def test_discounted_optimal_return_is_fast_and_cached_and_checks_gamma():
+    start = time.perf_counter()
+    value = discounted_optimal_return(0.99899)
+    assert time.perf_counter() - start < 3.0
+    assert discounted_optimal_return(0.99899, PARAMS) == value
+    with pytest.raises(ValueError, match="gamma"):
+        discounted_optimal_return(1.0)
+    with pytest.raises(ValueError, match="gamma"):
+        discounted_optimal_return(-0.1)
+    with pytest.raises(ValueError, match="num_goals"):
+        discounted_optimal_return(0.9, PatrolGridParams(num_goals=0))
 
 
 def test_make_env():

@@ -20,8 +20,12 @@ LAYOUTS = ("separate", "shared")
 LOSSES = ("mse", "huber")
 
 
-class ConfigError(ValueError):
-    """A config field holds a value that is not allowed; the message names field and range."""
+class ConfigError(Exception):
+    """A config field holds a value that is not allowed; the message names field and range.
+
+    Not a ValueError on purpose: the CLI parser (tyro) swallows ValueErrors into a panel,
+    and the CLI reports a bad field in one line itself.
+    """
 
     def __init__(self, field: str, value: object, allowed: str):
         self.field = field
@@ -141,7 +145,8 @@ class Config:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
-            raise ConfigError(unknown[0], data[unknown[0]], f"unknown field; known: {sorted(known)}")
+            raise ConfigError(unknown[0], data[unknown[0]],
+                              f"unknown field; known: {sorted(known)}")
         data = dict(data)
         if "hidden" in data:
             data["hidden"] = tuple(data["hidden"])

@@ -1,4 +1,4 @@
-"""The compiled trainer: `make_train(config) -> train(keys)` runs whole trainings, all seeds at once.
+"""The compiled trainer: `make_train(config) -> train(keys)` runs all seeds of a run at once.
 
 One `jax.jit` program holds everything: environment steps, acting with the NPV selector,
 replay, gradient steps on Q (γ) and Q' (γ') from the same minibatch, target copies and the

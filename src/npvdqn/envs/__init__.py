@@ -10,6 +10,7 @@ from npvdqn.envs.gridworld import (
     PatrolGrid,
     PatrolGridParams,
     PatrolGridState,
+    discounted_optimal_return,
     optimal_return,
     random_policy_return,
 )
@@ -24,6 +25,7 @@ __all__ = [
     "PatrolGridGymnasium",
     "PatrolGridParams",
     "PatrolGridState",
+    "discounted_optimal_return",
     "make_env",
     "optimal_return",
     "random_policy_return",

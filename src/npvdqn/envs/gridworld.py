@@ -4,7 +4,8 @@ An agent on the integer grid [-hw, hw]² chases a goal that starts in the top-le
 each time it is reached, moves clockwise to the next corner (SPEC.md §3). ``optimal_return`` and
 ``random_policy_return`` compute, by finite-horizon dynamic programming in numpy, the best
 achievable return and the uniform-random policy's expected return: the reference lines for
-learning curves.
+learning curves. ``discounted_optimal_return`` computes what a learner that maximises the
+discounted return (and bootstraps through time-limit truncations) can at best score.
 """
 
 import functools
@@ -167,3 +168,111 @@ def random_policy_return(params: PatrolGridParams | None = None) -> float:
     the four actions weighted 1/4; default params if None.
     """
     return _backward_induction(params, np.mean)
+
+
+# Relative tolerance under which two action values count as tied (roundoff in the evaluation is
+# around 1e-13 relative; genuine differences between distinct sqrt-sums are far larger).
+_TIE_TOLERANCE = 1e-9
+
+
+def _greedy(action_values: np.ndarray, current: np.ndarray | None = None) -> np.ndarray:
+    """Lowest-index action within tolerance of the best (or ``current`` if it is one of those)."""
+    best = action_values.max(axis=-1, keepdims=True)
+    near_best = action_values >= best - _TIE_TOLERANCE * (1.0 + np.abs(best))
+    choice = np.argmax(near_best, axis=-1)
+    if current is not None:
+        keep = np.take_along_axis(near_best, current[..., None], axis=-1)[..., 0]
+        choice = np.where(keep, current, choice)
+    return choice
+
+
+def _evaluate_deterministic_policy(
+    reward: np.ndarray, successor: np.ndarray, gamma: float
+) -> np.ndarray:
+    """Exact discounted value of a deterministic policy, by pointer doubling.
+
+    ``reward[s]`` and ``successor[s]`` are the policy's reward and next state; the last state is
+    the absorbing terminal state (reward 0, its own successor). After k doublings ``total`` is
+    the discounted sum of the first 2^k rewards, ``jump`` the state 2^k steps on and ``factor``
+    gamma^(2^k); 64 doublings cover any horizon at which gamma^t is still representable.
+    """
+    total, jump, factor = reward.copy(), successor.copy(), gamma
+    for _ in range(64):
+        total = total + factor * total[jump]
+        jump = jump[jump]
+        factor = factor * factor
+        if factor == 0.0:
+            break
+    return total
+
+
+@functools.lru_cache(maxsize=32)
+def _cached_discounted_optimal_return(
+    gamma: float, half_width: int, num_goals: int, max_steps: int
+) -> float:
+    _check_params(half_width, num_goals, max_steps)
+    reward, next_cell, next_collected, start_cell = _transition_tables(half_width, num_goals)
+    num_cells = reward.shape[1]
+    terminal = num_goals * num_cells
+    # States are collected * num_cells + cell, with one absorbing terminal state at the end.
+    next_state = np.where(
+        next_collected >= num_goals, terminal, next_collected * num_cells + next_cell[None]
+    ).reshape(terminal, 4)
+    flat_reward = reward.reshape(terminal, 4)
+    rows = np.arange(terminal)
+
+    # Policy iteration: exact evaluation, greedy improvement keeping tied actions, until stable.
+    policy = np.zeros(terminal, dtype=np.int64)
+    for _ in range(10_000):
+        value = _evaluate_deterministic_policy(
+            np.append(flat_reward[rows, policy], 0.0),
+            np.append(next_state[rows, policy], terminal),
+            gamma,
+        )
+        action_values = flat_reward + gamma * value[next_state]
+        improved = _greedy(action_values, policy)
+        if np.array_equal(improved, policy):
+            break
+        policy = improved
+    else:  # pragma: no cover - policy iteration converges in a handful of steps
+        raise RuntimeError("policy iteration did not converge")
+
+    # Roll out the greedy policy (ties to the lowest action index, as jnp.argmax breaks them).
+    greedy = _greedy(action_values)
+    state, total = int(start_cell), 0.0
+    for _ in range(max_steps):
+        action = greedy[state]
+        total += float(flat_reward[state, action])
+        state = int(next_state[state, action])
+        if state == terminal:
+            break
+    return total
+
+
+def discounted_optimal_return(gamma: float, params: PatrolGridParams | None = None) -> float:
+    """The undiscounted episode return of the policy that is optimal for discount ``gamma``.
+
+    The policy is the greedy one for Q*_gamma of the infinite-horizon discounted MDP whose state
+    is (agent cell, goal index, goals collected): the step limit is *not* part of the state, and
+    collecting ``num_goals`` goals is terminal (value 0). That is exactly the objective of an
+    agent that bootstraps through time-limit truncations, as our DQN does. Q*_gamma is computed
+    exactly by policy iteration in numpy; ties are broken towards the lowest action index (as
+    ``jnp.argmax`` does). The policy is then rolled out deterministically from the start for at
+    most ``max_steps`` steps (stopping at termination) and its *undiscounted* rewards summed.
+    Cached per (gamma, params); default params if None; requires 0 <= gamma < 1.
+
+    Why it matters: a discounted learner need not want what the undiscounted return measures.
+    With gamma = 0.99, hovering one cell from the first goal (bumping into the border, reward -1
+    per step, discounted value -1/(1 - gamma) = -100) is worth more than collecting it and
+    patrolling (about -2.5 per step until all goals are collected). So a gamma = 0.99 learner's
+    *best* policy scores -1006.08 over 1,000 steps, not ``optimal_return()`` (-296.08). With the
+    default params the discounted optimum switches from hovering to patrolling (and then scores
+    exactly ``optimal_return()``) at a break-even discount of about 0.99553; every gamma in
+    (0, 0.99553) hovers. tests/test_gridworld.py computes these numbers independently.
+    """
+    if not 0.0 <= gamma < 1.0:
+        raise ValueError(f"gamma must be in [0, 1), got {gamma}")
+    params = PatrolGridParams() if params is None else params
+    return _cached_discounted_optimal_return(
+        float(gamma), int(params.half_width), int(params.num_goals), int(params.max_steps)
+    )

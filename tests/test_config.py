@@ -1,0 +1,60 @@
+"""Config validation: each bad field is named with its value and what is allowed."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from npvdqn import Config, ConfigError
+
+
+@pytest.mark.parametrize(("changes", "field"), [
+    (dict(gamma_short=0.99), "gamma_short"),
+    (dict(gamma_short=0.995), "gamma_short"),
+    (dict(k=0.0), "k"),
+    (dict(k=-1.0), "k"),
+    (dict(env="mountaincar"), "env"),
+    (dict(rule="both"), "rule"),
+    (dict(ambiguity="entropy"), "ambiguity"),
+    (dict(steps=900), "steps"),
+    (dict(batch_size=20_000), "buffer_size"),
+    (dict(eval_every=3_000), "steps"),
+    (dict(seeds=0), "seeds"),
+    (dict(hidden=()), "hidden"),
+    (dict(eps_end=1.5), "eps_end"),
+    (dict(tau=0.0), "tau"),
+])
+def test_bad_field_is_named(changes, field):
+    with pytest.raises(ConfigError) as caught:
+        Config(**changes)
+    assert caught.value.field == field
+    assert field in str(caught.value)
+
+
+def test_defaults_are_the_papers():
+    cfg = Config()
+    assert (cfg.gamma, cfg.gamma_short, cfg.k, cfg.buffer_size, cfg.batch_size) == (
+        0.99, 0.7, 2.0, 10_000, 32)
+    assert (cfg.lr, cfg.hidden, cfg.loss, cfg.target_update_every) == (1e-4, (120, 84), "mse", 500)
+    assert (cfg.eps_start, cfg.eps_end, cfg.exploration_fraction) == (1.0, 0.05, 0.5)
+    assert (cfg.learning_starts, cfg.train_every, cfg.steps, cfg.seeds) == (1_000, 1, 100_000, 10)
+    assert (cfg.rule, cfg.ambiguity, cfg.layout) == ("paper", "range", "separate")
+
+
+def test_derived_values():
+    assert Config(algo="dqn").gammas == (0.99,)
+    assert Config(algo="npv", gamma_short=0.8).gammas == (0.99, 0.8)
+    assert Config(seed=5, seeds=3).seed_list == [5, 6, 7]
+
+
+def test_round_trip_through_dict():
+    cfg = Config(env="gridworld", hidden=(64, 64), gamma_short=0.8)
+    assert Config.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ConfigError):
+        Config.from_dict({**cfg.to_dict(), "learning_rate": 1.0})
+
+
+def test_frozen():
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        Config().gamma = 0.5  # type: ignore[misc]
