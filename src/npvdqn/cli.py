@@ -13,6 +13,7 @@ from typing import Annotated
 import tyro
 
 from npvdqn.config import Config, ConfigError
+from npvdqn.reproduce import ReproduceError, plot, report, reproduce
 from npvdqn.results import OutputDirError
 
 
@@ -35,13 +36,13 @@ def train(config: Annotated[Config, tyro.conf.OmitArgPrefixes], out: Path = Path
           f"{s['steps_per_second']:,.0f} steps/s (compile {s['compile_seconds']:.1f} s) -> {out}")
 
 
-COMMANDS = {"train": train}
+COMMANDS = {"train": train, "reproduce": reproduce, "plot": plot, "report": report}
 
 
 def main(argv: list[str] | None = None) -> int:
     try:
         tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="npvdqn", args=argv)
-    except (ConfigError, OutputDirError) as error:
+    except (ConfigError, OutputDirError, ReproduceError) as error:
         print(f"npvdqn: error: {error}", file=sys.stderr)
         return 2
     return 0

@@ -1,0 +1,167 @@
+"""Reproduce the paper's experiments end to end: train every preset run, then plot and report.
+
+    npvdqn reproduce --out results/paper            # 10 seeds × 100,000 steps per run
+    npvdqn reproduce --out /tmp/smoke --quick       # 2 seeds, seconds per run
+    npvdqn plot --out results/paper                 # figures again, from disk
+    npvdqn report --out results/paper               # report.md again, from disk
+
+Runs land in `OUT/<experiment>/<run>/`. A finished run folder is skipped, so an interrupted
+reproduction picks up where it stopped; `OUT/reproduce.json` records whether the folder holds
+a quick or a full reproduction (the two are never mixed), the provenance and the wall times.
+This is the one module that both trains and plots; the analysis modules only read files.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from pathlib import Path
+
+from npvdqn.config import Config
+from npvdqn.presets import (
+    EXPERIMENTS,
+    MANIFEST,
+    experiment_runs,
+    is_complete,
+    read_manifest,
+    run_dir,
+)
+from npvdqn.results import provenance, read_run
+
+
+class ReproduceError(ValueError):
+    """A reproduction cannot run as asked (unknown experiment, quick/full mismatch)."""
+
+
+def select(only: tuple[str, ...]) -> list[str]:
+    """The experiments to run, in presets' order; all of them when `only` is empty."""
+    unknown = [name for name in only if name not in EXPERIMENTS]
+    if unknown:
+        raise ReproduceError(f"invalid only={unknown[0]!r}: allowed: {', '.join(EXPERIMENTS)}")
+    return [name for name in EXPERIMENTS if not only or name in only]
+
+
+def _write_manifest(out: Path, manifest: dict) -> None:
+    path = Path(out) / MANIFEST
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(manifest, indent=2) + "\n")
+    tmp.replace(path)  # a crash mid-write keeps the previous manifest whole
+
+
+def _kind(is_quick: bool) -> str:
+    return "a quick" if is_quick else "a full"
+
+
+def _check_mode(out: Path, manifest: dict | None, *, quick: bool, overwrite: bool) -> dict:
+    """Refuse to mix quick and full runs in one folder; with overwrite, clear the other kind."""
+    if manifest is None or manifest["quick"] == quick:
+        return manifest or {"quick": quick, "experiments": {}}
+    if not overwrite:
+        raise ReproduceError(
+            f"invalid out={str(out)!r}: it holds {_kind(manifest['quick'])} reproduction and this "
+            f"is {_kind(quick)} one; give another folder or pass --overwrite to replace it")
+    for name in EXPERIMENTS:
+        shutil.rmtree(Path(out) / name, ignore_errors=True)
+    return {"quick": quick, "experiments": {}}
+
+
+def _finished_matches(path: Path, config: Config, *, overwrite: bool) -> bool:
+    """True if `path` holds this very run already; refuses a finished run of other settings."""
+    if overwrite or not is_complete(path):
+        return False
+    if read_run(path).config == config:
+        return True
+    raise ReproduceError(f"invalid out: {path} holds a run with other settings than the preset; "
+                         "give another folder or pass --overwrite to replace it")
+
+
+def _train_run(path: Path, config: Config) -> float:
+    from npvdqn.api import train
+
+    start = time.perf_counter()
+    # overwrite: a folder without summary.json is debris of an interrupted write, not a result.
+    train(config, out=path, overwrite=True, progress=True)
+    return time.perf_counter() - start
+
+
+def _run_experiment(out: Path, name: str, quick: bool, overwrite: bool, record: dict) -> None:
+    runs = experiment_runs(EXPERIMENTS[name], is_quick=quick)
+    for run, config in runs.items():
+        path = run_dir(out, name, run)
+        if _finished_matches(path, config, overwrite=overwrite):
+            print(f"skipping {name}/{run}: already done ({path})")
+            continue
+        print(f"training {name}/{run}: {config.algo} on {config.env}, "
+              f"{config.seeds} seeds x {config.steps:,} steps")
+        record.setdefault(name, {})[run] = {"train_seconds": _train_run(path, config)}
+
+
+def reproduce(out: Path = Path("results/paper"), quick: bool = False,
+              only: tuple[str, ...] = (), overwrite: bool = False) -> Path:
+    """Train every preset run (or those of `only`), then write the figures and the report.
+
+    Args:
+        out: Folder of the reproduction: OUT/<experiment>/<run>/, figures/, report.md.
+        quick: 2 seeds and 4,000 steps per run: checks the pipeline, says nothing of the paper.
+        only: Experiments to run (default: all): cartpole, gridworld, selectors.
+        overwrite: Retrain finished runs, and replace a reproduction of the other kind.
+    """
+    start = time.perf_counter()
+    out = Path(out)
+    names = select(only)
+    if out.exists() and not out.is_dir():
+        raise ReproduceError(f"invalid out={str(out)!r}: it is a file; give a folder path")
+    manifest = _check_mode(out, read_manifest(out), quick=quick, overwrite=overwrite)
+    out.mkdir(parents=True, exist_ok=True)
+    record = manifest["experiments"]
+    for name in names:
+        _run_experiment(out, name, quick, overwrite, record)
+        manifest.update(provenance())
+        _write_manifest(out, manifest)  # after each experiment, so a crash keeps the times
+    manifest["last_call"] = {"experiments": names, "train_and_skip_seconds":
+                             time.perf_counter() - start}
+    _write_manifest(out, manifest)
+    plot(out)
+    manifest["last_call"]["wall_seconds"] = time.perf_counter() - start
+    _write_manifest(out, manifest)
+    report(out)
+    print(f"reproduction in {out}: report {out / 'report.md'}, "
+          f"{manifest['last_call']['wall_seconds']:.1f} s")
+    return out
+
+
+def _require_runs(out: Path) -> None:
+    from npvdqn.presets import read_experiments
+
+    if not read_experiments(out):
+        raise ReproduceError(f"invalid out={str(out)!r}: no finished preset runs in it; "
+                             "run `npvdqn reproduce` first")
+
+
+def plot(out: Path = Path("results/paper")) -> list[Path]:
+    """Draw the figures of a reproduction again from its files (no training).
+
+    Args:
+        out: Folder of the reproduction.
+    """
+    from npvdqn import plots  # matplotlib is loaded only when figures are drawn
+
+    _require_runs(Path(out))
+    paths = plots.plot(Path(out))
+    print(f"{len(paths)} figures in {Path(out) / plots.FIGURES_DIR}")
+    return paths
+
+
+def report(out: Path = Path("results/paper")) -> Path:
+    """Write report.md again from a reproduction's files (no training).
+
+    Args:
+        out: Folder of the reproduction.
+    """
+    from npvdqn import report as reporting
+
+    _require_runs(Path(out))
+    path = reporting.write_report(Path(out))
+    print(f"report: {path}")
+    return path
