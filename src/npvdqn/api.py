@@ -8,18 +8,29 @@
 from __future__ import annotations
 
 import contextlib
+import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 
 from npvdqn.config import Config
 from npvdqn.results import RunResult, check_output_dir, from_output, write_run
-from npvdqn.trainer import make_train, seed_keys
+from npvdqn.trainer import (
+    PeriodOutput,
+    StepRecord,
+    TrainOutput,
+    join_periods,
+    make_trainer,
+    seed_keys,
+)
 
 
 class _ProgressBar:
-    """A rich progress bar fed once per evaluation period from inside the compiled program."""
+    """A rich progress bar, updated between evaluation periods (never inside the program)."""
 
     def __init__(self, config: Config):
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -29,10 +40,10 @@ class _ProgressBar:
             TextColumn(f"{config.algo} {config.env} x{config.seeds} seeds"), BarColumn(),
             TextColumn("{task.completed:,}/{task.total:,} steps"),
             TextColumn("{task.fields[rate]:,.0f} steps/s"),
-            TextColumn("recent return {task.fields[ret]:.1f}"), TimeElapsedColumn(),
-            transient=False)
-        self.task = self.progress.add_task("train", total=config.steps, rate=0.0, ret=float("nan"))
-        self.start = None
+            TextColumn("recent return {task.fields[ret]:.1f}"), TimeElapsedColumn())
+        self.task = self.progress.add_task("train", total=config.steps, rate=0.0,
+                                           ret=float("nan"))
+        self.start = time.perf_counter()
 
     def __enter__(self):
         self.progress.start()
@@ -42,11 +53,41 @@ class _ProgressBar:
     def __exit__(self, *exc):
         self.progress.stop()
 
-    def update(self, period_index, mean_return) -> None:
-        done = (int(period_index) + 1) * self.config.eval_every
+    def update(self, periods_done: int, steps: StepRecord) -> None:
+        done = periods_done * self.config.eval_every
+        finished = steps.done.sum()
+        recent = (steps.episode_return * steps.done).sum() / max(finished, 1)
         elapsed = time.perf_counter() - self.start
-        self.progress.update(self.task, completed=done, ret=float(mean_return),
+        self.progress.update(self.task, completed=done, ret=float(recent),
                              rate=done * self.config.seeds / max(elapsed, 1e-9))
+
+
+def run_periods(config: Config, *, on_period: Callable[[int, PeriodOutput], None] | None = None
+                ) -> tuple[TrainOutput, dict]:
+    """Run the compiled period program once per evaluation period; return the joined run.
+
+    Identical, bit for bit, to `jax.jit(make_train(config))(keys)`: the same program, cut at
+    the evaluation boundaries so that the host can report progress between the periods.
+    """
+    keys = seed_keys(config)
+    trainer = make_trainer(config)
+    start = time.perf_counter()
+    runners = jax.jit(trainer.init)(keys)
+    period = jax.jit(trainer.period, donate_argnums=0).lower(
+        runners, keys, jnp.int32(0)).compile()
+    compile_seconds = time.perf_counter() - start
+    start = time.perf_counter()
+    outputs = []
+    for index in range(config.num_evals):
+        runners, output = period(runners, keys, jnp.int32(index))
+        outputs.append(jax.device_get(output))
+        if on_period is not None:
+            on_period(index + 1, outputs[-1])
+    runners = jax.block_until_ready(runners)
+    run_seconds = time.perf_counter() - start
+    stacked = jax.tree.map(lambda *xs: np.stack(xs), *outputs)
+    return join_periods(stacked, runners), {"compile_seconds": compile_seconds,
+                                            "run_seconds": run_seconds}
 
 
 def train(config: Config, *, out: str | Path | None = None, overwrite: bool = False,
@@ -58,18 +99,26 @@ def train(config: Config, *, out: str | Path | None = None, overwrite: bool = Fa
     """
     if out is not None:
         check_output_dir(Path(out), overwrite=overwrite)
-    keys = seed_keys(config)
     bar = _ProgressBar(config) if progress else None
-    program = jax.jit(make_train(config, on_period=bar.update if bar else None))
-    start = time.perf_counter()
-    compiled = program.lower(keys).compile()
-    compile_seconds = time.perf_counter() - start
     with bar or contextlib.nullcontext():
-        start = time.perf_counter()
-        output = jax.block_until_ready(compiled(keys))
-    run_seconds = time.perf_counter() - start
-    result = from_output(config, output,
-                         {"compile_seconds": compile_seconds, "run_seconds": run_seconds})
+        output, timings = run_periods(
+            config, on_period=(lambda i, o: bar.update(i, o.steps)) if bar else None)
+    result = from_output(config, output, timings)
     if out is not None:
         write_run(result, Path(out), overwrite=overwrite)
     return result
+
+
+def enable_compilation_cache(path: str | Path | None = None) -> Path | None:
+    """Keep compiled programs on disk, so a run of an already-seen config skips compiling.
+
+    The folder is `path`, else $NPVDQN_JAX_CACHE, else ~/.cache/npvdqn/jax; the value `off`
+    turns the cache off. Cached programs are keyed by JAX on the program and its versions,
+    so the cache never changes a result.
+    """
+    choice = str(path or os.environ.get("NPVDQN_JAX_CACHE", Path.home() / ".cache/npvdqn/jax"))
+    if choice == "off":
+        return None
+    jax.config.update("jax_compilation_cache_dir", choice)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    return Path(choice)

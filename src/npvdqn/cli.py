@@ -40,6 +40,9 @@ COMMANDS = {"train": train, "reproduce": reproduce, "plot": plot, "report": repo
 
 
 def main(argv: list[str] | None = None) -> int:
+    from npvdqn.api import enable_compilation_cache
+
+    enable_compilation_cache()
     try:
         tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="npvdqn", args=argv)
     except (ConfigError, OutputDirError, ReproduceError) as error:

@@ -13,6 +13,7 @@ DQN is the same program with one horizon (H = 1); NPV-DQN has two (H = 2, long f
 from __future__ import annotations
 
 from collections.abc import Callable
+from functools import partial
 from typing import Any, NamedTuple
 
 import flax.struct
@@ -94,14 +95,29 @@ def epsilon_at(config: Config, step: jax.Array) -> jax.Array:
     return config.eps_start + frac * (config.eps_end - config.eps_start)
 
 
-def make_train(config: Config, *,
-               on_period: Callable[[Any, Any], None] | None = None
-               ) -> Callable[[jax.Array], TrainOutput]:
-    """Build `train(keys[S]) -> TrainOutput` for the config; jit it to compile the whole run.
+class PeriodOutput(NamedTuple):
+    """What one evaluation period returns; every leaf has a leading seed axis."""
 
-    `on_period(period_index, mean_return)` is called from inside the program after each
-    evaluation period (a host callback for progress bars; it does not change any result).
+    steps: StepRecord  # [S, eval_every]
+    metrics: UpdateMetrics  # [S, eval_every, ...]
+    eval_returns: jax.Array  # [S, eval_episodes]
+    eval_lengths: jax.Array  # [S, eval_episodes]
+
+
+class Trainer(NamedTuple):
+    """A run as two pure functions: `init(keys[S])` and `period(runners, keys, p)`.
+
+    `period` advances every seed by `eval_every` environment steps, then evaluates; a whole run
+    is `init` followed by `period` for p = 0 … num_evals − 1. The CLI calls the compiled
+    `period` from Python once per period (progress bar, checkpoints); `make_train` scans it.
     """
+
+    init: Callable[[jax.Array], RunnerState]
+    period: Callable[[RunnerState, jax.Array, jax.Array], tuple[RunnerState, PeriodOutput]]
+
+
+def make_trainer(config: Config) -> Trainer:
+    """Build the run's pure functions for the config (jit them; they hold no Python per step)."""
     env, env_params = env_for(config)
     num_actions = env.num_actions(env_params)
     obs_shape = env.observation_shape(env_params)
@@ -231,38 +247,54 @@ def make_train(config: Config, *,
         keys = jax.random.split(jax.random.fold_in(seed_key, period), config.eval_episodes)
         return jax.vmap(eval_episode, in_axes=(None, 0))(runner.agent.params, keys)
 
-    def train(keys: jax.Array) -> TrainOutput:
-        runners = jax.vmap(init_runner)(keys)
+    def init(keys: jax.Array) -> RunnerState:
+        return jax.vmap(init_runner)(keys)
+
+    def period(runners: RunnerState, keys: jax.Array, period_index) -> tuple[
+            RunnerState, PeriodOutput]:
+        steps = period_index * config.eval_every + jnp.arange(config.eval_every)
+        runners, (records, metrics) = jax.lax.scan(train_step, runners, steps)
         eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1 << 30))(keys)
+        returns, lengths = jax.vmap(evaluate, in_axes=(0, 0, None))(
+            runners, eval_keys, period_index)
+        seed_major = partial(jnp.moveaxis, source=0, destination=1)  # [E, S, ...] -> [S, E, ...]
+        return runners, PeriodOutput(jax.tree.map(seed_major, records),
+                                     jax.tree.map(seed_major, metrics), returns, lengths)
 
-        def period(runners, period_index):
-            steps = period_index * config.eval_every + jnp.arange(config.eval_every)
-            runners, (records, metrics) = jax.lax.scan(train_step, runners, steps)
-            returns, lengths = jax.vmap(evaluate, in_axes=(0, 0, None))(
-                runners, eval_keys, period_index)
-            if on_period is not None:
-                finished = records.done.sum()
-                mean_return = (records.episode_return * records.done).sum() / jnp.maximum(
-                    finished, 1)
-                jax.debug.callback(on_period, period_index, mean_return)
-            return runners, (records, metrics, returns, lengths)
+    return Trainer(init, period)
 
-        runners, (records, metrics, returns, lengths) = jax.lax.scan(
-            period, runners, jnp.arange(config.num_evals))
 
-        def seed_major(x):  # [P, E, S, ...] -> [S, P*E, ...]
-            x = jnp.moveaxis(x, 2, 0)
-            return x.reshape(x.shape[0], -1, *x.shape[3:])
+def make_train(config: Config) -> Callable[[jax.Array], TrainOutput]:
+    """`train(keys[S]) -> TrainOutput`: the whole run as one function; jit it to compile it."""
+    trainer = make_trainer(config)
 
-        return TrainOutput(
-            steps=jax.tree.map(seed_major, records),
-            metrics=jax.tree.map(seed_major, metrics),
-            eval_returns=jnp.moveaxis(returns, 1, 0),  # [P, S, E] -> [S, P, E]
-            eval_lengths=jnp.moveaxis(lengths, 1, 0),
-            final=runners,
-        )
+    def train(keys: jax.Array) -> TrainOutput:
+        def one_period(runners, period_index):
+            return trainer.period(runners, keys, period_index)
+
+        runners, outputs = jax.lax.scan(one_period, trainer.init(keys),
+                                        jnp.arange(config.num_evals))
+        return join_periods(outputs, runners)
 
     return train
+
+
+def join_periods(outputs: PeriodOutput, final: RunnerState) -> TrainOutput:
+    """Join per-period outputs stacked on a leading period axis ([P, S, …]) into one run.
+
+    Works on jax and numpy arrays alike (the CLI joins numpy copies of each period).
+    """
+    def steps_major(x):  # [P, S, E, ...] -> [S, P*E, ...]
+        x = x.swapaxes(0, 1)
+        return x.reshape(x.shape[0], -1, *x.shape[3:])
+
+    return TrainOutput(
+        steps=jax.tree.map(steps_major, outputs.steps),
+        metrics=jax.tree.map(steps_major, outputs.metrics),
+        eval_returns=outputs.eval_returns.swapaxes(0, 1),  # [P, S, E] -> [S, P, E]
+        eval_lengths=outputs.eval_lengths.swapaxes(0, 1),
+        final=final,
+    )
 
 
 def seed_keys(config: Config) -> jax.Array:
