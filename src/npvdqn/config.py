@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 ENVS = ("cartpole", "gridworld")
+EXTERNAL_ENV_PREFIXES = ("gymnasium:", "gymnax:")
 ALGOS = ("dqn", "npv")
 RULES = ("paper", "intent")
 AMBIGUITIES = ("range", "gap")
@@ -38,8 +39,10 @@ class ConfigError(Exception):
 class Config:
     """NPV-DQN / DQN training configuration (defaults: the paper's settings, SPEC.md §2)."""
 
-    env: Literal["cartpole", "gridworld"] = "cartpole"
-    """Test bed: `cartpole` (Gymnasium CartPole-v1 dynamics) or `gridworld` (the patrol grid)."""
+    env: str = "cartpole"
+    """`cartpole` (CartPole-v1 dynamics in JAX), `gridworld` (the patrol grid), `gymnasium:ID`
+    (any Gymnasium env with Discrete actions and Box observations, run on the host) or
+    `gymnax:ID` (a gymnax env, compiled like the built-in beds)."""
     algo: Literal["dqn", "npv"] = "npv"
     """`dqn`: one Q-function; `npv`: adds the short-horizon Q' and the NPV action selector."""
     seeds: int = 10
@@ -179,7 +182,9 @@ def _in_range(cfg: Config, field: str, low: float, high: float, *, low_open: boo
 
 def validate(cfg: Config) -> None:
     """Raise ConfigError on the first field that is out of range."""
-    _choice(cfg, "env", ENVS)
+    if cfg.env not in ENVS and not cfg.env.startswith(EXTERNAL_ENV_PREFIXES):
+        raise ConfigError("env", cfg.env, f"allowed: {', '.join(ENVS)}, "
+                          f"{', '.join(p + 'ID' for p in EXTERNAL_ENV_PREFIXES)}")
     _choice(cfg, "algo", ALGOS)
     _choice(cfg, "rule", RULES)
     _choice(cfg, "ambiguity", AMBIGUITIES)

@@ -19,19 +19,12 @@ from typing import Any, NamedTuple
 import flax.struct
 import jax
 import jax.numpy as jnp
-import optax
 
-from npvdqn import losses, replay, selection
+from npvdqn import replay
+from npvdqn.agent import AgentState, UpdateMetrics, make_agent
 from npvdqn.config import Config
 from npvdqn.envs import make_env
 from npvdqn.networks import QNetwork, make_q_network
-
-
-@flax.struct.dataclass
-class AgentState:
-    params: Any  # online networks, all horizons
-    target_params: Any  # target networks, all horizons
-    opt_state: Any
 
 
 @flax.struct.dataclass
@@ -67,16 +60,6 @@ class StepRecord(NamedTuple):
     episode_differ_frac: jax.Array  # float32
     took_short: jax.Array  # bool: this step took Q''s action
     differed: jax.Array  # bool: ...and it differed from argmax Q
-
-
-class UpdateMetrics(NamedTuple):
-    """Per environment step; meaningful where `updated`."""
-
-    updated: jax.Array  # bool
-    loss: jax.Array  # [H] TD loss of each horizon
-    target_var: jax.Array  # [H] minibatch variance of each horizon's own TD target
-    target_var_short_sameq: jax.Array  # Var[r + γ' max Q̂(s')] with the long target net
-    q_mean: jax.Array  # [H] mean predicted Q of the taken actions
 
 
 class TrainOutput(NamedTuple):
@@ -122,30 +105,20 @@ def make_trainer(config: Config) -> Trainer:
     num_actions = env.num_actions(env_params)
     obs_shape = env.observation_shape(env_params)
     max_episode_steps = int(env_params.max_steps)
-    network = make_q_network(num_actions, config.hidden, num_horizons=config.num_horizons,
-                             layout=config.layout)
-    optimizer = optax.adam(config.lr)
-    gammas = jnp.asarray(config.gammas, jnp.float32)  # [H]
-    select_kwargs = dict(k=config.k, rule=config.rule, ambiguity=config.ambiguity,
-                         gamma=config.gamma, gamma_short=config.gamma_short, tau=config.tau)
-
-    def act(key, params, obs, epsilon):
-        q = network.apply(params, obs)  # [H, A]
-        q_short = q[1] if config.num_horizons == 2 else None
-        return selection.select_action(key, q[0], q_short, epsilon, **select_kwargs)
+    agent_fns = make_agent(config, num_actions)
 
     def init_runner(key) -> RunnerState:
         net_key, env_key, run_key = jax.random.split(key, 3)
         obs, env_state = env.reset(env_key, env_params)
-        params = network.init(net_key, obs)
-        agent = AgentState(params, params, optimizer.init(params))
+        agent = agent_fns.init(net_key, obs)
         zeros = EpisodeStats(jnp.float32(0), jnp.int32(0), jnp.int32(0), jnp.int32(0))
         return RunnerState(agent, replay.init_buffer(config.buffer_size, obs_shape),
                            env_state, obs, zeros, run_key)
 
     def env_step(runner: RunnerState, epsilon) -> tuple[RunnerState, StepRecord]:
         key, act_key, step_key, reset_key = jax.random.split(runner.key, 4)
-        action, took_short, differed = act(act_key, runner.agent.params, runner.obs, epsilon)
+        action, took_short, differed = agent_fns.act(act_key, runner.agent.params, runner.obs,
+                                                     epsilon)
         next_obs, env_state, reward, terminated, truncated = env.step(
             step_key, runner.env_state, action, env_params)
         buffer = replay.add(runner.buffer, replay.Transition(
@@ -164,54 +137,18 @@ def make_trainer(config: Config) -> Trainer:
         return runner.replace(buffer=buffer, env_state=env_state, obs=obs, episode=ep,
                               key=key), record
 
-    def td_targets(batch, target_params, params, gamma_per_head):
-        q_next = network.apply(target_params, batch.next_obs)  # [H, B, A]
-        if config.double_q:
-            q_next_online = network.apply(params, batch.next_obs)  # [H, B, A]
-            per_transition = jax.vmap(
-                lambda r, d, qt, qo, g: losses.double_q_learning_target(r, d, qt, qo, gamma=g),
-                in_axes=(0, 0, 0, 0, None))
-            per_head = jax.vmap(per_transition, in_axes=(None, None, 0, 0, 0))
-            return per_head(batch.reward, batch.terminated, q_next, q_next_online,
-                            gamma_per_head), q_next
-        per_transition = jax.vmap(
-            lambda r, d, qt, g: losses.q_learning_target(r, d, qt, gamma=g),
-            in_axes=(0, 0, 0, None))
-        per_head = jax.vmap(per_transition, in_axes=(None, None, 0, 0))
-        return per_head(batch.reward, batch.terminated, q_next, gamma_per_head), q_next  # [H, B]
-
     def learn(runner: RunnerState) -> tuple[RunnerState, UpdateMetrics]:
         key, sample_key = jax.random.split(runner.key)
         batch = replay.sample(runner.buffer, sample_key, config.batch_size)
-        agent = runner.agent
-        targets, q_next = td_targets(batch, agent.target_params, agent.params, gammas)
-
-        def loss_fn(params):
-            q = network.apply(params, batch.obs)  # [H, B, A]
-            q_taken = jnp.take_along_axis(q, batch.action[None, :, None], axis=-1)[..., 0]
-            per_head = losses.td_loss(q_taken, targets, loss=config.loss,
-                                      huber_delta=config.huber_delta).mean(axis=1)  # [H]
-            # Separate networks share no parameter, so the summed loss trains each on its own
-            # loss; Adam is elementwise, so one Adam over both is two independent Adams.
-            return per_head.sum(), (per_head, q_taken.mean(axis=1))
-
-        grads, (per_head, q_mean) = jax.grad(loss_fn, has_aux=True)(agent.params)
-        updates, opt_state = optimizer.update(grads, agent.opt_state, agent.params)
-        params = optax.apply_updates(agent.params, updates)
-        not_done = 1.0 - batch.terminated.astype(jnp.float32)
-        same_q_short = batch.reward + config.gamma_short * not_done * q_next[0].max(axis=-1)
-        metrics = UpdateMetrics(jnp.bool_(True), per_head, targets.var(axis=1),
-                                same_q_short.var(), q_mean)
-        return runner.replace(agent=agent.replace(params=params, opt_state=opt_state),
-                              key=key), metrics
+        agent, metrics = agent_fns.learn(runner.agent, batch)
+        return runner.replace(agent=agent, key=key), metrics
 
     def skip_learn(runner: RunnerState) -> tuple[RunnerState, UpdateMetrics]:
-        h = config.num_horizons
-        zeros = jnp.zeros((h,), jnp.float32)
-        return runner, UpdateMetrics(jnp.bool_(False), zeros, zeros, jnp.float32(0), zeros)
+        agent, metrics = agent_fns.skip_learn(runner.agent)
+        return runner.replace(agent=agent), metrics
 
     def copy_targets(runner: RunnerState) -> RunnerState:
-        return runner.replace(agent=runner.agent.replace(target_params=runner.agent.params))
+        return runner.replace(agent=agent_fns.copy_targets(runner.agent))
 
     def train_step(runners: RunnerState, step) -> tuple[RunnerState, tuple]:
         """One environment step (and maybe a gradient step) for every seed; `step` is 0-based."""
@@ -233,7 +170,7 @@ def make_trainer(config: Config) -> Trainer:
         def body(carry):
             obs, state, key, ret, length, done = carry
             key, act_key, step_key = jax.random.split(key, 3)
-            action, _, _ = act(act_key, params, obs, 0.0)
+            action, _, _ = agent_fns.act(act_key, params, obs, 0.0)
             obs, state, reward, terminated, truncated = env.step(step_key, state, action,
                                                                  env_params)
             return obs, state, key, ret + reward, length + 1, terminated | truncated
