@@ -10,8 +10,9 @@ from __future__ import annotations
 import contextlib
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Protocol
 
 import jax
 import jax.numpy as jnp
@@ -21,7 +22,7 @@ from npvdqn.config import Config
 from npvdqn.results import RunResult, check_output_dir, from_output, write_run
 from npvdqn.trainer import (
     PeriodOutput,
-    StepRecord,
+    RunnerState,
     TrainOutput,
     join_periods,
     make_trainer,
@@ -53,7 +54,8 @@ class _ProgressBar:
     def __exit__(self, *exc):
         self.progress.stop()
 
-    def update(self, periods_done: int, steps: StepRecord) -> None:
+    def update(self, periods_done: int, output: PeriodOutput, runners: RunnerState) -> None:
+        steps = output.steps
         done = periods_done * self.config.eval_every
         finished = steps.done.sum()
         recent = (steps.episode_return * steps.done).sum() / max(finished, 1)
@@ -62,12 +64,22 @@ class _ProgressBar:
                              rate=done * self.config.seeds / max(elapsed, 1e-9))
 
 
-def run_periods(config: Config, *, on_period: Callable[[int, PeriodOutput], None] | None = None
+class PeriodObserver(Protocol):
+    """Called on the host after each evaluation period (progress, logging, checkpoints).
+
+    `periods_done` counts the finished periods (1-based); `output` is that period's numpy
+    output; `runners` is the batched training state after it (do not modify it).
+    """
+
+    def __call__(self, periods_done: int, output: PeriodOutput, runners: RunnerState) -> None: ...
+
+
+def run_periods(config: Config, *, observers: Sequence[PeriodObserver] = ()
                 ) -> tuple[TrainOutput, dict]:
     """Run the compiled period program once per evaluation period; return the joined run.
 
     Identical, bit for bit, to `jax.jit(make_train(config))(keys)`: the same program, cut at
-    the evaluation boundaries so that the host can report progress between the periods.
+    the evaluation boundaries so that the host can observe the run between the periods.
     """
     keys = seed_keys(config)
     trainer = make_trainer(config)
@@ -81,8 +93,8 @@ def run_periods(config: Config, *, on_period: Callable[[int, PeriodOutput], None
     for index in range(config.num_evals):
         runners, output = period(runners, keys, jnp.int32(index))
         outputs.append(jax.device_get(output))
-        if on_period is not None:
-            on_period(index + 1, outputs[-1])
+        for observe in observers:
+            observe(index + 1, outputs[-1], runners)
     runners = jax.block_until_ready(runners)
     run_seconds = time.perf_counter() - start
     stacked = jax.tree.map(lambda *xs: np.stack(xs), *outputs)
@@ -91,18 +103,19 @@ def run_periods(config: Config, *, on_period: Callable[[int, PeriodOutput], None
 
 
 def train(config: Config, *, out: str | Path | None = None, overwrite: bool = False,
-          progress: bool = False) -> RunResult:
+          progress: bool = False, observers: Sequence[PeriodObserver] = ()) -> RunResult:
     """Train every seed of `config` in one compiled program; optionally write the run folder.
 
     The folder is checked before training starts (an existing non-empty one is refused
-    unless `overwrite`), so a refused run costs nothing and writes nothing.
+    unless `overwrite`), so a refused run costs nothing and writes nothing. `observers` are
+    called after each evaluation period (see PeriodObserver); they never change a result.
     """
     if out is not None:
         check_output_dir(Path(out), overwrite=overwrite)
     bar = _ProgressBar(config) if progress else None
+    observers = [*observers, *([bar.update] if bar else [])]
     with bar or contextlib.nullcontext():
-        output, timings = run_periods(
-            config, on_period=(lambda i, o: bar.update(i, o.steps)) if bar else None)
+        output, timings = run_periods(config, observers=observers)
     result = from_output(config, output, timings)
     if out is not None:
         write_run(result, Path(out), overwrite=overwrite)
