@@ -14,7 +14,12 @@ import pandas as pd
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from npvdqn.envs import PatrolGridParams, optimal_return, random_policy_return
+from npvdqn.envs import (
+    PatrolGridParams,
+    discounted_optimal_return,
+    optimal_return,
+    random_policy_return,
+)
 from npvdqn.presets import read_experiments
 from npvdqn.results import RunResult
 from npvdqn.stats import band, threshold
@@ -87,6 +92,11 @@ def _grid_references(ax: Axes, result: RunResult) -> None:
     ax.axhline(best, color="k", ls="--", lw=1, label=f"optimum {best:.1f}")
     ax.axhline(threshold(rand, best, 0.95), color="gray", ls=":", lw=1,
                label="95% of the way from random to optimum")
+    # What a perfect learner of the γ-discounted objective scores (it need not be the optimum).
+    discounted = discounted_optimal_return(c.gamma, params)
+    if discounted != best:
+        ax.axhline(discounted, color="tab:red", ls="-.", lw=1,
+                   label=f"best policy for γ={c.gamma:g}: {discounted:.1f}")
 
 
 def returns_by_episode(runs: dict[str, RunResult], path: Path, title: str,

@@ -48,7 +48,8 @@ EXPERIMENTS: dict[str, Experiment] = {
         {f"{env}-{variant}": _npv(env, gamma_short=0.7, **fields)
          for env in ("cartpole", "gridworld")
          for variant, fields in (("intent", {"rule": "intent", "ambiguity": "range"}),
-                                 ("gap", {"rule": "paper", "ambiguity": "gap"}))}),
+                                 ("gap", {"rule": "paper", "ambiguity": "gap"}),
+                                 ("intent-gap", {"rule": "intent", "ambiguity": "gap"}))}),
 }
 
 

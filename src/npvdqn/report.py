@@ -17,7 +17,12 @@ import numpy as np
 import pandas as pd
 
 from npvdqn.config import Config
-from npvdqn.envs import PatrolGridParams, optimal_return, random_policy_return
+from npvdqn.envs import (
+    PatrolGridParams,
+    discounted_optimal_return,
+    optimal_return,
+    random_policy_return,
+)
 from npvdqn.presets import EXPERIMENTS, quick, read_experiments, read_manifest
 from npvdqn.results import RunResult
 from npvdqn.stats import (
@@ -310,6 +315,30 @@ def provenance_section(out: Path, manifest: dict | None,
     return lines
 
 
+def reference_section(experiments: dict[str, dict[str, RunResult]]) -> list[str]:
+    """The gridworld's reference returns, all computed by dynamic programming, none learnt."""
+    grid = [r.config for runs in experiments.values() for r in runs.values()
+            if r.config.env == "gridworld"]
+    if not grid:
+        return []
+    params = grid_params(grid[0])
+    best, rand = optimal_return(params), random_policy_return(params)
+    discounts = sorted({c.gamma for c in grid} | {c.gamma_short for c in grid if c.algo == "npv"})
+    lines = ["### Gridworld reference returns (dynamic programming, not learnt)", "",
+             "| policy | undiscounted return |", "|---|---|",
+             f"| optimal (the patrol, every goal by a shortest path) | {_fmt(best)} |",
+             f"| uniform random (exact expectation) | {_fmt(rand)} |"]
+    lines += [f"| optimal for the discounted objective with γ = {g:g} (what a perfect "
+              f"γ-learner converges to) | {_fmt(discounted_optimal_return(g, params))} |"
+              for g in discounts]
+    lines += ["", "Where the γ-optimal return is below the optimum, a learner that maximises "
+              "the γ-discounted return — as DQN does — is *right* not to patrol: hovering beside "
+              "a goal (−1 per step) is worth more under that discount than walking on to the "
+              "next corner. The \"final state\" thresholds above are measured against the "
+              "undiscounted optimum, as the paper's claim is."]
+    return lines
+
+
 def build_report(out: Path) -> str:
     """The whole report.md text, from the files under `out`."""
     out = Path(out)
@@ -333,6 +362,7 @@ def build_report(out: Path) -> str:
     lines += ["## Claims", ""] + _table(CLAIM_HEADER, [_row_cells(r) for r in rows])
     if missing:
         lines += ["", "Not evaluated: " + "; ".join(missing) + "."]
+    lines += [""] + reference_section(experiments)
     lines += ["", "Proposition 1 assumes rewards all >= 0 (CartPole's are +1); Proposition 2 "
               "all <= 0 (the gridworld's are minus a distance).", "",
               "## Selector diagnostic (no verdict)", ""] + selector_table(experiments)
