@@ -102,6 +102,9 @@ class Config:
     """Greedy evaluation episodes per seed at each evaluation. >= 1."""
     log_every: int = 1_000
     """Training metrics (losses, TD-target variances) are averaged over bins of this many steps."""
+    checkpoint_every: int = 0
+    """`npvdqn train` saves the whole training state in OUT/checkpoint every this many steps
+    and always at the end; 0: only at the end. 0 or a multiple of `eval_every`."""
 
     grid_half_width: int = 3
     """Gridworld: half-width of the grid (positions in [-w, w]²). >= 1."""
@@ -180,11 +183,23 @@ def _in_range(cfg: Config, field: str, low: float, high: float, *, low_open: boo
         raise ConfigError(field, value, f"must be in {lo}{low}, {high}{hi}")
 
 
+def _known_env(env: str) -> bool:
+    """A built-in bed, a prefixed id (the env itself is inspected when the run starts), or a
+    registered JAX environment."""
+    if env in ENVS or any(env.startswith(p) and len(env) > len(p)
+                          for p in EXTERNAL_ENV_PREFIXES):
+        return True
+    from npvdqn.envs.gymnax_adapter import jax_env_names
+
+    return env in jax_env_names()
+
+
 def validate(cfg: Config) -> None:
     """Raise ConfigError on the first field that is out of range."""
-    if cfg.env not in ENVS and not cfg.env.startswith(EXTERNAL_ENV_PREFIXES):
+    if not _known_env(cfg.env):
         raise ConfigError("env", cfg.env, f"allowed: {', '.join(ENVS)}, "
-                          f"{', '.join(p + 'ID' for p in EXTERNAL_ENV_PREFIXES)}")
+                          f"{', '.join(p + 'ID' for p in EXTERNAL_ENV_PREFIXES)} or a name "
+                          "registered with npvdqn.envs.register_jax_env")
     _choice(cfg, "algo", ALGOS)
     _choice(cfg, "rule", RULES)
     _choice(cfg, "ambiguity", AMBIGUITIES)
@@ -212,6 +227,10 @@ def validate(cfg: Config) -> None:
     _at_least(cfg, "eval_every", 1)
     _at_least(cfg, "eval_episodes", 1)
     _at_least(cfg, "log_every", 1)
+    _at_least(cfg, "checkpoint_every", 0)
+    if cfg.checkpoint_every % cfg.eval_every:
+        raise ConfigError("checkpoint_every", cfg.checkpoint_every,
+                          f"must be 0 or a multiple of eval_every={cfg.eval_every}")
     _at_least(cfg, "steps", cfg.learning_starts + 1, " (learning_starts + 1)")
     if cfg.steps % cfg.eval_every:
         raise ConfigError("steps", cfg.steps, f"must be a multiple of eval_every={cfg.eval_every}")

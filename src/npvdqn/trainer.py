@@ -22,8 +22,9 @@ import jax.numpy as jnp
 
 from npvdqn import replay
 from npvdqn.agent import AgentState, UpdateMetrics, make_agent
-from npvdqn.config import Config
+from npvdqn.config import ENVS, Config
 from npvdqn.envs import make_env
+from npvdqn.envs.gymnax_adapter import make_jax_env
 from npvdqn.networks import QNetwork, make_q_network
 
 
@@ -240,7 +241,13 @@ def seed_keys(config: Config) -> jax.Array:
 
 
 def env_for(config: Config) -> tuple[Any, Any]:
-    """The config's environment and its parameters (the gridworld's from the grid_* fields)."""
+    """The config's environment and its parameters (the gridworld's from the grid_* fields).
+
+    `gymnax:ID` and names registered with `npvdqn.envs.register_jax_env` go through
+    `npvdqn.envs.gymnax_adapter`; `gymnasium:ID` environments are not JAX ones (see host.py).
+    """
+    if config.env not in ENVS:
+        return make_jax_env(config.env)
     env, env_params = make_env(config.env)
     if config.env == "gridworld":
         env_params = env_params.replace(half_width=config.grid_half_width,

@@ -1,5 +1,8 @@
 """The two test beds as pure JAX environments, a lookup by name, and a Gymnasium front end.
 
+gymnax environments and other JAX ones (``register_jax_env``) go through ``gymnax_adapter``,
+whose docstring gives the environment protocol the trainer runs.
+
 Importing this package registers the Gymnasium id ``npvdqn/PatrolGrid-v0``.
 """
 
@@ -15,12 +18,14 @@ from npvdqn.envs.gridworld import (
     random_policy_return,
 )
 from npvdqn.envs.gymnasium_wrapper import GymnasiumEnv, PatrolGridGymnasium
+from npvdqn.envs.gymnax_adapter import GymnaxEnv, register_jax_env
 
 __all__ = [
     "CartPole",
     "CartPoleParams",
     "CartPoleState",
     "GymnasiumEnv",
+    "GymnaxEnv",
     "PatrolGrid",
     "PatrolGridGymnasium",
     "PatrolGridParams",
@@ -29,6 +34,7 @@ __all__ = [
     "make_env",
     "optimal_return",
     "random_policy_return",
+    "register_jax_env",
 ]
 
 _ENVS = {"cartpole": CartPole, "gridworld": PatrolGrid}

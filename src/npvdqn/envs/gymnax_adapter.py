@@ -1,0 +1,156 @@
+"""gymnax environments, and any other JAX environment, behind the trainer's environment protocol.
+
+The compiled trainer runs any object with these methods (see `npvdqn.envs.cartpole`)::
+
+    default_params() -> params            # params.max_steps: the episode's step limit (int)
+    num_actions(params) -> int            # Discrete actions 0 … n-1
+    observation_shape(params) -> (D,)     # float32 vector observations
+    reset(key, params) -> (obs, state)
+    step(key, state, action, params) -> (obs, state, reward, terminated, truncated)
+
+`step` must not reset itself and must return the true next observation; `terminated` is a real
+end of the episode (no bootstrap), `truncated` a time limit (the target bootstraps through it).
+
+`--env gymnax:ID` wraps `gymnax.make(ID)` in `GymnaxEnv` (needs the `gymnax` extra). gymnax's
+own `step` auto-resets and merges the time limit into `done`; the adapter calls `step_env`
+instead and splits `done`: `terminated` is the env's `is_terminal` with the step limit lifted,
+`truncated` is "time >= max_steps_in_episode" on a step that did not terminate (the patrol
+gridworld's convention). Observations are flattened to float32 vectors; environments whose
+actions are not `Discrete` or whose observations are images (3 or more axes) are refused.
+
+Environments of another JAX library: write a small class with the five methods above (as
+`GymnaxEnv` does for gymnax) and register a factory returning `(env, params)`::
+
+    import npvdqn
+    npvdqn.envs.register_jax_env("myenv", lambda: (MyEnv(), MyEnv().default_params()))
+    npvdqn.train(npvdqn.Config(env="myenv"))
+
+For the CLI (`npvdqn train --env myenv`), expose the same factory as an entry point of the
+group `npvdqn.envs` in your package's metadata (`myenv = "mypkg.envs:make_myenv"`).
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import math
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from npvdqn.config import ConfigError
+
+GYMNAX_PREFIX = "gymnax:"
+ENTRY_POINT_GROUP = "npvdqn.envs"
+SUPPORTED = "supported: Discrete actions and Box observations (vectors, or 2-D arrays, flattened)"
+# The step limit used to ask an env's is_terminal about its own terminal condition alone.
+_NO_TIME_LIMIT = 2**31 - 1
+
+_REGISTRY: dict[str, Callable[[], tuple[Any, Any]]] = {}
+
+
+@struct.dataclass
+class GymnaxParams:
+    """A gymnax env's params, with the step limit under the name the trainer reads."""
+
+    env_params: Any
+
+    @property
+    def max_steps(self) -> int:
+        return int(self.env_params.max_steps_in_episode)
+
+
+class GymnaxEnv:
+    """A gymnax environment with the trainer's protocol: no auto-reset, termination and
+    truncation apart, flat float32 observations."""
+
+    def __init__(self, env: Any, env_params: Any, name: str = "gymnax env"):
+        action_space = env.action_space(env_params)
+        if type(action_space).__name__ != "Discrete":
+            raise ConfigError("env", name, f"its action space is {type(action_space).__name__}; "
+                                           + SUPPORTED)
+        obs_space = env.observation_space(env_params)
+        if type(obs_space).__name__ != "Box" or len(obs_space.shape) >= 3:
+            shape = tuple(getattr(obs_space, "shape", ()))
+            raise ConfigError("env", name, f"its observations are {type(obs_space).__name__}"
+                                           f"{shape} (images need a convolutional network, "
+                                           "which npvdqn does not have); " + SUPPORTED)
+        if not hasattr(env_params, "max_steps_in_episode"):
+            raise ConfigError("env", name, "its params have no max_steps_in_episode")
+        self.env = env
+        self.env_params = env_params
+        self._num_actions = int(action_space.n)
+        self._obs_size = math.prod(obs_space.shape)
+
+    def default_params(self) -> GymnaxParams:
+        return GymnaxParams(self.env_params)
+
+    def num_actions(self, params: GymnaxParams) -> int:
+        return self._num_actions
+
+    def observation_shape(self, params: GymnaxParams) -> tuple[int, ...]:
+        return (self._obs_size,)
+
+    def reset(self, key: jax.Array, params: GymnaxParams) -> tuple[jax.Array, Any]:
+        obs, state = self.env.reset_env(key, params.env_params)
+        return _flat(obs), state
+
+    def step(self, key: jax.Array, state: Any, action: jax.Array, params: GymnaxParams):
+        """`step_env` (no reset); `done` split into (terminated, truncated)."""
+        p = params.env_params
+        obs, next_state, reward, done, _ = self.env.step_env(key, state, action, p)
+        own_terminal = self.env.is_terminal(next_state,
+                                            p.replace(max_steps_in_episode=_NO_TIME_LIMIT))
+        time_up = next_state.time >= p.max_steps_in_episode
+        # A `done` that is neither the time limit nor is_terminal's own condition still ends
+        # the episode for real.
+        terminated = jnp.asarray(own_terminal | (done & ~time_up), bool)
+        truncated = jnp.asarray(time_up & ~terminated, bool)
+        return _flat(obs), next_state, jnp.asarray(reward, jnp.float32), terminated, truncated
+
+
+def _flat(obs: jax.Array) -> jax.Array:
+    return jnp.reshape(obs, (-1,)).astype(jnp.float32)
+
+
+def make_gymnax_env(env_id: str) -> tuple[GymnaxEnv, GymnaxParams]:
+    """`gymnax.make(env_id)` behind the trainer's protocol; ConfigError if it cannot be run."""
+    name = GYMNAX_PREFIX + env_id
+    try:
+        import gymnax
+    except ImportError as error:
+        raise ConfigError("env", name, "gymnax is not installed: pip install 'npvdqn[gymnax]'"
+                          ) from error
+    if env_id not in gymnax.registered_envs:
+        known = ", ".join(gymnax.registered_envs)
+        raise ConfigError("env", name, f"not a gymnax id; known: {known}")
+    env, env_params = gymnax.make(env_id)
+    adapter = GymnaxEnv(env, env_params, name)
+    return adapter, adapter.default_params()
+
+
+def register_jax_env(name: str, factory: Callable[[], tuple[Any, Any]]) -> None:
+    """Make `Config(env=name)` run `factory()`'s `(env, params)` (the protocol above)."""
+    if ":" in name or name in ("cartpole", "gridworld"):
+        raise ValueError(f"cannot register {name!r}: names with ':' and built-in names are taken")
+    _REGISTRY[name] = factory
+
+
+def jax_env_names() -> list[str]:
+    """Registered JAX environments: by `register_jax_env`, then by entry point."""
+    entry_points = importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)
+    return sorted(set(_REGISTRY) | {ep.name for ep in entry_points})
+
+
+def make_jax_env(name: str) -> tuple[Any, Any]:
+    """`(env, params)` for `gymnax:ID` or a registered name."""
+    if name.startswith(GYMNAX_PREFIX):
+        return make_gymnax_env(name.removeprefix(GYMNAX_PREFIX))
+    if name in _REGISTRY:
+        return _REGISTRY[name]()
+    for entry_point in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP, name=name):
+        return entry_point.load()()
+    raise ConfigError("env", name, "not a JAX environment: use cartpole, gridworld, gymnax:ID "
+                                   "or a name registered with npvdqn.envs.register_jax_env")
