@@ -20,7 +20,7 @@ def test_train_writes_the_run_folder(tmp_path):
     assert main(["train", "--env", "gridworld", "--algo", "npv", "--gamma-short", "0.8",
                  "--grid-max-steps", "100", "--out", str(out), *TINY]) == 0
     assert {p.name for p in out.iterdir()} == {"config.json", "episodes.csv", "evals.csv",
-                                               "train_log.csv", "summary.json"}
+                                               "train_log.csv", "summary.json", "checkpoint"}
     meta = json.loads((out / "config.json").read_text())
     assert meta["config"]["gamma_short"] == 0.8 and meta["config"]["env"] == "gridworld"
     assert meta["versions"]["jax"] and "git_commit" in meta

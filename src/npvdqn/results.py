@@ -28,6 +28,7 @@ from npvdqn.config import Config
 from npvdqn.trainer import epsilon_at
 
 RUN_FILES = ("config.json", "episodes.csv", "evals.csv", "train_log.csv", "summary.json")
+CHECKPOINT_DIR = "checkpoint"  # written into the run folder during training (npvdqn.checkpoint)
 PACKAGES = ("npvdqn", "jax", "jaxlib", "flax", "optax", "numpy", "gymnasium", "pandas", "scipy")
 
 
@@ -185,20 +186,30 @@ def provenance() -> dict:
     }
 
 
-def check_output_dir(out: Path, *, overwrite: bool) -> None:
-    """Refuse a non-empty folder unless `overwrite`; called before any training starts."""
+def check_output_dir(out: Path, *, overwrite: bool, ignore: tuple[str, ...] = ()) -> None:
+    """Refuse a non-empty folder unless `overwrite`; called before any training starts.
+
+    Entries named in `ignore` do not count (write_run ignores what the run itself wrote).
+    """
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise OutputDirError(f"invalid out={str(out)!r}: it is a file; give a folder path")
-    if out.is_dir() and any(out.iterdir()) and not overwrite:
+    if (out.is_dir() and any(p.name not in ignore for p in out.iterdir())
+            and not overwrite):
         raise OutputDirError(f"invalid out={str(out)!r}: the folder exists and is not empty; "
                              "give another folder or pass --overwrite to replace it")
 
 
-def write_run(result: RunResult, out: Path, *, overwrite: bool = False) -> Path:
-    """Write the run folder atomically: into a temporary sibling, then renamed into place."""
+def write_run(result: RunResult, out: Path, *, overwrite: bool = False,
+              keep: tuple[str, ...] = ()) -> Path:
+    """Write the run folder atomically: into a temporary sibling, then renamed into place.
+
+    `keep` names entries that the run wrote into `out` while training (its `checkpoint`
+    folder): they are kept, hard-linked (or copied) into the new folder before the rename, so
+    they are never absent from both; anything else already in `out` is replaced.
+    """
     out = Path(out)
-    check_output_dir(out, overwrite=overwrite)
+    check_output_dir(out, overwrite=overwrite, ignore=keep)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
@@ -208,6 +219,9 @@ def write_run(result: RunResult, out: Path, *, overwrite: bool = False) -> Path:
         result.evals.to_csv(tmp / "evals.csv", index=False)
         result.train_log.to_csv(tmp / "train_log.csv", index=False)
         (tmp / "summary.json").write_text(json.dumps(result.summary, indent=2) + "\n")
+        for name in keep:
+            if (out / name).is_dir():
+                shutil.copytree(out / name, tmp / name, copy_function=_link)
         if out.exists():
             shutil.rmtree(out)
         os.replace(tmp, out)
@@ -215,6 +229,13 @@ def write_run(result: RunResult, out: Path, *, overwrite: bool = False) -> Path:
         if tmp.exists():
             shutil.rmtree(tmp)
     return out
+
+
+def _link(src: str, dst: str) -> None:
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)
 
 
 def read_run(path: Path) -> RunResult:

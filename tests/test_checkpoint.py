@@ -1,0 +1,230 @@
+"""Saved agents: checkpoint round trips, atomic writes, kill and resume, eval, render, policy."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import numpy as np
+import pytest
+from PIL import Image
+
+import npvdqn
+from npvdqn import checkpoint
+from npvdqn.cli import main
+from npvdqn.config import Config, ConfigError
+from npvdqn.trainer import make_trainer, seed_keys
+
+# Gridworld, 2 seeds, 10 periods of 500 steps: long enough after the first checkpoint (step
+# 1,000) for the kill to land mid-run, short enough to train in seconds once compiled.
+RUN = ["--env", "gridworld", "--seeds", "2", "--steps", "5000", "--eval-every", "500",
+       "--learning-starts", "200", "--eval-episodes", "2", "--grid-max-steps", "200",
+       "--checkpoint-every", "1000", "--workers", "1", "--quiet"]
+COMPARED = ("episodes.csv", "evals.csv", "train_log.csv")
+CARTPOLE = Config(env="cartpole", seeds=2, steps=2000, eval_every=1000, learning_starts=200)
+
+
+def raw_leaves(tree) -> list[np.ndarray]:
+    """Every leaf as numpy, PRNG keys as their key data (to compare them bit for bit)."""
+    def raw(x):
+        return jax.random.key_data(x) if jax.dtypes.issubdtype(x.dtype,
+                                                               jax.dtypes.prng_key) else x
+    return [np.asarray(x) for x in jax.tree.leaves(jax.tree.map(raw, tree))]
+
+
+def assert_identical(a, b) -> None:
+    left, right = raw_leaves(a), raw_leaves(b)
+    assert len(left) == len(right)
+    for x, y in zip(left, right, strict=True):
+        assert x.dtype == y.dtype and x.shape == y.shape
+        assert np.array_equal(x, y)
+
+
+@pytest.fixture(scope="module")
+def cache_env(tmp_path_factory):
+    """A compilation cache shared by the in-process runs and the subprocess."""
+    cache = tmp_path_factory.mktemp("jax_cache")
+    old = os.environ.get("NPVDQN_JAX_CACHE")
+    os.environ["NPVDQN_JAX_CACHE"] = str(cache)
+    yield {**os.environ, "NPVDQN_JAX_CACHE": str(cache)}
+    if old is None:
+        os.environ.pop("NPVDQN_JAX_CACHE", None)
+    else:
+        os.environ["NPVDQN_JAX_CACHE"] = old
+
+
+def npvdqn_cli(args: list[str], env: dict, **kwargs):
+    return subprocess.Popen([sys.executable, "-m", "npvdqn.cli", *args], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, **kwargs)
+
+
+def finish(proc: subprocess.Popen) -> None:
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err.decode()[-2000:]
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory, cache_env):
+    """An uninterrupted gridworld run trained by `npvdqn train` (with its final checkpoint).
+
+    Every training run of this file is a one-process `python -m npvdqn.cli` (a resumed run is
+    one process), so that all of them share one compiled program in the compilation cache.
+    """
+    out = tmp_path_factory.mktemp("runs") / "whole"
+    finish(npvdqn_cli(["train", *RUN, "--out", str(out)], cache_env))
+    return out
+
+
+@pytest.fixture(scope="module")
+def cartpole_checkpoint(tmp_path_factory):
+    """A freshly initialised cartpole state saved as a checkpoint (no training needed)."""
+    out = tmp_path_factory.mktemp("runs") / "cartpole"
+    runners = jax.jit(make_trainer(CARTPOLE).init)(seed_keys(CARTPOLE))
+    checkpoint.save(out / "checkpoint" / checkpoint.STATE_FILE,
+                    checkpoint.Checkpoint(CARTPOLE, 0, runners, []))
+    return out, runners
+
+
+def test_round_trip_is_bit_identical_including_keys(finished_run, cartpole_checkpoint, tmp_path):
+    out, runners = cartpole_checkpoint
+    loaded = checkpoint.load(out)
+    assert loaded.config == CARTPOLE and loaded.periods_done == 0 and loaded.outputs == []
+    assert jax.dtypes.issubdtype(loaded.runners.key.dtype, jax.dtypes.prng_key)
+    assert_identical(loaded.runners, runners)
+    # A real mid-training state with its period outputs: load, save again, load again.
+    trained = checkpoint.load(finished_run)
+    assert trained.periods_done == 10 and len(trained.outputs) == 10
+    again = checkpoint.load(checkpoint.save(tmp_path / "again.msgpack", trained))
+    assert_identical(again.runners, trained.runners)
+    assert_identical(again.outputs, trained.outputs)
+
+
+def test_a_crash_mid_write_keeps_the_previous_checkpoint(cartpole_checkpoint, tmp_path,
+                                                         monkeypatch):
+    _, runners = cartpole_checkpoint
+    path = tmp_path / "checkpoint" / checkpoint.STATE_FILE
+    checkpoint.save(path, checkpoint.Checkpoint(CARTPOLE, 0, runners, []))
+    before = path.read_bytes()
+
+    def crash(src, dst):
+        raise OSError("simulated crash before the rename")
+
+    monkeypatch.setattr(checkpoint.os, "replace", crash)
+    later = dataclasses.replace(CARTPOLE, seed=1)
+    with pytest.raises(OSError, match="simulated crash"):
+        checkpoint.save(path, checkpoint.Checkpoint(later, 1, runners, []))
+    monkeypatch.undo()
+    assert path.read_bytes() == before
+    assert [p.name for p in path.parent.iterdir()] == [checkpoint.STATE_FILE]  # no temp left
+    assert checkpoint.load(path).config == CARTPOLE
+
+
+def test_killed_and_resumed_run_equals_the_uninterrupted_one(finished_run, cache_env,
+                                                             tmp_path):
+    out = tmp_path / "killed"
+    state = out / "checkpoint" / checkpoint.STATE_FILE
+    proc = npvdqn_cli(["train", *RUN, "--out", str(out)], cache_env)
+    deadline = time.monotonic() + 120
+    while not state.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()[-2000:]
+    saved = checkpoint.load(out, with_outputs=False)
+    assert 0 < saved.periods_done < saved.config.num_evals  # killed mid-run
+    assert not (out / "episodes.csv").exists()
+
+    finish(npvdqn_cli(["train", "--resume", str(out)], cache_env))
+    for name in COMPARED:
+        assert (out / name).read_bytes() == (finished_run / name).read_bytes(), name
+    assert checkpoint.load(out, with_outputs=False).periods_done == saved.config.num_evals
+
+
+def test_eval_prints_one_return_per_episode_and_the_mean(finished_run, capsys):
+    assert main(["eval", str(finished_run), "--episodes", "3", "--seed", "4"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    episodes = [line for line in lines if line.startswith("episode ")]
+    assert len(episodes) == 3
+    returns = [float(line.split("return ")[1].split()[0]) for line in episodes]
+    assert lines[-1] == f"mean return over 3 episodes: {np.mean(returns):.2f}"
+    assert all(-200 * 6 <= r <= 0 for r in returns)  # 200 steps, each at most 6 * sqrt(2) away
+
+
+@pytest.mark.parametrize("which", ["gridworld", "cartpole"])
+def test_render_writes_an_animated_gif(finished_run, cartpole_checkpoint, tmp_path, which):
+    run = finished_run if which == "gridworld" else cartpole_checkpoint[0]
+    gif = tmp_path / f"{which}.gif"
+    assert main(["render", str(run), "--out", str(gif), "--seed-index", "1"]) == 0
+    assert gif.read_bytes()[:6] == b"GIF89a"
+    with Image.open(gif) as image:
+        assert image.format == "GIF" and 3 <= image.n_frames <= 300
+        assert image.size[0] <= 400 and image.size[1] <= 400
+
+
+def test_load_agent_returns_valid_actions(finished_run, cartpole_checkpoint):
+    grid = npvdqn.load_agent(finished_run, seed_index=1)
+    obs = np.array([0.0, 0.0, -1.0, 1.0], np.float32)  # agent at the origin, goal top-left
+    action = grid(obs)
+    assert isinstance(action, int) and 0 <= action < 4
+    assert grid(obs) == action == grid(obs, key=jax.random.key(0))  # fixed key: deterministic
+    batch = grid(np.tile(obs, (5, 1)))
+    assert batch.shape == (5,) and ((batch >= 0) & (batch < 4)).all()
+    pole = npvdqn.load_agent(cartpole_checkpoint[0])
+    assert pole(np.array([0.01, -0.02, 0.03, 0.0], np.float32)) in (0, 1)
+    with pytest.raises(ValueError, match="expected"):
+        pole(np.zeros(3))
+
+
+def test_checkpoint_every_must_be_a_multiple_of_eval_every():
+    assert Config(eval_every=500, checkpoint_every=1500, steps=3000).checkpoint_every == 1500
+    with pytest.raises(ConfigError, match="checkpoint_every"):
+        Config(eval_every=500, checkpoint_every=700, steps=3000)
+
+
+def test_bad_input_exits_2_with_one_line(finished_run, tmp_path, capsys):
+    damaged = tmp_path / "damaged" / "checkpoint"
+    damaged.mkdir(parents=True)
+    (damaged / checkpoint.STATE_FILE).write_bytes(b"not msgpack at all")
+    cases = [
+        ["eval", str(tmp_path / "missing")],
+        ["eval", str(tmp_path)],  # a folder without a checkpoint
+        ["eval", str(damaged.parent)],
+        ["eval", str(finished_run), "--seed-index", "2"],
+        ["eval", str(finished_run), "--episodes", "0"],
+        ["render", str(finished_run), "--out", str(tmp_path / "x.png")],
+        ["train", "--resume", str(finished_run)],  # finished: nothing to resume
+        ["train", "--resume", str(finished_run), "--steps", "9000"],
+        ["train", "--resume", str(tmp_path / "missing")],
+    ]
+    for args in cases:
+        capsys.readouterr()
+        assert main(args) == 2, args
+        err = capsys.readouterr().err
+        assert err.startswith("npvdqn: error: ") and err.count("\n") == 1, (args, err)
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_checkpoints_fall_every_checkpoint_every_steps_and_at_the_end():
+    every_1000 = checkpoint.Checkpointer(Config(steps=5000, eval_every=500,
+                                                checkpoint_every=1000), "unused")
+    assert [n for n in range(1, 11) if every_1000.due(n)] == [2, 4, 6, 8, 10]
+    at_end = checkpoint.Checkpointer(Config(steps=5000, eval_every=500), "unused")
+    assert [n for n in range(1, 11) if at_end.due(n)] == [10]
+
+
+def test_write_run_keeps_only_the_checkpoint_it_is_told_to(finished_run, tmp_path):
+    result = npvdqn.read_run(finished_run)
+    kept, replaced = tmp_path / "kept", tmp_path / "replaced"
+    for out in (kept, replaced):
+        shutil.copytree(finished_run, out)
+    npvdqn.write_run(result, kept, overwrite=True, keep=("checkpoint",))
+    npvdqn.write_run(result, replaced, overwrite=True)  # a run that saved no checkpoint
+    assert checkpoint.load(kept, with_outputs=False).periods_done == 10
+    assert not (replaced / "checkpoint").exists()
+    assert (replaced / "episodes.csv").read_bytes() == (finished_run / "episodes.csv").read_bytes()
