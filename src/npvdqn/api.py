@@ -12,7 +12,7 @@ import os
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -24,10 +24,14 @@ from npvdqn.trainer import (
     PeriodOutput,
     RunnerState,
     TrainOutput,
+    env_for,
     join_periods,
     make_trainer,
     seed_keys,
 )
+
+if TYPE_CHECKING:
+    from npvdqn.checkpoint import Checkpoint
 
 
 class _ProgressBar:
@@ -74,23 +78,35 @@ class PeriodObserver(Protocol):
     def __call__(self, periods_done: int, output: PeriodOutput, runners: RunnerState) -> None: ...
 
 
-def run_periods(config: Config, *, observers: Sequence[PeriodObserver] = ()
-                ) -> tuple[TrainOutput, dict]:
+def run_periods(config: Config, *, observers: Sequence[PeriodObserver] = (), workers: int = 1,
+                start_from: Checkpoint | None = None) -> tuple[TrainOutput, dict]:
     """Run the compiled period program once per evaluation period; return the joined run.
 
     Identical, bit for bit, to `jax.jit(make_train(config))(keys)`: the same program, cut at
     the evaluation boundaries so that the host can observe the run between the periods.
+    `workers` > 1 splits the seeds over that many processes, one per CPU core (0: one per
+    available core for runs of 100,000 steps or more in all), with the same result
+    (npvdqn.parallel).
+    `start_from` (a checkpoint.Checkpoint) continues a stopped run after its finished periods,
+    with their outputs, so that the joined run is still the uninterrupted one (one process).
     """
+    from npvdqn.parallel import resolve_workers, run_periods_parallel
+
+    workers = resolve_workers(workers, config.seeds, config.seeds * config.steps)
+    if workers > 1 and start_from is not None:
+        raise ValueError("a run resumes in one process: give workers=1 with start_from")
+    if workers > 1:
+        return run_periods_parallel(config, workers=workers, observers=observers)
     keys = seed_keys(config)
     trainer = make_trainer(config)
     start = time.perf_counter()
-    runners = jax.jit(trainer.init)(keys)
+    runners = jax.jit(trainer.init)(keys) if start_from is None else start_from.runners
     period = jax.jit(trainer.period, donate_argnums=0).lower(
         runners, keys, jnp.int32(0)).compile()
     compile_seconds = time.perf_counter() - start
     start = time.perf_counter()
-    outputs = []
-    for index in range(config.num_evals):
+    outputs = [] if start_from is None else list(start_from.outputs)
+    for index in range(len(outputs), config.num_evals):
         runners, output = period(runners, keys, jnp.int32(index))
         outputs.append(jax.device_get(output))
         for observe in observers:
@@ -103,22 +119,40 @@ def run_periods(config: Config, *, observers: Sequence[PeriodObserver] = ()
 
 
 def train(config: Config, *, out: str | Path | None = None, overwrite: bool = False,
-          progress: bool = False, observers: Sequence[PeriodObserver] = ()) -> RunResult:
+          progress: bool = False, observers: Sequence[PeriodObserver] = (),
+          workers: int = 1, start_from: Checkpoint | None = None) -> RunResult:
     """Train every seed of `config` in one compiled program; optionally write the run folder.
 
     The folder is checked before training starts (an existing non-empty one is refused
     unless `overwrite`), so a refused run costs nothing and writes nothing. `observers` are
     called after each evaluation period (see PeriodObserver); they never change a result.
+    `workers`: processes to split the seeds over (0: one per CPU core); never changes a result.
+    `start_from` continues a stopped run (see run_periods and checkpoint.resume).
     """
     if out is not None:
         check_output_dir(Path(out), overwrite=overwrite)
+    on_host = config.env.startswith("gymnasium:")
+    if on_host:  # the env runs on the host (npvdqn.host): one process, no resume
+        from npvdqn import host
+
+        host.inspect_env(config)
+        if start_from is not None:
+            raise ValueError("start_from is not supported for gymnasium: environments")
+    else:
+        env_for(config)  # an unsupported env is a ConfigError before any training
     bar = _ProgressBar(config) if progress else None
     observers = [*observers, *([bar.update] if bar else [])]
     with bar or contextlib.nullcontext():
-        output, timings = run_periods(config, observers=observers)
+        if on_host:
+            output, timings = host.run_host(config, observers=observers)
+        else:
+            output, timings = run_periods(config, observers=observers, workers=workers,
+                                          start_from=start_from)
     result = from_output(config, output, timings)
     if out is not None:
-        write_run(result, Path(out), overwrite=overwrite)
+        # Observers that write into `out` while training (checkpoints) name what they wrote.
+        keep = tuple(entry for observe in observers for entry in getattr(observe, "writes", ()))
+        write_run(result, Path(out), overwrite=overwrite, keep=keep)
     return result
 
 

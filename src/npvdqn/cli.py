@@ -6,19 +6,24 @@ naming the field, the value and what is allowed, with exit code 2 and nothing wr
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 from typing import Annotated
 
 import tyro
 
+from npvdqn.bench import bench
+from npvdqn.checkpoint import Checkpointer, CheckpointError, load_for_resume, supported
 from npvdqn.config import Config, ConfigError
 from npvdqn.reproduce import ReproduceError, plot, report, reproduce
 from npvdqn.results import OutputDirError
+from npvdqn.sweep import sweep
 
 
 def train(config: Annotated[Config, tyro.conf.OmitArgPrefixes], out: Path = Path("runs/train"),
-          overwrite: bool = False, quiet: bool = False) -> None:
+          overwrite: bool = False, quiet: bool = False, tensorboard: Path | None = None,
+          resume: Path | None = None, workers: int = 0) -> None:
     """Train DQN or NPV-DQN on a test bed, all seeds in one compiled program.
 
     Args:
@@ -26,17 +31,104 @@ def train(config: Annotated[Config, tyro.conf.OmitArgPrefixes], out: Path = Path
         out: Results folder (config.json, episodes.csv, evals.csv, train_log.csv, summary.json).
         overwrite: Replace `out` if it exists and is not empty.
         quiet: No progress bar.
+        tensorboard: Also log to TensorBoard in this folder, one run per seed (off by default).
+        resume: Continue the stopped run in this folder from its last checkpoint (saved in
+            DIR/checkpoint every --checkpoint-every steps and at the end), with the config
+            stored there; config flags and --out are refused with it.
+        workers: Processes to split the seeds over, one per CPU core (0: one per available
+            core for runs of >= 100,000 steps in all, at most one per seed; a resumed run uses
+            one). Results are the same for any number.
     """
     from npvdqn.api import train as run_training
 
-    result = run_training(config, out=out, overwrite=overwrite, progress=not quiet)
+    start_from = None
+    if resume is not None:
+        _refuse_flags_with_resume(config, out)
+        start_from = load_for_resume(resume)
+        config, out, overwrite = start_from.config, resume, True
+    if config.checkpoint_every and not supported(config):
+        raise CheckpointError(f"invalid checkpoint_every={config.checkpoint_every}: "
+                              f"env={config.env!r} runs on the host and is not checkpointed")
+    observers = ([Checkpointer(config, out, outputs=start_from.outputs if start_from else ())]
+                 if supported(config) else [])
+    if tensorboard is not None:
+        from npvdqn.tensorboard import TensorBoardLogger
+
+        observers.append(TensorBoardLogger(tensorboard, config))
+    result = run_training(config, out=out, overwrite=overwrite, progress=not quiet,
+                          observers=observers, start_from=start_from,
+                          workers=1 if start_from is not None else workers)
     s = result.summary
     print(f"{config.algo} on {config.env}, {config.seeds} seeds x {config.steps:,} steps: "
           f"final greedy return {s['final_eval_return_mean']:.2f}, "
           f"{s['steps_per_second']:,.0f} steps/s (compile {s['compile_seconds']:.1f} s) -> {out}")
 
 
-COMMANDS = {"train": train, "reproduce": reproduce, "plot": plot, "report": report}
+def _refuse_flags_with_resume(config: Config, out: Path) -> None:
+    defaults = Config()
+    given = [f.name for f in dataclasses.fields(Config)
+             if getattr(config, f.name) != getattr(defaults, f.name)]
+    if out != Path("runs/train"):
+        given.append("out")
+    if given:
+        flags = ", ".join("--" + name.replace("_", "-") for name in given)
+        raise CheckpointError(f"invalid {flags} with --resume: a resumed run keeps the config "
+                              "and folder stored in its checkpoint; drop them")
+
+
+def evaluate(run: Annotated[Path, tyro.conf.Positional], episodes: int = 10, seed: int = 0,
+             seed_index: int = 0) -> None:
+    """Play greedy episodes (ε = 0; NPV keeps its selector) of a saved agent; print the returns.
+
+    Args:
+        run: A run folder written by `npvdqn train` (or its checkpoint folder).
+        episodes: Number of episodes, >= 1.
+        seed: Seed of the episodes' resets and selector draws.
+        seed_index: Which of the run's seeds plays (0-based).
+    """
+    from npvdqn.policy import greedy_episodes, load_agent
+
+    if isinstance(episodes, bool) or episodes < 1:
+        raise ConfigError("episodes", episodes, "must be an integer >= 1")
+    policy = load_agent(run, seed_index=seed_index)
+    returns, lengths = greedy_episodes(policy, episodes=episodes, seed=seed)
+    config = policy.config
+    print(f"{config.algo} on {config.env}, seed {policy.seed} of {run}, greedy, "
+          f"episode seed {seed}:")
+    for i, (ret, length) in enumerate(zip(returns, lengths, strict=True), start=1):
+        print(f"episode {i}: return {ret:.2f} (length {length})")
+    print(f"mean return over {episodes} episodes: {returns.mean():.2f}")
+
+
+def render(run: Annotated[Path, tyro.conf.Positional], out: Path, seed_index: int = 0,
+           seed: int = 0) -> None:
+    """Draw a saved agent's greedy episode as an animated GIF (gridworld or CartPole).
+
+    Args:
+        run: A run folder written by `npvdqn train` (or its checkpoint folder).
+        out: The GIF file to write (ends in .gif).
+        seed_index: Which of the run's seeds plays (0-based).
+        seed: Seed of the episode's reset and selector draws.
+    """
+    from npvdqn.policy import greedy_rollout, load_agent
+
+    if out.suffix.lower() != ".gif":
+        raise CheckpointError(f"invalid out={str(out)!r}: give a file name ending in .gif")
+    policy = load_agent(run, seed_index=seed_index)
+    if policy.config.env not in ("gridworld", "cartpole"):
+        raise CheckpointError(f"invalid run={str(run)!r}: render draws gridworld and cartpole "
+                              f"runs, not env={policy.config.env!r}")
+    from npvdqn.render import render_gif
+
+    rollout = greedy_rollout(policy, seed=seed)
+    frames = render_gif(policy.config, rollout, out)
+    print(f"{policy.config.env} episode of seed {policy.seed}: return "
+          f"{float(rollout.episode_return):.2f}, {int(rollout.length)} steps, "
+          f"{frames} frames -> {out}")
+
+
+COMMANDS = {"train": train, "reproduce": reproduce, "plot": plot, "report": report, "sweep": sweep,
+            "eval": evaluate, "render": render, "bench": bench}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -45,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
     enable_compilation_cache()
     try:
         tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="npvdqn", args=argv)
-    except (ConfigError, OutputDirError, ReproduceError) as error:
+    except (ConfigError, OutputDirError, ReproduceError, CheckpointError) as error:
         print(f"npvdqn: error: {error}", file=sys.stderr)
         return 2
     return 0

@@ -76,16 +76,17 @@ def _finished_matches(path: Path, config: Config, *, overwrite: bool) -> bool:
                          "give another folder or pass --overwrite to replace it")
 
 
-def _train_run(path: Path, config: Config) -> float:
+def _train_run(path: Path, config: Config, workers: int = 0) -> float:
     from npvdqn.api import train
 
     start = time.perf_counter()
     # overwrite: a folder without summary.json is debris of an interrupted write, not a result.
-    train(config, out=path, overwrite=True, progress=True)
+    train(config, out=path, overwrite=True, progress=True, workers=workers)
     return time.perf_counter() - start
 
 
-def _run_experiment(out: Path, name: str, quick: bool, overwrite: bool, record: dict) -> None:
+def _run_experiment(out: Path, name: str, quick: bool, overwrite: bool, record: dict,
+                    workers: int = 0) -> None:
     runs = experiment_runs(EXPERIMENTS[name], is_quick=quick)
     for run, config in runs.items():
         path = run_dir(out, name, run)
@@ -94,11 +95,11 @@ def _run_experiment(out: Path, name: str, quick: bool, overwrite: bool, record: 
             continue
         print(f"training {name}/{run}: {config.algo} on {config.env}, "
               f"{config.seeds} seeds x {config.steps:,} steps")
-        record.setdefault(name, {})[run] = {"train_seconds": _train_run(path, config)}
+        record.setdefault(name, {})[run] = {"train_seconds": _train_run(path, config, workers)}
 
 
 def reproduce(out: Path = Path("results/paper"), quick: bool = False,
-              only: tuple[str, ...] = (), overwrite: bool = False) -> Path:
+              only: tuple[str, ...] = (), overwrite: bool = False, workers: int = 0) -> Path:
     """Train every preset run (or those of `only`), then write the figures and the report.
 
     Args:
@@ -106,6 +107,8 @@ def reproduce(out: Path = Path("results/paper"), quick: bool = False,
         quick: 2 seeds and 4,000 steps per run: checks the pipeline, says nothing of the paper.
         only: Experiments to run (default: all): cartpole, gridworld, selectors.
         overwrite: Retrain finished runs, and replace a reproduction of the other kind.
+        workers: Processes to split each run's seeds over (0: one per CPU core); results are
+            the same for any number.
     """
     start = time.perf_counter()
     out = Path(out)
@@ -116,7 +119,7 @@ def reproduce(out: Path = Path("results/paper"), quick: bool = False,
     out.mkdir(parents=True, exist_ok=True)
     record = manifest["experiments"]
     for name in names:
-        _run_experiment(out, name, quick, overwrite, record)
+        _run_experiment(out, name, quick, overwrite, record, workers)
         manifest.update(provenance())
         _write_manifest(out, manifest)  # after each experiment, so a crash keeps the times
     manifest["last_call"] = {"experiments": names, "train_and_skip_seconds":

@@ -1,0 +1,252 @@
+"""`npvdqn bench`: the project's DQN and NPV-DQN against the machine's limits and against SB3.
+
+In one run on one machine it measures environment steps per second (all seeds together,
+compile time apart, the median of several repeats) of DQN and NPV-DQN (separate networks and
+shared trunk) on both test beds for 1 and 10 seeds; the machine's matrix-multiply rate for the
+network's own shapes (a compiled loop of the forward and backward products of one minibatch),
+in one process and in one process per core; the fraction of that rate the training achieves,
+counting only the useful arithmetic; and, when the `bench` extra is installed,
+Stable-Baselines3's DQN on CartPole-v1 with the same settings.
+
+Settings as in issue 4: one update per step, replay 10,000, batch 32, MLP (120, 84), learning
+from step 1,000, target copy every 500 steps, 20,000 steps per seed.
+"""
+
+from __future__ import annotations
+
+import json as json_lib
+import os
+import statistics
+import subprocess
+import sys
+import time
+
+from npvdqn.config import Config
+from npvdqn.parallel import WORKER_XLA_FLAGS, available_cores, resolve_workers
+
+BEDS = {"cartpole": (4, 2), "gridworld": (4, 4)}  # observation size, number of actions
+VARIANTS = {"dqn": dict(algo="dqn"), "npv": dict(algo="npv", layout="separate"),
+            "npv-shared": dict(algo="npv", layout="shared")}
+
+
+def product_shapes(obs_size: int, hidden: tuple[int, ...], outputs: int) -> list[tuple]:
+    """(in, out) of each dense layer of the MLP."""
+    sizes = [obs_size, *hidden, outputs]
+    return list(zip(sizes[:-1], sizes[1:], strict=True))
+
+
+def step_flops(config: Config, obs_size: int, num_actions: int) -> tuple[float, float]:
+    """Useful matrix FLOPs (2·m·n·k per product) of one step: (acting only, with an update).
+
+    Acting: a forward pass on one observation. An update: the target forward on the batch,
+    the online forward on the batch and its backward (weight gradients of every layer, input
+    gradients of every layer but the first), for every network of the layout.
+    """
+    batch = config.batch_size
+    if config.layout == "shared":
+        networks = [product_shapes(obs_size, config.hidden, num_actions * config.num_horizons)]
+    else:
+        networks = [product_shapes(obs_size, config.hidden, num_actions)] * config.num_horizons
+    act = update = 0.0
+    for layers in networks:
+        forward = sum(2 * n_in * n_out for n_in, n_out in layers)  # per sample
+        act += forward
+        input_grads = sum(2 * n_in * n_out for n_in, n_out in layers[1:])
+        update += batch * (3 * forward + input_grads)
+    return act, act + update
+
+
+def useful_flops(config: Config, obs_size: int, num_actions: int) -> float:
+    """Useful matrix FLOPs of one seed's whole run (updates from step learning_starts on)."""
+    act, with_update = step_flops(config, obs_size, num_actions)
+    updates = len(range(config.learning_starts - 1, config.steps, config.train_every))
+    return (config.steps - updates) * act + updates * with_update
+
+
+def matmul_rate(obs_size: int, hidden: tuple[int, ...], num_actions: int, *, batch: int = 32,
+                iterations: int = 20_000, repeats: int = 3) -> float:
+    """FLOP/s of a compiled loop of one minibatch's forward and backward products.
+
+    Each iteration runs the products of `step_flops`'s online forward and backward pass on
+    weights that the previous iteration changed, so nothing is hoisted out of the loop.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    layers = product_shapes(obs_size, hidden, num_actions)
+    keys = jax.random.split(jax.random.key(0), len(layers) + 1)
+    weights = [jax.random.normal(k, shape, jnp.float32) * 0.1 for k, shape in zip(keys, layers,
+                                                                                  strict=False)]
+    x = jax.random.normal(keys[-1], (batch, obs_size), jnp.float32)
+
+    def iteration(_, weights):
+        activations = [x]
+        for w in weights[:-1]:
+            activations.append(jax.nn.relu(activations[-1] @ w))  # [B, n_out]
+        grad = activations[-1] @ weights[-1]  # [B, A], stands in for dL/dq
+        new = list(weights)
+        for i in range(len(weights) - 1, -1, -1):
+            new[i] = weights[i] - 1e-6 * (activations[i].T @ grad)  # [n_in, n_out]
+            if i:
+                grad = (grad @ weights[i].T) * (activations[i] > 0)  # [B, n_in]
+        return new
+
+    run = jax.jit(lambda w: jax.lax.fori_loop(0, iterations, iteration, w))
+    jax.block_until_ready(run(weights))
+    flops = iterations * batch * sum(
+        2 * n_in * n_out * (3 if i else 2) for i, (n_in, n_out) in enumerate(layers))
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(run(weights))
+        times.append(time.perf_counter() - start)
+    return flops / statistics.median(times)
+
+
+def matmul_rate_processes(processes: int, obs_size: int, hidden: tuple[int, ...],
+                          num_actions: int, iterations: int) -> float:
+    """The summed matmul_rate of `processes` concurrent processes, one per core."""
+    cores = available_cores()
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {WORKER_XLA_FLAGS}".strip()
+    children = []
+    for index in range(processes):
+        code = (f"import os; os.sched_setaffinity(0, {{{cores[index % len(cores)]}}}); "
+                f"from npvdqn.bench import matmul_rate; "
+                f"print(matmul_rate({obs_size}, {tuple(hidden)}, {num_actions}, "
+                f"iterations={iterations}))")
+        children.append(subprocess.Popen([sys.executable, "-c", code], env=env,
+                                         stdout=subprocess.PIPE, text=True))
+    return sum(float(child.communicate()[0].split()[-1]) for child in children)
+
+
+def time_project(config: Config, *, repeats: int, workers: int) -> dict:
+    """Median steps/s of the config over `repeats` runs (compile apart), and its compile time."""
+    from npvdqn.api import run_periods
+
+    rates, compiles = [], []
+    for _ in range(repeats):
+        _, timings = run_periods(config, workers=workers)
+        rates.append(config.steps * config.seeds / timings["run_seconds"])
+        compiles.append(timings["compile_seconds"])
+    return {"sps": statistics.median(rates), "sps_min": min(rates), "sps_max": max(rates),
+            "compile_seconds": compiles[0],
+            "workers": resolve_workers(workers, config.seeds, config.seeds * config.steps)}
+
+
+def time_sb3(steps: int, *, learning_starts: int, repeats: int) -> float | None:
+    """Median steps/s of Stable-Baselines3 DQN on CartPole-v1, same settings; None without it."""
+    try:
+        import gymnasium as gym
+        from stable_baselines3 import DQN
+    except ImportError:
+        return None
+    rates = []
+    for seed in range(repeats):
+        model = DQN("MlpPolicy", gym.make("CartPole-v1"), learning_rate=1e-4,
+                    buffer_size=10_000, learning_starts=learning_starts, batch_size=32,
+                    train_freq=1, gradient_steps=1, target_update_interval=500,
+                    policy_kwargs=dict(net_arch=[120, 84]), seed=seed, device="cpu")
+        start = time.perf_counter()
+        model.learn(total_timesteps=steps)
+        rates.append(steps / (time.perf_counter() - start))
+    return statistics.median(rates)
+
+
+def _load() -> list[float]:
+    return list(os.getloadavg())
+
+
+def bench(json: bool = False, quick: bool = False, steps: int = 20_000, repeats: int = 3,
+          workers: int = 0, sb3_repeats: int = 1) -> dict:
+    """Benchmark DQN and NPV-DQN against the machine's matmul rate and Stable-Baselines3.
+
+    Args:
+        json: Print one JSON object instead of the table.
+        quick: A smoke test (seconds): CartPole, 10 seeds, 2,000 steps, one repeat, no SB3.
+        steps: Environment steps per seed of each timed run.
+        repeats: Timed runs of each case; the median is reported.
+        workers: Processes for the 10-seed runs (0: one per CPU core); 1-seed runs use one.
+        sb3_repeats: Timed runs of Stable-Baselines3 (about 40 s each at 20,000 steps).
+    """
+    from npvdqn.api import enable_compilation_cache
+
+    enable_compilation_cache()
+    learning_starts = 1_000
+    beds, variants, seed_counts = tuple(BEDS), tuple(VARIANTS), (1, 10)
+    iterations = 20_000
+    if quick:
+        steps, repeats, learning_starts, iterations = 2_000, 1, 500, 2_000
+        beds, variants, seed_counts = ("cartpole",), ("dqn", "npv"), (10,)
+        workers, sb3_repeats = 1, 0
+    hidden = (120, 84)
+    load_before = _load()
+    processes = resolve_workers(workers, 10)
+    peak_one = matmul_rate(4, hidden, 2, iterations=iterations)
+    peak_all = (matmul_rate_processes(processes, 4, hidden, 2, iterations)
+                if processes > 1 else peak_one)
+    rows = []
+    cases = [(bed, variant, seeds, 1 if seeds == 1 else workers)
+             for bed in beds for variant in variants for seeds in seed_counts]
+    if processes > 1:  # the same batch of seeds in one process, for comparison
+        cases.append(("cartpole", "npv", 10, 1))
+    for bed, variant, seeds, case_workers in cases:
+        obs_size, num_actions = BEDS[bed]
+        config = Config(env=bed, seeds=seeds, steps=steps, learning_starts=learning_starts,
+                        eval_every=steps // 4 if quick else min(5_000, steps),
+                        **VARIANTS[variant])
+        timing = time_project(config, repeats=repeats, workers=case_workers)
+        peak = peak_all if timing["workers"] > 1 else peak_one
+        flops = useful_flops(config, obs_size, num_actions) / config.steps
+        rows.append({"env": bed, "variant": variant, "seeds": seeds, **timing,
+                     "gflops": timing["sps"] * flops / 1e9,
+                     "flops_fraction": timing["sps"] * flops / peak})
+    sb3 = time_sb3(steps, learning_starts=learning_starts, repeats=sb3_repeats) \
+        if sb3_repeats else None
+
+    def find(variant, seeds=10, env="cartpole"):
+        return next((r for r in rows if (r["env"], r["variant"], r["seeds"]) ==
+                     (env, variant, seeds)), None)
+
+    summary = {
+        "npv_sps_10seeds": find("npv")["sps"],
+        "dqn_sps_10seeds": find("dqn")["sps"],
+        "sb3_sps": sb3,
+        "flops_fraction": find("npv")["flops_fraction"],
+        "dqn_flops_fraction": find("dqn")["flops_fraction"],
+        "matmul_gflops_1process": peak_one / 1e9,
+        "matmul_gflops_all_processes": peak_all / 1e9,
+        "processes": processes,
+        "steps": steps, "repeats": repeats, "quick": quick,
+        "load_before": load_before, "load_after": _load(),
+        "cpu_count": len(available_cores()),
+        "rows": rows,
+    }
+    if json:
+        print(json_lib.dumps(summary))
+    else:
+        _print_table(summary, sb3)
+    return summary
+
+
+def _print_table(summary: dict, sb3: float | None) -> None:
+    print(f"npvdqn bench: {summary['steps']:,} steps per seed, median of {summary['repeats']}, "
+          f"{summary['cpu_count']} cores, load {summary['load_before'][0]:.2f} -> "
+          f"{summary['load_after'][0]:.2f}")
+    print(f"matmul rate, network shapes (32x4@4x120, 32x120@120x84, 32x84@84xA, fwd+bwd): "
+          f"{summary['matmul_gflops_1process']:.1f} GFLOP/s in 1 process, "
+          f"{summary['matmul_gflops_all_processes']:.1f} in {summary['processes']}")
+    print("| bed | variant | seeds | procs | steps/s (range) | compile s | GFLOP/s | of peak "
+          "| vs SB3 |")
+    print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    for r in summary["rows"]:
+        ratio = f"{r['sps'] / sb3:.0f}x" if sb3 and r["env"] == "cartpole" else "-"
+        print(f"| {r['env']} | {r['variant']} | {r['seeds']} | {r['workers']} | "
+              f"{r['sps']:,.0f} ({r['sps_min']:,.0f}-{r['sps_max']:,.0f}) | "
+              f"{r['compile_seconds']:.1f} | {r['gflops']:.1f} | {r['flops_fraction']:.0%} "
+              f"| {ratio} |")
+    if sb3:
+        print(f"| cartpole | SB3 DQN (PyTorch) | 1 | 1 | {sb3:,.0f} | - | - | - | 1x |")
+    else:
+        print("SB3: not installed (pip install 'npvdqn[bench]')")
+

@@ -1,0 +1,207 @@
+"""Split a run's seeds over worker processes, one per CPU core, with results bit for bit unchanged.
+
+XLA's CPU backend runs the trainer's small matrix products on one core, so a batch of seeds
+leaves the other cores idle. `run_periods_parallel(config, workers=N)` gives each of N fresh
+Python processes a contiguous share of the seeds, pins it to one core (`os.sched_setaffinity`) and
+limits its XLA to one thread; every worker compiles and runs the same period program as a
+single process would, for its seeds. A seed's result does not depend on which seeds share its
+batch (`trainer.seed_keys`), so the joined output equals the one-process run exactly.
+
+The workers compile, then wait until all are ready, so `run_seconds` counts training only.
+After each period every worker sends its period output (and, when the caller observes the
+run, its training state) to the parent, which joins them along the seed axis and calls the
+observers as `api.run_periods` does.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import secrets
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from multiprocessing.connection import Listener
+
+import numpy as np
+
+from npvdqn.config import Config, ConfigError
+
+# One XLA thread per worker: the worker owns one core; more threads only contend for it.
+WORKER_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+
+
+def available_cores() -> list[int]:
+    """The CPU cores this process may run on."""
+    return sorted(os.sched_getaffinity(0))
+
+
+# `workers=0` splits a run only from this many environment steps (all seeds) on: below it the
+# extra processes' start-up and second compile cost more CPU than the split saves.
+AUTO_MIN_TOTAL_STEPS = 100_000
+
+
+def resolve_workers(workers: int, seeds: int, total_steps: int | None = None) -> int:
+    """The number of processes to use: `workers`, or one per available core when 0; ≤ seeds.
+
+    With 0 and `total_steps` (all seeds together) below AUTO_MIN_TOTAL_STEPS, one process.
+    """
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
+        raise ConfigError("workers", workers, "must be an integer >= 0 (0: one per CPU core)")
+    if workers == 0:
+        small = total_steps is not None and total_steps < AUTO_MIN_TOTAL_STEPS
+        workers = 1 if small else len(available_cores())
+    return max(1, min(workers, seeds))
+
+
+def split_seeds(config: Config, workers: int) -> list[Config]:
+    """Contiguous shares of the config's seeds, as equal as possible, in seed order."""
+    base, extra = divmod(config.seeds, workers)
+    shares, first = [], config.seed
+    for index in range(workers):
+        count = base + (index < extra)
+        shares.append(dataclasses.replace(config, seed=first, seeds=count))
+        first += count
+    return shares
+
+
+def _to_host(tree):
+    """Numpy copies of a pytree; PRNG key arrays become their raw key data (picklable)."""
+    import jax
+
+    def one(x):
+        if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
+            return np.asarray(jax.random.key_data(x))
+        return np.asarray(x)
+
+    return jax.tree.map(one, tree)
+
+
+def _worker(index: int, address: str, authkey: bytes) -> None:
+    """One worker: receive its share, compile, report ready, wait for `go`, run, send periods."""
+    from multiprocessing.connection import Client
+
+    conn = Client(address, authkey=authkey)
+    try:
+        conn.send(("hello", index))
+        config_dict, core, cache_dir, send_state = conn.recv()
+        os.sched_setaffinity(0, {core})
+        import jax
+        import jax.numpy as jnp
+
+        if cache_dir:
+            from npvdqn.api import enable_compilation_cache
+
+            enable_compilation_cache(cache_dir)
+        from npvdqn.trainer import make_trainer, seed_keys
+
+        config = Config.from_dict(config_dict)
+        start = time.perf_counter()
+        keys = seed_keys(config)
+        trainer = make_trainer(config)
+        runners = jax.jit(trainer.init)(keys)
+        period = jax.jit(trainer.period, donate_argnums=0).lower(
+            runners, keys, jnp.int32(0)).compile()
+        conn.send(("ready", time.perf_counter() - start))
+        conn.recv()  # go
+        for period_index in range(config.num_evals):
+            runners, output = period(runners, keys, jnp.int32(period_index))
+            last = period_index == config.num_evals - 1
+            state = _to_host(runners) if send_state or last else None
+            conn.send(("period", jax.device_get(output), state))
+    except BaseException as error:  # the parent raises it again with the worker's message
+        conn.send(("error", f"{type(error).__name__}: {error}"))
+        raise
+    finally:
+        conn.close()
+
+
+def _worker_environment() -> dict:
+    """The workers' environment: the user's, with WORKER_XLA_FLAGS appended to XLA_FLAGS."""
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {WORKER_XLA_FLAGS}".strip()
+    return env
+
+
+def _receive(conn, expected: str):
+    message = conn.recv()
+    if message[0] == "error":
+        raise RuntimeError(f"a training worker failed: {message[1]}")
+    assert message[0] == expected, message[0]
+    return message[1:]
+
+
+def _join_seeds(parts):
+    import jax
+
+    return jax.tree.map(lambda *xs: np.concatenate(xs, axis=0), *parts)
+
+
+def _state_from_host(tree, like):
+    """The joined numpy state as jax arrays, key data wrapped back into PRNG keys."""
+    import jax
+    import jax.numpy as jnp
+
+    def one(x, ref):
+        if jax.dtypes.issubdtype(ref.dtype, jax.dtypes.prng_key):
+            return jax.random.wrap_key_data(jnp.asarray(x))
+        return jnp.asarray(x)
+
+    return jax.tree.map(one, tree, like)
+
+
+def run_periods_parallel(config: Config, *, workers: int, observers: Sequence = ()):
+    """`api.run_periods` with the seeds split over `workers` processes; the same output."""
+    import jax
+
+    from npvdqn.trainer import join_periods, make_trainer, seed_keys
+
+    shares = split_seeds(config, workers)
+    cores = available_cores()
+    cache_dir = jax.config.jax_compilation_cache_dir
+    like = jax.eval_shape(make_trainer(config).init, seed_keys(config))
+    authkey = secrets.token_bytes(16)
+    start = time.perf_counter()
+    processes = []
+    # Fresh interpreters (not multiprocessing's spawn, which re-imports the caller's script).
+    with tempfile.TemporaryDirectory() as folder, Listener(
+            os.path.join(folder, "workers"), family="AF_UNIX", authkey=authkey) as listener:
+        for index in range(len(shares)):
+            code = (f"from npvdqn.parallel import _worker; "
+                    f"_worker({index}, {listener.address!r}, {authkey!r})")
+            processes.append(subprocess.Popen([sys.executable, "-c", code],
+                                              env=_worker_environment()))
+        try:
+            conns = [None] * len(shares)
+            for _ in shares:
+                conn = listener.accept()
+                (index,) = _receive(conn, "hello")
+                conn.send((shares[index].to_dict(), cores[index % len(cores)], cache_dir,
+                           bool(observers)))
+                conns[index] = conn
+            for conn in conns:
+                _receive(conn, "ready")
+            compile_seconds = time.perf_counter() - start
+            start = time.perf_counter()
+            for conn in conns:
+                conn.send("go")
+            outputs, state = [], None
+            for index in range(config.num_evals):
+                parts = [_receive(conn, "period") for conn in conns]
+                outputs.append(_join_seeds([output for output, _ in parts]))
+                if parts[0][1] is not None:
+                    state = _state_from_host(_join_seeds([s for _, s in parts]), like)
+                for observe in observers:
+                    observe(index + 1, outputs[-1], state)
+            run_seconds = time.perf_counter() - start
+        finally:
+            for process in processes:
+                try:
+                    process.wait(timeout=30)
+                except subprocess.TimeoutExpired:
+                    process.kill()
+    stacked = jax.tree.map(lambda *xs: np.stack(xs), *outputs)
+    return join_periods(stacked, state), {"compile_seconds": compile_seconds,
+                                            "run_seconds": run_seconds, "workers": workers}

@@ -1,0 +1,50 @@
+"""Seeds split over worker processes: the same run, bit for bit, as one process."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+import npvdqn
+from npvdqn.config import ConfigError
+from npvdqn.parallel import resolve_workers, split_seeds
+
+SMALL = dict(steps=2_000, learning_starts=500, eval_every=1_000, eval_episodes=2, log_every=500)
+
+
+def test_split_seeds_is_contiguous_and_complete():
+    cfg = npvdqn.Config(seed=3, seeds=5, **SMALL)
+    shares = split_seeds(cfg, 2)
+    assert [(s.seed, s.seeds) for s in shares] == [(3, 3), (6, 2)]
+    assert [s for share in shares for s in share.seed_list] == cfg.seed_list
+
+
+def test_resolve_workers():
+    assert resolve_workers(4, 3) == 3  # at most one per seed
+    assert resolve_workers(1, 10) == 1
+    assert 1 <= resolve_workers(0, 10) <= 10
+    assert resolve_workers(0, 10, total_steps=20_000) == 1  # too small to pay
+    with pytest.raises(ConfigError):
+        resolve_workers(-1, 10)
+
+
+def test_two_workers_give_the_one_process_run_bit_for_bit():
+    cfg = npvdqn.Config(env="gridworld", algo="npv", seeds=3, grid_max_steps=200, **SMALL)
+    one = npvdqn.train(cfg, workers=1)
+    seen = []
+    two = npvdqn.train(cfg, workers=2,
+                       observers=[lambda done, output, runners: seen.append((done, runners))])
+    for name in ("episodes", "evals", "train_log"):
+        a, b = getattr(one, name), getattr(two, name)
+        assert a.equals(b), name
+    assert [done for done, _ in seen] == [1, 2]
+    final = seen[-1][1]
+    assert final.obs.shape[0] == cfg.seeds
+    assert jax.dtypes.issubdtype(final.key.dtype, jax.dtypes.prng_key)
+    alone = npvdqn.train(dataclasses.replace(cfg, seed=2, seeds=1), workers=1)
+    np.testing.assert_array_equal(
+        alone.episodes["return"],
+        two.episodes[two.episodes["seed"] == 2]["return"].to_numpy())
