@@ -132,15 +132,20 @@ def final_state_rows(runs: dict[str, RunResult]) -> list[Row]:
         for name in ("npv-0.7", "npv-0.8"):
             npv, npv_cens = episodes_to_final(runs[name], fraction)
             primary = " (primary)" if fraction == PRIMARY_FRACTION else ""
+            comparison = compare(npv, dqn, direction=-1)
+            notes = (f"censored (never reached; counted as episodes + 1): NPV {npv_cens}/"
+                     f"{len(npv)}, DQN {dqn_cens}/{len(dqn)}")
+            if npv_cens == len(npv) and dqn_cens == len(dqn):
+                # Nothing reached the final state: the numbers are censoring values alone (how
+                # many episodes each run had), so no difference between them is about the claim.
+                comparison = dataclasses.replace(comparison, verdict="not supported")
+                notes += "; no seed of either reached it, so the test compares episode counts"
             rows.append(Row(
                 f"2{primary}", "“reaches the final state after 35 episodes instead of 45” "
                 "(Figs. 5–6; claimed: NPV fewer)",
                 f"per seed: first episode from which every later training return is >= "
                 f"{fraction:.0%} of the way from random to optimum ({_fmt(level)})",
-                f"NPV-DQN γ'={runs[name].config.gamma_short:g}", "DQN",
-                compare(npv, dqn, direction=-1),
-                f"censored (never reached; counted as episodes + 1): NPV {npv_cens}/{len(npv)},"
-                f" DQN {dqn_cens}/{len(dqn)}"))
+                f"NPV-DQN γ'={runs[name].config.gamma_short:g}", "DQN", comparison, notes))
     return rows
 
 
