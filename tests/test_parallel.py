@@ -48,3 +48,17 @@ def test_two_workers_give_the_one_process_run_bit_for_bit():
     np.testing.assert_array_equal(
         alone.episodes["return"],
         two.episodes[two.episodes["seed"] == 2]["return"].to_numpy())
+
+
+def test_a_worker_that_dies_before_connecting_is_an_error_not_a_hang(tmp_path, monkeypatch):
+    # The workers import a package that raises, so each exits with code 1 before its hello.
+    (tmp_path / "npvdqn").mkdir()
+    (tmp_path / "npvdqn" / "__init__.py").write_text("raise ImportError('broken worker')\n")
+    from npvdqn import parallel
+
+    environment = parallel._worker_environment
+    monkeypatch.setattr(parallel, "_worker_environment",
+                        lambda: {**environment(), "PYTHONPATH": str(tmp_path)})
+    config = npvdqn.Config(seeds=2, steps=2_000, learning_starts=500, eval_every=1_000)
+    with pytest.raises(RuntimeError, match="exited with code 1 before it connected"):
+        parallel.run_periods_parallel(config, workers=2)

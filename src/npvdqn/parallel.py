@@ -21,6 +21,7 @@ import secrets
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Sequence
 from multiprocessing.connection import Listener
@@ -152,6 +153,31 @@ def _state_from_host(tree, like):
     return jax.tree.map(one, tree, like)
 
 
+def _report_early_exits(processes, address, authkey: bytes, connected: threading.Event) -> None:
+    """Stand in for a worker that died before it connected, so `accept` does not wait forever.
+
+    A worker that exits while the parent still waits for its hello gets an "error" message
+    sent in its place; once every worker has connected this returns.
+    """
+    from multiprocessing.connection import Client
+
+    pending = {index: process for index, process in enumerate(processes)}
+    while pending and not connected.is_set():
+        for index, process in list(pending.items()):
+            code = process.poll()
+            if code is None:
+                continue
+            del pending[index]
+            if code != 0:
+                try:
+                    with Client(address, family="AF_UNIX", authkey=authkey) as conn:
+                        conn.send(("error", f"worker {index} exited with code {code} before "
+                                            "it connected (see its output above)"))
+                except OSError:
+                    return  # the parent has stopped listening: nothing left to unblock
+        time.sleep(0.2)
+
+
 def run_periods_parallel(config: Config, *, workers: int, observers: Sequence = ()):
     """`api.run_periods` with the seeds split over `workers` processes; the same output."""
     import jax
@@ -173,6 +199,10 @@ def run_periods_parallel(config: Config, *, workers: int, observers: Sequence = 
                     f"_worker({index}, {listener.address!r}, {authkey!r})")
             processes.append(subprocess.Popen([sys.executable, "-c", code],
                                               env=_worker_environment()))
+        connected = threading.Event()
+        watchdog = threading.Thread(target=_report_early_exits, daemon=True,
+                                    args=(processes, listener.address, authkey, connected))
+        watchdog.start()
         try:
             conns = [None] * len(shares)
             for _ in shares:
@@ -181,6 +211,7 @@ def run_periods_parallel(config: Config, *, workers: int, observers: Sequence = 
                 conn.send((shares[index].to_dict(), cores[index % len(cores)], cache_dir,
                            bool(observers)))
                 conns[index] = conn
+            connected.set()
             for conn in conns:
                 _receive(conn, "ready")
             compile_seconds = time.perf_counter() - start
