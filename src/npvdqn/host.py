@@ -33,7 +33,15 @@ import numpy as np
 from npvdqn import replay
 from npvdqn.agent import AgentState, UpdateMetrics, make_agent
 from npvdqn.config import Config, ConfigError
-from npvdqn.trainer import PeriodOutput, StepRecord, TrainOutput, epsilon_at, join_periods
+from npvdqn.trainer import (
+    PeriodOutput,
+    StepRecord,
+    TrainOutput,
+    copies_targets_at,
+    epsilon_at,
+    join_periods,
+    learns_at,
+)
 
 GYMNASIUM_PREFIX = "gymnasium:"
 SUPPORTED = "supported: Discrete actions and Box observations (vectors, or 2-D arrays, flattened)"
@@ -133,11 +141,10 @@ class _Compiled:
                   ) -> tuple[HostState, UpdateMetrics]:
             """Store every seed's transition, then learn and copy targets as the trainer does."""
             buffer = jax.vmap(replay.add)(state.buffer, transition)
-            learning = (step + 1 >= config.learning_starts) & ((step + 1) % config.train_every
-                                                               == 0)
-            agent, metrics, keys = jax.lax.cond(learning, jax.vmap(learn_one), jax.vmap(skip_one),
-                                                state.agent, buffer, state.key)
-            agent = jax.lax.cond((step + 1) % config.target_update_every == 0,
+            agent, metrics, keys = jax.lax.cond(learns_at(config, step), jax.vmap(learn_one),
+                                                jax.vmap(skip_one), state.agent, buffer,
+                                                state.key)
+            agent = jax.lax.cond(copies_targets_at(config, step),
                                  jax.vmap(agent_fns.copy_targets), lambda a: a, agent)
             return HostState(agent, buffer, keys), _pack(metrics)
 

@@ -25,7 +25,6 @@ from npvdqn.agent import AgentState, UpdateMetrics, make_agent
 from npvdqn.config import ENVS, Config
 from npvdqn.envs import make_env
 from npvdqn.envs.gymnax_adapter import make_jax_env
-from npvdqn.networks import QNetwork, make_q_network
 
 
 @flax.struct.dataclass
@@ -77,6 +76,16 @@ def epsilon_at(config: Config, step: jax.Array) -> jax.Array:
     """Linear ε schedule from eps_start to eps_end over the first exploration_steps steps."""
     frac = jnp.minimum(1.0, step / config.exploration_steps)
     return config.eps_start + frac * (config.eps_end - config.eps_start)
+
+
+def learns_at(config: Config, step: jax.Array) -> jax.Array:
+    """Whether 0-based environment step `step` is followed by a gradient step."""
+    return (step + 1 >= config.learning_starts) & ((step + 1) % config.train_every == 0)
+
+
+def copies_targets_at(config: Config, step: jax.Array) -> jax.Array:
+    """Whether the target networks are copied from the online ones after step `step`."""
+    return (step + 1) % config.target_update_every == 0
 
 
 class PeriodOutput(NamedTuple):
@@ -154,9 +163,9 @@ def make_trainer(config: Config) -> Trainer:
     def train_step(runners: RunnerState, step) -> tuple[RunnerState, tuple]:
         """One environment step (and maybe a gradient step) for every seed; `step` is 0-based."""
         runners, record = jax.vmap(env_step, in_axes=(0, None))(runners, epsilon_at(config, step))
-        learning = (step + 1 >= config.learning_starts) & ((step + 1) % config.train_every == 0)
+        learning = learns_at(config, step)
         runners, metrics = jax.lax.cond(learning, jax.vmap(learn), jax.vmap(skip_learn), runners)
-        runners = jax.lax.cond((step + 1) % config.target_update_every == 0,
+        runners = jax.lax.cond(copies_targets_at(config, step),
                                jax.vmap(copy_targets), lambda r: r, runners)
         return runners, (record, metrics)
 
@@ -254,9 +263,3 @@ def env_for(config: Config) -> tuple[Any, Any]:
                                         num_goals=config.grid_goals,
                                         max_steps=config.grid_max_steps)
     return env, env_params
-
-
-def network_for(config: Config) -> QNetwork:
-    env, env_params = env_for(config)
-    return make_q_network(env.num_actions(env_params), config.hidden,
-                          num_horizons=config.num_horizons, layout=config.layout)
