@@ -6,6 +6,8 @@ determinism, and learning two environments that are not the paper's to a stated 
 
 from __future__ import annotations
 
+import dataclasses
+
 import gymnasium
 import jax
 import jax.numpy as jnp
@@ -18,7 +20,7 @@ from npvdqn import host
 from npvdqn.cli import main
 from npvdqn.config import Config, ConfigError
 from npvdqn.envs import CartPole, register_jax_env
-from npvdqn.trainer import env_for
+from npvdqn.trainer import env_for, learns_at
 
 gymnax = pytest.importorskip("gymnax")
 
@@ -141,7 +143,7 @@ def test_host_stores_the_true_final_observation(terminate_at):
     output, _ = host.run_host(config, observers=[lambda p, out, state: seen.append(
         (p, out.steps.done.shape, out.eval_returns.shape))])
     assert seen == [(1, (2, 20), (2, 2)), (2, (2, 20), (2, 2))]
-    data = output.final.buffer.data  # 40 transitions per seed in a buffer of 64
+    data = output.final.state.buffer.data  # 40 transitions per seed in a buffer of 64
     obs, next_obs = np.asarray(data.obs)[:, :40, 0], np.asarray(data.next_obs)[:, :40, 0]
     terminated = np.asarray(data.terminated)[:, :40]
     # The next observation is the true one, never the reset observation 0 ...
@@ -177,6 +179,47 @@ def test_host_run_writes_the_same_run_folder(tmp_path):
     assert result.summary["env"] == "gymnasium:" + COUNTER_ID
 
 
+def test_several_envs_per_seed_keep_the_transitions_and_the_update_schedule():
+    """2 seeds x 2 envs of the 5-step counter, 40 transitions per seed = 20 vector steps: each
+    env ends an episode every 5 vector steps, i.e. at transitions 9, 10, 19, 20, ... of its seed;
+    every stored transition is a true one; the gradient steps fall after the same transitions
+    as with one env per seed."""
+    config = Config(env="gymnasium:" + COUNTER_ID, envs_per_seed=2, **TINY)
+    output, _ = host.run_host(config)
+    steps = output.steps
+    assert steps.done.shape == (2, 40)
+    for s in range(2):
+        np.testing.assert_array_equal(np.flatnonzero(steps.done[s]) + 1,
+                                      [9, 10, 19, 20, 29, 30, 39, 40])
+    assert (np.asarray(steps.episode_length)[steps.done] == 5).all()
+    data = output.final.state.buffer.data
+    obs, next_obs = np.asarray(data.obs)[:, :40, 0], np.asarray(data.next_obs)[:, :40, 0]
+    np.testing.assert_array_equal(next_obs, obs + 1)
+    np.testing.assert_array_equal(obs[:, ::2], obs[:, 1::2])  # the two envs step together
+    one_env = host.run_host(dataclasses.replace(config, envs_per_seed=1))[0]
+    t = np.arange(40)
+    expected = np.asarray(learns_at(config, t))
+    for updated in (output.metrics.updated, one_env.metrics.updated):
+        np.testing.assert_array_equal(updated, np.broadcast_to(expected, (2, 40)))
+
+
+def test_env_seeds_give_each_seed_its_own_first_env_for_any_count():
+    one = host.env_seeds(Config(env="gymnasium:" + COUNTER_ID, seed=3, **TINY))
+    three = host.env_seeds(Config(env="gymnasium:" + COUNTER_ID, seed=3, envs_per_seed=3,
+                                  **{**TINY, "eval_every": 30, "steps": 60}))
+    assert one == [3, 4] and three[0::3] == [3, 4]
+    assert len(set(three)) == 6
+
+
+@pytest.mark.parametrize("changes, field", [
+    (dict(env="cartpole", envs_per_seed=2), "envs_per_seed"),
+    (dict(env="gymnasium:CartPole-v1", envs_per_seed=0), "envs_per_seed"),
+    (dict(env="gymnasium:CartPole-v1", envs_per_seed=3), "eval_every")])
+def test_envs_per_seed_is_validated(changes, field):
+    with pytest.raises(ConfigError, match=f"invalid {field}="):
+        Config(**{**TINY, **changes})
+
+
 @pytest.mark.parametrize("env, what", [("gymnasium:Pendulum-v1", "action space is Box"),
                                        (f"gymnasium:{IMAGE_ID}", "images"),
                                        ("gymnasium:NoSuchEnv-v0", "Gymnasium cannot make it")])
@@ -209,6 +252,15 @@ def test_learns_acrobot_on_the_host():
     (measured: -89.0, seeds -94.6 and -83.4)."""
     result = npvdqn.train(Config(env="gymnasium:Acrobot-v1", seeds=2, steps=30_000,
                                  eval_every=5_000, **LEARN))
+    assert result.summary["final_eval_return_mean"] > -150, result.summary
+
+
+def test_learns_acrobot_with_four_envs_per_seed():
+    """The same run with 4 Acrobot envs per seed (Gymnasium's vector env; the same 30,000
+    transitions and gradient steps). Threshold as above, > -150 (measured: -91.5, seeds -87.2
+    and -95.8)."""
+    result = npvdqn.train(Config(env="gymnasium:Acrobot-v1", seeds=2, steps=30_000,
+                                 eval_every=5_000, envs_per_seed=4, **LEARN))
     assert result.summary["final_eval_return_mean"] > -150, result.summary
 
 

@@ -51,6 +51,10 @@ class Config:
     """First seed; the runs use seeds `seed, seed+1, …, seed+seeds-1`. >= 0."""
     steps: int = 100_000
     """Environment steps per run. A multiple of `eval_every`, > `learning_starts`."""
+    envs_per_seed: int = 1
+    """`gymnasium:` envs only: environments per seed, stepped together in Gymnasium's vector
+    env; `steps` counts all their transitions (the same gradient steps per transition as
+    with 1). >= 1; `eval_every` must be a multiple of it."""
 
     gamma: float = 0.99
     """Discount of the long-horizon Q-function, in (0, 1]."""
@@ -225,6 +229,14 @@ def validate(cfg: Config) -> None:
     _in_range(cfg, "eps_end", 0.0, cfg.eps_start, low_open=False, high_open=False)
     _in_range(cfg, "exploration_fraction", 0.0, 1.0, low_open=True, high_open=False)
     _at_least(cfg, "eval_every", 1)
+    _at_least(cfg, "envs_per_seed", 1)
+    if cfg.envs_per_seed > 1 and not cfg.env.startswith("gymnasium:"):
+        raise ConfigError("envs_per_seed", cfg.envs_per_seed,
+                          f"must be 1 for env={cfg.env!r}: several environments per seed are "
+                          "for gymnasium: envs (compiled envs batch the seeds instead)")
+    if cfg.eval_every % cfg.envs_per_seed:
+        raise ConfigError("eval_every", cfg.eval_every,
+                          f"must be a multiple of envs_per_seed={cfg.envs_per_seed}")
     _at_least(cfg, "eval_episodes", 1)
     _at_least(cfg, "log_every", 1)
     _at_least(cfg, "checkpoint_every", 0)

@@ -1,15 +1,27 @@
 """Training on any Gymnasium environment: the environment steps on the host, the agent is compiled.
 
-`--env gymnasium:ID` runs `gymnasium.make(ID)` (Discrete actions, Box observations) in a
-`gymnasium.vector.SyncVectorEnv` with one environment per seed, seeded with the seed numbers, so
-all seeds step together. Per environment step the Python loop makes two compiled calls, both
-batched over seeds: `act` (the NPV selector, or ε-greedy DQN) and `learn` (store the transition,
-maybe one gradient step, maybe copy the targets), the same learner functions
+`--env gymnasium:ID` runs `gymnasium.make(ID)` (Discrete actions, Box observations) in one
+`gymnasium.vector.SyncVectorEnv` of `seeds × envs_per_seed` environments, so all seeds step
+together. Per vector step the Python loop makes two compiled calls, both batched over seeds and
+their environments: `act` (the NPV selector, or ε-greedy DQN) and `learn` (store the N =
+envs_per_seed transitions of each seed, then for each of the N environment steps they count for
+maybe one gradient step and maybe a target copy), the same learner functions
 (`npvdqn.agent.make_agent`) and replay (`npvdqn.replay`) as the compiled trainer, in the same
-order. Termination and truncation are stored exactly as Gymnasium reports them, and the stored
-next observation of an episode's last step is its true final observation (the vector env runs
-in SAME_STEP autoreset mode and reports it in `info["final_obs"]`); only termination cuts the
-bootstrap.
+order. `steps` counts transitions, so N environments per seed give the same number of gradient
+steps per transition (replay ratio) as one; ε is that of the vector step's first transition.
+Records are kept per transition in the order (vector step, environment), so `episodes.csv`
+lists episodes as they end, `step` counting the seed's transitions so far.
+
+Environment j of seed s is seeded with s for j = 0 (so seed s's first environment is the same
+for any N) and with a number drawn from `SeedSequence((s, j))` otherwise. Termination and
+truncation are stored exactly as Gymnasium reports them, and the stored next observation of an
+episode's last step is its true final observation (the vector env runs in SAME_STEP autoreset
+mode and reports it in `info["final_obs"]`); only termination cuts the bootstrap.
+
+A host run is checkpointed like a compiled one (`HostRunners`: the compiled state, the current
+observations and episode totals; the environments themselves are pickled, random generators
+and all, so a resumed run continues exactly when the env pickles faithfully, as Gymnasium's own
+environments do). An env that cannot be pickled is reported when the checkpoint is saved.
 
 Greedy evaluation (ε = 0, NPV keeps its selector) runs every `eval_every` steps on separate
 vector envs, `eval_episodes` per seed, seeded from (seed, evaluation index); an evaluation
@@ -20,9 +32,10 @@ A run is deterministic given its seeds (JAX keys from the seed numbers, envs see
 
 from __future__ import annotations
 
+import pickle
 import time
 from collections.abc import Sequence
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import flax.struct
 import gymnasium
@@ -41,7 +54,11 @@ from npvdqn.trainer import (
     epsilon_at,
     join_periods,
     learns_at,
+    seed_keys,
 )
+
+if TYPE_CHECKING:
+    from npvdqn.checkpoint import Checkpoint
 
 GYMNASIUM_PREFIX = "gymnasium:"
 SUPPORTED = "supported: Discrete actions and Box observations (vectors, or 2-D arrays, flattened)"
@@ -61,6 +78,34 @@ class HostState:
     key: jax.Array
 
 
+class _Episodes(NamedTuple):
+    """Running totals of every environment's episode in progress (numpy, [S, N])."""
+
+    ret: np.ndarray  # float32
+    length: np.ndarray  # int32
+    short_steps: np.ndarray  # int32
+    differ_steps: np.ndarray  # int32
+
+
+@flax.struct.dataclass
+class HostRunners:
+    """A host run between two vector steps: what a checkpoint needs besides the envs' pickle.
+
+    `envs` (not a pytree leaf) are the live Gymnasium environments, seed-major, so that an
+    observer (the checkpointer) can pickle them; it is empty in templates and finished runs.
+    """
+
+    state: HostState
+    obs: np.ndarray  # [S, N, D] float32
+    episode: _Episodes  # [S, N]
+    envs: tuple = flax.struct.field(pytree_node=False, default=())
+
+
+def on_host(config: Config) -> bool:
+    """Whether the config's environment runs on the host (a `gymnasium:` one)."""
+    return config.env.startswith(GYMNASIUM_PREFIX)
+
+
 def env_id(config: Config) -> str:
     return config.env.removeprefix(GYMNASIUM_PREFIX)
 
@@ -68,6 +113,13 @@ def env_id(config: Config) -> str:
 def inspect_env(config: Config) -> tuple[int, tuple[int, ...]]:
     """(num_actions, flat observation shape) of the config's Gymnasium env; ConfigError if it
     cannot be made or its spaces are not supported."""
+    num_actions, obs_shape, _ = spaces(config)
+    return num_actions, obs_shape
+
+
+def spaces(config: Config) -> tuple[int, tuple[int, ...], int]:
+    """`inspect_env` and the env's first action (Discrete(n, start)): actions are start … start
+    + n − 1 in the env, 0 … n − 1 in the agent."""
     try:
         env = gymnasium.make(env_id(config))
     except (gymnasium.error.Error, ImportError) as error:
@@ -82,13 +134,49 @@ def inspect_env(config: Config) -> tuple[int, tuple[int, ...]]:
     if not isinstance(obs_space, gymnasium.spaces.Box) or len(obs_space.shape) >= 3:
         raise ConfigError("env", config.env, f"its observation space is {obs_space} (images need "
                           "a convolutional network, which npvdqn does not have); " + SUPPORTED)
-    return int(action_space.n), (int(np.prod(obs_space.shape)),)
+    return int(action_space.n), (int(np.prod(obs_space.shape)),), int(action_space.start)
 
 
-def _vector_env(config: Config, num_envs: int) -> gymnasium.vector.SyncVectorEnv:
+def _vector_env(config: Config, num_envs: int, envs: Sequence[gymnasium.Env] = ()
+                ) -> gymnasium.vector.SyncVectorEnv:
+    """`num_envs` new environments in one vector env, or the given (unpickled) ones."""
+    fns = ([lambda env=env: env for env in envs] if envs else
+           [lambda: gymnasium.make(env_id(config)) for _ in range(num_envs)])
     return gymnasium.vector.SyncVectorEnv(
-        [lambda: gymnasium.make(env_id(config)) for _ in range(num_envs)],
-        autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP)
+        fns, autoreset_mode=gymnasium.vector.AutoresetMode.SAME_STEP)
+
+
+def env_seeds(config: Config) -> list[int]:
+    """Reset seeds of the training envs, seed-major: seed s's env j gets s (j = 0) or a number
+    drawn from SeedSequence((s, j))."""
+    return [s if j == 0 else int(np.random.SeedSequence((s, j)).generate_state(1)[0])
+            for s in config.seed_list for j in range(config.envs_per_seed)]
+
+
+def pickle_envs(runners: HostRunners) -> bytes:
+    """The live environments of a host run as bytes; CheckpointError if they do not pickle."""
+    from npvdqn.checkpoint import CheckpointError
+
+    try:
+        return pickle.dumps(list(runners.envs))
+    except Exception as error:  # pickle raises many types (TypeError, PicklingError, ...)
+        raise CheckpointError(f"the environments cannot be pickled ({error})") from error
+
+
+def unpickle_envs(data: bytes, config: Config) -> list[gymnasium.Env]:
+    """Environments saved by `pickle_envs`, checked against the config (count and spaces)."""
+    from npvdqn.checkpoint import CheckpointError
+
+    try:
+        envs = pickle.loads(data)  # noqa: S301 (a checkpoint is trusted input, like torch.load)
+    except Exception as error:
+        raise CheckpointError(f"the checkpoint's environments cannot be unpickled ({error})"
+                              ) from error
+    want = config.seeds * config.envs_per_seed
+    if not isinstance(envs, list) or len(envs) != want:
+        raise CheckpointError(f"the checkpoint holds {len(envs) if isinstance(envs, list) else 0}"
+                              f" environments, the config {want} (seeds x envs_per_seed)")
+    return envs
 
 
 def _flat(obs: np.ndarray, num_envs: int) -> np.ndarray:
@@ -122,10 +210,20 @@ class _Compiled:
             agent = agent_fns.init(net_key, jnp.zeros(obs_shape, jnp.float32))
             return HostState(agent, replay.init_buffer(config.buffer_size, obs_shape), run_key)
 
+        num_envs = config.envs_per_seed
+
+        def act_seed(key, params, obs, epsilon):
+            """One seed's actions for its N observations [N, D]."""
+            if num_envs == 1:
+                return jax.tree.map(lambda x: x[None],
+                                    agent_fns.act(key, params, obs[0], epsilon))
+            return jax.vmap(agent_fns.act, in_axes=(0, None, 0, None))(
+                jax.random.split(key, num_envs), params, obs, epsilon)
+
         def act(keys, params, obs, epsilon):
-            """Act for every seed: (keys, action, took_short, differed), each [S]."""
+            """Act for every seed's envs: (keys [S], action, took_short, differed [S, N])."""
             keys, act_keys = jnp.moveaxis(jax.vmap(jax.random.split)(keys), 1, 0)
-            action, took_short, differed = jax.vmap(agent_fns.act, in_axes=(0, 0, 0, None))(
+            action, took_short, differed = jax.vmap(act_seed, in_axes=(0, 0, 0, None))(
                 act_keys, params, obs, epsilon)
             return keys, action, took_short, differed
 
@@ -137,16 +235,40 @@ class _Compiled:
         def skip_one(agent, buffer, key):
             return (*agent_fns.skip_learn(agent), key)
 
-        def learn(state: HostState, transition: replay.Transition, step
-                  ) -> tuple[HostState, UpdateMetrics]:
-            """Store every seed's transition, then learn and copy targets as the trainer does."""
-            buffer = jax.vmap(replay.add)(state.buffer, transition)
+        def after_step(agent, buffer, keys, step):
+            """What follows environment step `step` for every seed: maybe a gradient step,
+            maybe a target copy; the metrics packed [S, 3H + 2]."""
             agent, metrics, keys = jax.lax.cond(learns_at(config, step), jax.vmap(learn_one),
-                                                jax.vmap(skip_one), state.agent, buffer,
-                                                state.key)
+                                                jax.vmap(skip_one), agent, buffer, keys)
             agent = jax.lax.cond(copies_targets_at(config, step),
                                  jax.vmap(agent_fns.copy_targets), lambda a: a, agent)
-            return HostState(agent, buffer, keys), _pack(metrics)
+            return agent, keys, _pack(metrics)
+
+        def add_all(buffer, transitions):
+            """One seed's N transitions [N, ...] into its buffer, in environment order."""
+            if num_envs == 1:
+                return replay.add(buffer, jax.tree.map(lambda x: x[0], transitions))
+            return jax.lax.scan(lambda b, tr: (replay.add(b, tr), None), buffer,
+                                transitions)[0]
+
+        def learn(state: HostState, transition: replay.Transition, step
+                  ) -> tuple[HostState, jax.Array]:
+            """Store every seed's N transitions [S, N, ...] of environment steps step … step +
+            N − 1, then learn and copy targets after each of them as the trainer does;
+            the packed metrics [S, N, 3H + 2]."""
+            buffer = jax.vmap(add_all)(state.buffer, transition)
+            if num_envs == 1:
+                agent, keys, packed = after_step(state.agent, buffer, state.key, step)
+                return HostState(agent, buffer, keys), packed[:, None]
+
+            def body(carry, i):
+                agent, keys = carry
+                agent, keys, packed = after_step(agent, buffer, keys, step + i)
+                return (agent, keys), packed
+
+            (agent, keys), packed = jax.lax.scan(body, (state.agent, state.key),
+                                                 jnp.arange(num_envs, dtype=jnp.int32))
+            return HostState(agent, buffer, keys), jnp.moveaxis(packed, 0, 1)
 
         def greedy(params, obs, eval_keys, t):
             """Greedy actions [S, E] for evaluation observations [S, E, D] at eval step t."""
@@ -199,26 +321,48 @@ def _evaluate(compiled: _Compiled, envs, params, eval_keys, config: Config, peri
     return returns.reshape(shape), lengths.reshape(shape)
 
 
+def greedy_episodes(config: Config, act_batch, params, *, episodes: int, seed: int
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Returns and lengths of `episodes` greedy episodes of one seed's `params` on the host,
+    all at once: `act_batch(keys [E], params, obs [E, D])` gives the agent's actions; resets
+    are seeded from `seed`, and each episode is cut after the env's step limit."""
+    _, _, action_start = spaces(config)
+    envs = _vector_env(config, episodes)
+    spec = envs.envs[0].spec
+    step_cap = spec.max_episode_steps if spec and spec.max_episode_steps else EVAL_STEP_CAP
+    resets = [int(x) for x in np.random.SeedSequence(seed).generate_state(episodes)]
+    key = jax.random.key(seed)
+    try:
+        obs, _ = envs.reset(seed=resets)
+        returns = np.zeros(episodes, np.float32)
+        lengths = np.zeros(episodes, np.int32)
+        running = np.ones(episodes, bool)
+        for t in range(step_cap):
+            keys = jax.random.split(jax.random.fold_in(key, t), episodes)
+            action = np.asarray(act_batch(keys, params, _flat(obs, episodes)))
+            obs, reward, terminated, truncated, _ = envs.step(action + action_start)
+            returns += np.where(running, reward, 0).astype(np.float32)
+            lengths += running
+            running &= ~(terminated | truncated)
+            if not running.any():
+                break
+    finally:
+        envs.close()
+    return returns, lengths
+
+
 def _warm_up(compiled: _Compiled, state: HostState, eval_keys, config: Config) -> None:
     """Compile the step functions before the clock of the run starts; changes no state."""
-    num_seeds, size = config.seeds, compiled.obs_shape[0]
-    obs = np.zeros((num_seeds, size), np.float32)
+    shape = (config.seeds, config.envs_per_seed)
+    obs = np.zeros((*shape, compiled.obs_shape[0]), np.float32)
     _, action, _, _ = compiled.act(state.key, state.agent.params, obs, np.float32(1.0))
-    transition = replay.Transition(obs, action, np.zeros(num_seeds, np.float32), obs,
-                                   np.zeros(num_seeds, bool))
+    transition = replay.Transition(obs, action, np.zeros(shape, np.float32), obs,
+                                   np.zeros(shape, bool))
     copy = jax.tree.map(jnp.copy, state)  # learn donates its state
     jax.block_until_ready(compiled.learn(copy, transition, np.int32(config.learning_starts)))
-    eval_obs = np.zeros((num_seeds, config.eval_episodes, size), np.float32)
+    eval_obs = np.zeros((config.seeds, config.eval_episodes, compiled.obs_shape[0]),
+                        np.float32)
     jax.block_until_ready(compiled.greedy(state.agent.params, eval_obs, eval_keys, 0))
-
-
-class _Episodes(NamedTuple):
-    """Running totals of every seed's episode in progress (numpy, [S])."""
-
-    ret: np.ndarray  # float32
-    length: np.ndarray  # int32
-    short_steps: np.ndarray  # int32
-    differ_steps: np.ndarray  # int32
 
 
 def _true_next_obs(next_obs: np.ndarray, info: dict) -> np.ndarray:
@@ -229,18 +373,29 @@ def _true_next_obs(next_obs: np.ndarray, info: dict) -> np.ndarray:
     return true_next
 
 
-def _train_period(compiled: _Compiled, envs, state: HostState, obs: np.ndarray,
-                  episodes: _Episodes, config: Config, period: int, action_start: int):
-    """`eval_every` environment steps of every seed: (state, obs, episodes, steps, metrics)."""
+def _train_period(compiled: _Compiled, envs, runners: HostRunners, config: Config,
+                  period: int, action_start: int) -> tuple[HostRunners, StepRecord,
+                                                            UpdateMetrics]:
+    """`eval_every` environment steps of every seed (eval_every / N vector steps):
+    (runners, records [S, eval_every], metrics [S, eval_every, ...])."""
+    num_seeds, num_envs = config.seeds, config.envs_per_seed
+    state, obs, episodes = runners.state, runners.obs, runners.episode
+    per_period = config.eval_every // num_envs
     records, metrics = [], []
-    for t in range(period * config.eval_every, (period + 1) * config.eval_every):
+    for vector_step in range(period * per_period, (period + 1) * per_period):
+        t = vector_step * num_envs
         keys, action, took_short, differed = compiled.act(
             state.key, state.agent.params, obs, np.float32(epsilon_at(config, t)))
         action, took_short, differed = jax.device_get((action, took_short, differed))
-        next_obs, reward, terminated, truncated, info = envs.step(action + action_start)
-        next_obs, reward = _flat(next_obs, len(obs)), np.asarray(reward, np.float32)
-        transition = replay.Transition(obs, action, reward, _true_next_obs(next_obs, info),
-                                       terminated)
+        next_obs, reward, terminated, truncated, info = envs.step(
+            action.reshape(-1) + action_start)
+        shape = (num_seeds, num_envs)
+        flat_next = _flat(next_obs, num_seeds * num_envs)
+        true_next = _true_next_obs(flat_next, info).reshape(*shape, -1)
+        next_obs = flat_next.reshape(*shape, -1)
+        reward = np.asarray(reward, np.float32).reshape(shape)
+        terminated, truncated = terminated.reshape(shape), truncated.reshape(shape)
+        transition = replay.Transition(obs, action, reward, true_next, terminated)
         state, step_metrics = compiled.learn(state.replace(key=keys), transition, np.int32(t))
         metrics.append(step_metrics)
         ep = _Episodes(episodes.ret + reward, episodes.length + 1,
@@ -252,53 +407,97 @@ def _train_period(compiled: _Compiled, envs, state: HostState, obs: np.ndarray,
                                   took_short, differed))
         episodes = _Episodes(*(np.where(done, 0, x).astype(x.dtype) for x in ep))
         obs = next_obs
-    steps = StepRecord(*(np.stack(column, axis=1) for column in zip(*records, strict=True)))
-    packed = np.stack(jax.device_get(metrics), axis=1)  # [S, eval_every, 3H + 2]
-    return state, obs, episodes, steps, _unpack(packed, config.num_horizons)
+
+    def per_transition(column):  # [S, V, N, ...] -> [S, V * N, ...]
+        x = np.stack(column, axis=1)
+        return x.reshape(num_seeds, -1, *x.shape[3:])
+
+    steps = StepRecord(*(per_transition(column) for column in zip(*records, strict=True)))
+    packed = per_transition(jax.device_get(metrics))  # [S, eval_every, 3H + 2]
+    return (HostRunners(state, obs, episodes, runners.envs), steps,
+            _unpack(packed, config.num_horizons))
 
 
-def run_host(config: Config, *, observers: Sequence[Any] = ()) -> tuple[TrainOutput, dict]:
+def _zero_episodes(shape: tuple[int, ...]) -> _Episodes:
+    return _Episodes(np.zeros(shape, np.float32), *(np.zeros(shape, np.int32) for _ in range(3)))
+
+
+def templates(config: Config) -> tuple[HostRunners, PeriodOutput]:
+    """Shapes and dtypes of a host run's `HostRunners` and of one `PeriodOutput` (to check a
+    checkpoint against)."""
+    num_actions, obs_shape = inspect_env(config)
+    compiled = _compiled(config, num_actions, obs_shape)
+    state = jax.eval_shape(compiled.init, seed_keys(config))
+    shape = (config.seeds, config.envs_per_seed)
+
+    def like(shape, dtype):
+        return jax.ShapeDtypeStruct(shape, np.dtype(dtype))
+
+    episodes = _Episodes(like(shape, np.float32), *(like(shape, np.int32) for _ in range(3)))
+    runners = HostRunners(state, like((*shape, obs_shape[0]), np.float32), episodes)
+    per_step = (config.seeds, config.eval_every)
+    steps = StepRecord(like(per_step, bool), like(per_step, bool), like(per_step, np.float32),
+                       like(per_step, np.int32), like(per_step, np.float32),
+                       like(per_step, np.float32), like(per_step, bool), like(per_step, bool))
+    h = config.num_horizons
+    metrics = UpdateMetrics(like(per_step, bool), *(like((*per_step, h), np.float32)
+                                                    for _ in range(2)),
+                            like(per_step, np.float32), like((*per_step, h), np.float32))
+    evals = (config.seeds, config.eval_episodes)
+    return runners, PeriodOutput(steps, metrics, like(evals, np.float32), like(evals, np.int32))
+
+
+def run_host(config: Config, *, observers: Sequence[Any] = (),
+             start_from: Checkpoint | None = None) -> tuple[TrainOutput, dict]:
     """Train every seed of a `gymnasium:` config; the same output and timings as run_periods.
 
     `observers` are called after each evaluation period as `observe(periods_done, output,
-    state)` with the period's numpy `PeriodOutput` and the `HostState` (see api.PeriodObserver).
+    runners)` with the period's numpy `PeriodOutput` and the `HostRunners` (see
+    api.PeriodObserver). `start_from` (a checkpoint.Checkpoint of a host run) continues it
+    after its finished periods, so that the joined run is the uninterrupted one.
     """
     num_actions, obs_shape = inspect_env(config)
-    num_seeds = config.seeds
-    envs = _vector_env(config, num_seeds)
+    num_seeds, num_envs = config.seeds, config.envs_per_seed
     eval_envs = _vector_env(config, num_seeds * config.eval_episodes)
-    action_start = int(envs.single_action_space.start)
-    spec = envs.envs[0].spec
-    step_cap = spec.max_episode_steps if spec and spec.max_episode_steps else EVAL_STEP_CAP
     compiled = _compiled(config, num_actions, obs_shape)
 
     start = time.perf_counter()
-    seed_keys = jnp.stack([jax.random.key(s) for s in config.seed_list])
-    eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1 << 30))(seed_keys)
-    state = compiled.init(seed_keys)
+    keys = seed_keys(config)
+    eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 1 << 30))(keys)
+    state = compiled.init(keys) if start_from is None else start_from.runners.state
     _warm_up(compiled, state, eval_keys, config)
     compile_seconds = time.perf_counter() - start
 
     start = time.perf_counter()
-    try:
-        obs, _ = envs.reset(seed=config.seed_list)
-        obs = _flat(obs, num_seeds)
-        episodes = _Episodes(np.zeros(num_seeds, np.float32),
-                             *(np.zeros(num_seeds, np.int32) for _ in range(3)))
+    if start_from is None:
+        envs = _vector_env(config, num_seeds * num_envs)
+        obs, _ = envs.reset(seed=env_seeds(config))
+        runners = HostRunners(state, _flat(obs, num_seeds * num_envs).reshape(
+            num_seeds, num_envs, -1), _zero_episodes((num_seeds, num_envs)))
         outputs = []
-        for period in range(config.num_evals):
-            state, obs, episodes, steps, metrics = _train_period(
-                compiled, envs, state, obs, episodes, config, period, action_start)
-            returns, lengths = _evaluate(compiled, eval_envs, state.agent.params, eval_keys,
-                                         config, period, action_start, step_cap)
+    else:
+        envs = _vector_env(config, 0, unpickle_envs(start_from.host_envs, config))
+        saved = jax.tree.map(np.asarray, start_from.runners.replace(state=None))
+        runners = HostRunners(state, saved.obs, _Episodes(*saved.episode))
+        outputs = list(start_from.outputs)
+    runners = runners.replace(envs=tuple(envs.envs))
+    action_start = int(envs.single_action_space.start)
+    spec = envs.envs[0].spec
+    step_cap = spec.max_episode_steps if spec and spec.max_episode_steps else EVAL_STEP_CAP
+    try:
+        for period in range(len(outputs), config.num_evals):
+            runners, steps, metrics = _train_period(compiled, envs, runners, config, period,
+                                                    action_start)
+            returns, lengths = _evaluate(compiled, eval_envs, runners.state.agent.params,
+                                         eval_keys, config, period, action_start, step_cap)
             outputs.append(PeriodOutput(steps, metrics, returns, lengths))
             for observe in observers:
-                observe(period + 1, outputs[-1], state)
+                observe(period + 1, outputs[-1], runners)
     finally:
         envs.close()
         eval_envs.close()
-    state = jax.block_until_ready(state)
+    runners = jax.block_until_ready(runners.replace(envs=()))
     run_seconds = time.perf_counter() - start
     stacked = jax.tree.map(lambda *xs: np.stack(xs), *outputs)
-    return join_periods(stacked, state), {"compile_seconds": compile_seconds,
-                                          "run_seconds": run_seconds}
+    return join_periods(stacked, runners), {"compile_seconds": compile_seconds,
+                                            "run_seconds": run_seconds}
