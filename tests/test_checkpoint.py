@@ -10,6 +10,7 @@ import subprocess
 import sys
 import time
 
+import gymnasium
 import jax
 import numpy as np
 import pytest
@@ -86,7 +87,7 @@ def cartpole_checkpoint(tmp_path_factory):
     """A freshly initialised cartpole state saved as a checkpoint (no training needed)."""
     out = tmp_path_factory.mktemp("runs") / "cartpole"
     runners = jax.jit(make_trainer(CARTPOLE).init)(seed_keys(CARTPOLE))
-    checkpoint.save(out / "checkpoint" / checkpoint.STATE_FILE,
+    checkpoint.save(out / "checkpoint",
                     checkpoint.Checkpoint(CARTPOLE, 0, runners, []))
     return out, runners
 
@@ -100,7 +101,7 @@ def test_round_trip_is_bit_identical_including_keys(finished_run, cartpole_check
     # A real mid-training state with its period outputs: load, save again, load again.
     trained = checkpoint.load(finished_run)
     assert trained.periods_done == 10 and len(trained.outputs) == 10
-    again = checkpoint.load(checkpoint.save(tmp_path / "again.msgpack", trained))
+    again = checkpoint.load(checkpoint.save(tmp_path / "again", trained))
     assert_identical(again.runners, trained.runners)
     assert_identical(again.outputs, trained.outputs)
 
@@ -108,8 +109,9 @@ def test_round_trip_is_bit_identical_including_keys(finished_run, cartpole_check
 def test_a_crash_mid_write_keeps_the_previous_checkpoint(cartpole_checkpoint, tmp_path,
                                                          monkeypatch):
     _, runners = cartpole_checkpoint
-    path = tmp_path / "checkpoint" / checkpoint.STATE_FILE
-    checkpoint.save(path, checkpoint.Checkpoint(CARTPOLE, 0, runners, []))
+    folder = tmp_path / "checkpoint"
+    path = folder / checkpoint.STATE_FILE
+    checkpoint.save(folder, checkpoint.Checkpoint(CARTPOLE, 0, runners, []))
     before = path.read_bytes()
 
     def crash(src, dst):
@@ -118,7 +120,7 @@ def test_a_crash_mid_write_keeps_the_previous_checkpoint(cartpole_checkpoint, tm
     monkeypatch.setattr(checkpoint.os, "replace", crash)
     later = dataclasses.replace(CARTPOLE, seed=1)
     with pytest.raises(OSError, match="simulated crash"):
-        checkpoint.save(path, checkpoint.Checkpoint(later, 1, runners, []))
+        checkpoint.save(folder, checkpoint.Checkpoint(later, 0, runners, []))
     monkeypatch.undo()
     assert path.read_bytes() == before
     assert [p.name for p in path.parent.iterdir()] == [checkpoint.STATE_FILE]  # no temp left
@@ -228,3 +230,115 @@ def test_write_run_keeps_only_the_checkpoint_it_is_told_to(finished_run, tmp_pat
     assert checkpoint.load(kept, with_outputs=False).periods_done == 10
     assert not (replaced / "checkpoint").exists()
     assert (replaced / "episodes.csv").read_bytes() == (finished_run / "episodes.csv").read_bytes()
+
+
+def test_a_crash_between_the_period_files_and_the_state_keeps_the_previous_checkpoint(
+        finished_run, tmp_path, monkeypatch):
+    trained = checkpoint.load(finished_run)
+    folder = tmp_path / "checkpoint"
+    checkpoint.save(folder, trained._replace(periods_done=5, outputs=trained.outputs[:5]))
+    real_write = checkpoint.write_atomic
+
+    def crash_at_the_state(path, data):
+        if path.name == checkpoint.STATE_FILE:
+            raise OSError("simulated crash before the state file")
+        return real_write(path, data)
+
+    monkeypatch.setattr(checkpoint, "write_atomic", crash_at_the_state)
+    with pytest.raises(OSError, match="simulated crash"):
+        checkpoint.save(folder, trained, periods_from=5)
+    monkeypatch.undo()
+    assert len(list((folder / checkpoint.PERIODS_DIR).iterdir())) == 10  # written, not used
+    loaded = checkpoint.load(folder)
+    assert loaded.periods_done == 5
+    assert_identical(loaded.outputs, trained.outputs[:5])
+
+
+def test_a_period_file_of_another_run_is_refused(finished_run, tmp_path):
+    copy = tmp_path / "copy"
+    shutil.copytree(finished_run, copy)
+    saved = checkpoint.load(copy, with_outputs=False)
+    checkpoint.write_atomic(copy / "checkpoint" / checkpoint.STATE_FILE,
+                            checkpoint.state_bytes(saved._replace(run_id="another run")))
+    assert checkpoint.load(copy, with_outputs=False).periods_done == 10  # the agent still loads
+    with pytest.raises(checkpoint.CheckpointError, match="belongs to another run"):
+        checkpoint.load(copy)
+
+
+# ---- Gymnasium (host) runs: the pickled environments make them resumable too ----
+
+HOST = Config(env="gymnasium:CartPole-v1", seeds=2, envs_per_seed=2, steps=2000, eval_every=500,
+              learning_starts=200, eval_episodes=2, checkpoint_every=500)
+
+
+class Stop(Exception):
+    pass
+
+
+def test_a_host_run_stopped_and_resumed_equals_the_uninterrupted_one(tmp_path, monkeypatch,
+                                                                     capsys):
+    whole, stopped = tmp_path / "whole", tmp_path / "stopped"
+    written = []
+    real_write = checkpoint.write_atomic
+    monkeypatch.setattr(checkpoint, "write_atomic",
+                        lambda path, data: written.append(path.name) or real_write(path, data))
+    npvdqn.train(HOST, out=whole, observers=[checkpoint.Checkpointer(HOST, whole)])
+    # A save writes only the new period's file, then the state: each file is written once.
+    assert written == ["00000.msgpack", checkpoint.STATE_FILE, "00001.msgpack",
+                       checkpoint.STATE_FILE, "00002.msgpack", checkpoint.STATE_FILE,
+                       "00003.msgpack", checkpoint.STATE_FILE]
+    monkeypatch.undo()
+
+    def stop_after_two(periods_done, output, runners):
+        if periods_done == 2:
+            raise Stop
+    with pytest.raises(Stop):
+        npvdqn.train(HOST, out=stopped,
+                     observers=[checkpoint.Checkpointer(HOST, stopped), stop_after_two])
+    saved = checkpoint.load(stopped)
+    assert saved.periods_done == 2 and saved.host_envs and not (stopped / "episodes.csv").exists()
+    checkpoint.resume(stopped)
+    for name in COMPARED:
+        assert (stopped / name).read_bytes() == (whole / name).read_bytes(), name
+
+    policy = npvdqn.load_agent(stopped, seed_index=1)
+    assert policy(np.array([0.01, -0.02, 0.03, 0.0], np.float32)) in (0, 1)
+    capsys.readouterr()
+    assert main(["eval", str(stopped), "--episodes", "2"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    returns = [float(line.split("return ")[1].split()[0]) for line in lines[1:3]]
+    assert all(1 <= r <= 500 for r in returns)  # CartPole-v1: +1 per step, at most 500 steps
+
+
+class Unpicklable(gymnasium.Env):
+    """A one-observation env holding a lambda, which pickle refuses."""
+
+    def __init__(self):
+        self.action_space = gymnasium.spaces.Discrete(2)
+        self.observation_space = gymnasium.spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self.reward_of = lambda action: float(action)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(1, np.float32), {}
+
+    def step(self, action):
+        return np.zeros(1, np.float32), self.reward_of(action), False, False, {}
+
+
+def test_an_env_that_does_not_pickle_saves_the_agent_but_refuses_to_resume(tmp_path):
+    if "npvdqn-test/Unpicklable-v0" not in gymnasium.registry:
+        gymnasium.register(id="npvdqn-test/Unpicklable-v0", entry_point=Unpicklable,
+                           max_episode_steps=5)
+    config = Config(env="gymnasium:npvdqn-test/Unpicklable-v0", seeds=1, steps=40,
+                    eval_every=20, eval_episodes=1, learning_starts=8, batch_size=8,
+                    buffer_size=64, checkpoint_every=20)
+    out = tmp_path / "run"
+
+    def stop(periods_done, output, runners):
+        raise Stop
+    with pytest.warns(UserWarning, match="cannot be pickled"), pytest.raises(Stop):
+        npvdqn.train(config, out=out, observers=[checkpoint.Checkpointer(config, out), stop])
+    assert npvdqn.load_agent(out)(np.zeros(1, np.float32)) in (0, 1)
+    with pytest.raises(checkpoint.CheckpointError, match="could not be pickled"):
+        checkpoint.load_for_resume(out)

@@ -131,20 +131,19 @@ def train(config: Config, *, out: str | Path | None = None, overwrite: bool = Fa
     """
     if out is not None:
         check_output_dir(Path(out), overwrite=overwrite)
-    on_host = config.env.startswith("gymnasium:")
-    if on_host:  # the env runs on the host (npvdqn.host): one process, no resume
-        from npvdqn import host
+    from npvdqn import host
 
+    on_host = host.on_host(config)
+    if on_host:  # the env runs on the host (npvdqn.host), in this process
         host.inspect_env(config)
-        if start_from is not None:
-            raise ValueError("start_from is not supported for gymnasium: environments")
     else:
         env_for(config)  # an unsupported env is a ConfigError before any training
     bar = _ProgressBar(config) if progress else None
     observers = [*observers, *([bar.update] if bar else [])]
     with bar or contextlib.nullcontext():
         if on_host:
-            output, timings = host.run_host(config, observers=observers)
+            output, timings = host.run_host(config, observers=observers,
+                                             start_from=start_from)
         else:
             output, timings = run_periods(config, observers=observers, workers=workers,
                                           start_from=start_from)

@@ -1,18 +1,27 @@
 """Checkpoints of a whole training run, written atomically, and resuming a killed run from one.
 
-A checkpoint is one file, `OUT/checkpoint/state.msgpack` (Flax's msgpack serialisation): the
-config, the number of finished evaluation periods, the batched `RunnerState` after them
-(online and target networks, Adam state, replay memory, environment state, episode totals and
-the keys of every seed) and the outputs of the finished periods, from which the results tables
-are built, so a resumed run writes the same `episodes.csv`, `evals.csv` and `train_log.csv` as
-the same run uninterrupted.
+A checkpoint is a folder, `OUT/checkpoint/`, of Flax msgpack files:
+
+- `state.msgpack`: the config, the number of finished evaluation periods, the batched training
+  state after them (online and target networks, Adam state, replay memory, environment state,
+  episode totals and the keys of every seed: `RunnerState` for the compiled beds,
+  `host.HostRunners` plus the pickled Gymnasium environments for `gymnasium:` runs) and a run
+  id;
+- `periods/00000.msgpack`, …: the output of each finished period (with the same run id), from
+  which the results tables are built, so a resumed run writes the same `episodes.csv`,
+  `evals.csv` and `train_log.csv` as the same run uninterrupted.
+
+Each period file is written once, when the first checkpoint after its period is saved, so a
+save costs the periods since the last one plus the state, not the whole run so far. Every file
+is written to a temporary sibling, flushed to disk and renamed over the old one
+(`os.replace`), period files before the state file, so a crash mid-write leaves the last
+complete checkpoint in place; a period file of another run (another id) is never read.
 
 Typed PRNG keys are stored as their raw `key_data` with the name of their implementation and
 wrapped again on loading; the tree structure, shapes and dtypes are checked against those of
-the config's own `init` and `period` functions, so a checkpoint cannot be resumed into a
-program it does not fit. The file is written to a temporary sibling, flushed to disk and then
-renamed over the previous one (`os.replace`), so a crash mid-write leaves the last complete
-checkpoint in place.
+the config's own programs, so a checkpoint cannot be resumed into a program it does not fit.
+A `gymnasium:` run's environments are stored with pickle: load only checkpoints you trust (as
+with any pickle, or `torch.load`).
 """
 
 from __future__ import annotations
@@ -21,6 +30,8 @@ import contextlib
 import json
 import os
 import tempfile
+import uuid
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -35,7 +46,8 @@ from npvdqn.results import CHECKPOINT_DIR, RunResult
 from npvdqn.trainer import PeriodOutput, RunnerState, make_trainer, seed_keys
 
 STATE_FILE = "state.msgpack"
-FORMAT = "npvdqn-checkpoint/1"
+PERIODS_DIR = "periods"
+FORMAT = "npvdqn-checkpoint/2"
 
 
 class CheckpointError(Exception):
@@ -50,40 +62,52 @@ class Checkpoint(NamedTuple):
 
     config: Config
     periods_done: int
-    runners: RunnerState  # batched over seeds, jax arrays
+    runners: Any  # RunnerState or host.HostRunners, batched over seeds
     outputs: list[PeriodOutput]  # numpy, one per finished period (empty if not loaded)
+    host_envs: bytes = b""  # a gymnasium: run's pickled environments
+    run_id: str = ""  # ties the period files to the state file; new for each fresh run
+
+
+def new_run_id() -> str:
+    return uuid.uuid4().hex
 
 
 def _is_key(x) -> bool:
     return jnp.issubdtype(x.dtype, jax.dtypes.prng_key)
 
 
-def _key_impl(runners: RunnerState) -> str | None:
-    keys = [leaf for leaf in jax.tree.leaves(runners) if _is_key(leaf)]
+def _key_impl(tree) -> str | None:
+    keys = [leaf for leaf in jax.tree.leaves(tree) if _is_key(leaf)]
     return str(jax.random.key_impl(keys[0])) if keys else None
 
 
-def to_bytes(checkpoint: Checkpoint) -> bytes:
-    """Serialise a checkpoint (keys as raw key data, every leaf as a numpy array)."""
-    raw = jax.tree.map(lambda x: jax.random.key_data(x) if _is_key(x) else x,
-                       checkpoint.runners)
-    outputs = (jax.tree.map(lambda *xs: np.stack(xs), *checkpoint.outputs)
-               if checkpoint.outputs else None)
+def _raw(tree) -> dict:
+    """A pytree as a state dict of numpy arrays, keys as their raw key data."""
+    raw = jax.tree.map(lambda x: jax.random.key_data(x) if _is_key(x) else x, tree)
+    return flax.serialization.to_state_dict(jax.device_get(raw))
+
+
+def state_bytes(checkpoint: Checkpoint) -> bytes:
+    """The state file's bytes (everything but the period outputs)."""
     return flax.serialization.msgpack_serialize({
         "format": FORMAT,
+        "run_id": checkpoint.run_id,
         "config": checkpoint.config.to_json(),
         "periods_done": int(checkpoint.periods_done),
         "key_impl": _key_impl(checkpoint.runners) or "",
-        "runners": flax.serialization.to_state_dict(jax.device_get(raw)),
-        "outputs": flax.serialization.to_state_dict(outputs) if outputs else {},
+        "runners": _raw(checkpoint.runners),
+        "host_envs": checkpoint.host_envs,
     })
 
 
-def save(path: str | Path, checkpoint: Checkpoint) -> Path:
-    """Write the checkpoint file atomically: temporary sibling, fsync, then `os.replace`."""
-    path = Path(path)
+def period_bytes(run_id: str, output: PeriodOutput) -> bytes:
+    return flax.serialization.msgpack_serialize({"format": FORMAT, "run_id": run_id,
+                                                 "output": _raw(output)})
+
+
+def write_atomic(path: Path, data: bytes) -> Path:
+    """Write `data` to `path` atomically: temporary sibling, fsync, then `os.replace`."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    data = to_bytes(checkpoint)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         os.fchmod(fd, 0o644)  # mkstemp makes it private; a checkpoint reads like the run files
@@ -98,9 +122,27 @@ def save(path: str | Path, checkpoint: Checkpoint) -> Path:
     return path
 
 
-def _fit(template, state: dict, what: str, impl: str, *, leading: tuple[int, ...] = ()):
-    """`state` in the template's structure, checked leaf by leaf against its shapes and dtypes
-    (with a `leading` axis), the keys wrapped again."""
+def period_file(folder: Path, index: int) -> Path:
+    return folder / PERIODS_DIR / f"{index:05d}.msgpack"
+
+
+def save(folder: str | Path, checkpoint: Checkpoint, *, periods_from: int = 0) -> Path:
+    """Write the checkpoint into `folder`: the period files from index `periods_from` on (the
+    earlier ones are already there, from the same run), then the state file; all atomically."""
+    folder = Path(folder)
+    if len(checkpoint.outputs) != checkpoint.periods_done:
+        raise CheckpointError(f"a checkpoint after {checkpoint.periods_done} periods needs their "
+                              f"{checkpoint.periods_done} outputs, got {len(checkpoint.outputs)}")
+    run_id = checkpoint.run_id or new_run_id()
+    for index in range(periods_from, checkpoint.periods_done):
+        write_atomic(period_file(folder, index), period_bytes(run_id, checkpoint.outputs[index]))
+    write_atomic(folder / STATE_FILE, state_bytes(checkpoint._replace(run_id=run_id)))
+    return folder
+
+
+def _fit(template, state: dict, what: str, impl: str):
+    """`state` in the template's structure, checked leaf by leaf against its shapes and dtypes,
+    the keys wrapped again."""
     try:
         restored = flax.serialization.from_state_dict(template, state)
     except (KeyError, ValueError, TypeError) as error:
@@ -116,10 +158,10 @@ def _fit(template, state: dict, what: str, impl: str, *, leading: tuple[int, ...
     for want, got in zip(template_leaves, restored_leaves, strict=True):
         got = np.asarray(got)
         if _is_key(want):
-            shape, dtype = (*leading, *want.shape, *jax.random.key_data(
+            shape, dtype = (*want.shape, *jax.random.key_data(
                 jax.random.key(0, impl=impl)).shape), np.dtype(np.uint32)
         else:
-            shape, dtype = (*leading, *want.shape), np.dtype(want.dtype)
+            shape, dtype = tuple(want.shape), np.dtype(want.dtype)
         if got.shape != shape or got.dtype != dtype:
             raise CheckpointError(f"the checkpoint's {what} do not fit this version's program "
                                   f"(an array {got.dtype}{list(got.shape)}, expected "
@@ -128,69 +170,86 @@ def _fit(template, state: dict, what: str, impl: str, *, leading: tuple[int, ...
     return jax.tree.unflatten(treedef, leaves)
 
 
-def from_bytes(data: bytes, *, with_outputs: bool = True) -> Checkpoint:
-    """Rebuild a checkpoint; the runners come back as jax arrays, the outputs as numpy."""
+def templates(config: Config) -> tuple[Any, PeriodOutput]:
+    """Shapes and dtypes of the config's training state and of one period's output."""
+    from npvdqn import host
+
+    if host.on_host(config):
+        return host.templates(config)
+    trainer = make_trainer(config)
+    keys = seed_keys(config)
+    runners = jax.eval_shape(trainer.init, keys)
+    return runners, jax.eval_shape(trainer.period, runners, keys, jnp.int32(0))[1]
+
+
+def _restore(data: bytes, what: str) -> dict:
     try:
         state = flax.serialization.msgpack_restore(data)
     except Exception as error:  # msgpack raises several unrelated types on a damaged file
-        raise CheckpointError(f"the checkpoint file is damaged ({error})") from error
+        raise CheckpointError(f"the checkpoint's {what} is damaged ({error})") from error
     if not isinstance(state, dict) or state.get("format") != FORMAT:
-        raise CheckpointError(f"not an npvdqn checkpoint (expected format {FORMAT})")
+        raise CheckpointError(f"not an npvdqn checkpoint (expected format {FORMAT} in its "
+                              f"{what})")
+    return state
+
+
+def load_folder(folder: Path, *, with_outputs: bool = True) -> Checkpoint:
+    """Rebuild a checkpoint; the state comes back as jax arrays, the outputs as numpy."""
+    state = _restore((folder / STATE_FILE).read_bytes(), "state file")
     config = Config.from_dict(json.loads(state["config"]))
-    trainer = make_trainer(config)
-    keys = seed_keys(config)
-    impl = state["key_impl"] or str(jax.random.key_impl(keys))
-    runner_template = jax.eval_shape(trainer.init, keys)
-    runners = _fit(runner_template, state["runners"], "training state", impl)
-    runners = jax.device_put(runners)
-    periods_done = int(state["periods_done"])
+    runner_template, output_template = templates(config)
+    impl = state["key_impl"] or str(jax.random.key_impl(seed_keys(config)))
+    runners = jax.device_put(_fit(runner_template, state["runners"], "training state", impl))
+    periods_done, run_id = int(state["periods_done"]), str(state["run_id"])
     outputs: list[PeriodOutput] = []
-    if with_outputs and periods_done:
-        output_template = jax.eval_shape(trainer.period, runner_template, keys, jnp.int32(0))[1]
-        stacked = _fit(output_template, state["outputs"], "period outputs", impl,
-                       leading=(periods_done,))
-        outputs = [jax.tree.map(lambda x, i=i: x[i], stacked) for i in range(periods_done)]
-    return Checkpoint(config, periods_done, runners, outputs)
+    for index in range(periods_done if with_outputs else 0):
+        path = period_file(folder, index)
+        if not path.is_file():
+            raise CheckpointError(f"the checkpoint is incomplete: {path} is missing")
+        period = _restore(path.read_bytes(), f"period {index} file")
+        if period["run_id"] != run_id:
+            raise CheckpointError(f"the checkpoint is inconsistent: {path} belongs to another "
+                                  "run than its state file")
+        outputs.append(jax.device_get(_fit(output_template, period["output"],
+                                           "period outputs", impl)))
+    return Checkpoint(config, periods_done, runners, outputs, bytes(state["host_envs"]), run_id)
 
 
-def checkpoint_file(path: str | Path) -> Path:
-    """The checkpoint file of a run folder, of its checkpoint folder, or the file itself."""
+def checkpoint_folder(path: str | Path) -> Path:
+    """The checkpoint folder of a run folder, the checkpoint folder itself, or that of its
+    state file."""
     path = Path(path)
     if not path.exists():
         raise CheckpointError(f"invalid run={str(path)!r}: no such file or folder")
-    for candidate in (path / CHECKPOINT_DIR / STATE_FILE, path / STATE_FILE, path):
-        if candidate.is_file():
+    for candidate in (path / CHECKPOINT_DIR, path, path.parent):
+        if (candidate / STATE_FILE).is_file():
             return candidate
     raise CheckpointError(f"invalid run={str(path)!r}: not a run folder with a checkpoint "
                           f"(no {CHECKPOINT_DIR}/{STATE_FILE}; train it with `npvdqn train`)")
 
 
 def load(path: str | Path, *, with_outputs: bool = True) -> Checkpoint:
-    """Load the checkpoint of a run folder (see `checkpoint_file` for what `path` may be)."""
-    return from_bytes(checkpoint_file(path).read_bytes(), with_outputs=with_outputs)
-
-
-def supported(config: Config) -> bool:
-    """Whether runs of this config can be checkpointed: compiled (JAX) environments only; a
-    `gymnasium:` environment's state lives in Python objects on the host."""
-    return not config.env.startswith("gymnasium:")
+    """Load the checkpoint of a run folder (see `checkpoint_folder` for what `path` may be)."""
+    return load_folder(checkpoint_folder(path), with_outputs=with_outputs)
 
 
 class Checkpointer:
     """A PeriodObserver that saves the run every `checkpoint_every` steps and at the end.
 
-    The file is `out/checkpoint/state.msgpack`; `writes` tells `api.train` to keep that folder
-    when it writes the run folder at the end. `outputs` are those of the periods before the
-    first observed one (a resumed run's), so that every checkpoint holds the whole run so far.
+    The folder is `out/checkpoint/`; `writes` tells `api.train` to keep it when it writes the
+    run folder at the end. `resumed` is the checkpoint a resumed run started from: its outputs
+    and period files are the run's first ones, its run id is kept.
     """
 
     writes = (CHECKPOINT_DIR,)
 
-    def __init__(self, config: Config, out: str | Path, *,
-                 outputs: Sequence[PeriodOutput] = ()):
+    def __init__(self, config: Config, out: str | Path, *, resumed: Checkpoint | None = None):
         self.config = config
-        self.path = Path(out) / CHECKPOINT_DIR / STATE_FILE
-        self.outputs = list(outputs)
+        self.folder = Path(out) / CHECKPOINT_DIR
+        self.outputs = list(resumed.outputs) if resumed else []
+        self.run_id = resumed.run_id if resumed else new_run_id()
+        self.saved = len(self.outputs)  # period files on disk that belong to this run
+        self.warned = False
 
     def due(self, periods_done: int) -> bool:
         every = self.config.checkpoint_every
@@ -198,16 +257,30 @@ class Checkpointer:
         return periods_done == self.config.num_evals or (every > 0 and steps % every == 0)
 
     def __call__(self, periods_done: int, output: PeriodOutput, runners: Any) -> None:
+        from npvdqn import host
+
         self.outputs.append(output)
         if len(self.outputs) != periods_done:
             raise CheckpointError(f"the checkpointer saw {len(self.outputs)} periods, the run "
-                                  f"{periods_done}: give it the outputs of a resumed run")
+                                  f"{periods_done}: give it the checkpoint of a resumed run")
         if not self.due(periods_done):
             return
-        if not isinstance(runners, RunnerState):
+        host_envs = b""
+        if isinstance(runners, host.HostRunners):
+            try:
+                host_envs = host.pickle_envs(runners)
+            except CheckpointError as error:  # still save the agent, for eval and load_agent
+                if not self.warned:
+                    warnings.warn(f"{error}: the checkpoints in {self.folder} hold the agent "
+                                  "but cannot resume the run", stacklevel=2)
+                    self.warned = True
+            runners = runners.replace(envs=())
+        elif not isinstance(runners, RunnerState):
             raise CheckpointError("checkpoints need the whole training state on this process; "
                                   "this runner does not provide it (train without workers)")
-        save(self.path, Checkpoint(self.config, periods_done, runners, self.outputs))
+        save(self.folder, Checkpoint(self.config, periods_done, runners, self.outputs,
+                                     host_envs, self.run_id), periods_from=self.saved)
+        self.saved = periods_done
 
 
 def load_for_resume(run: str | Path) -> Checkpoint:
@@ -217,6 +290,9 @@ def load_for_resume(run: str | Path) -> Checkpoint:
     if checkpoint.periods_done >= config.num_evals:
         raise CheckpointError(f"invalid resume={str(run)!r}: the run is finished "
                               f"({config.steps:,} of {config.steps:,} steps); nothing to resume")
+    if config.env.startswith("gymnasium:") and not checkpoint.host_envs:
+        raise CheckpointError(f"invalid resume={str(run)!r}: its environments could not be "
+                              "pickled when it was saved, so the run cannot continue exactly")
     return checkpoint
 
 
@@ -230,6 +306,6 @@ def resume(run: str | Path, *, progress: bool = False,
     from npvdqn.api import train
 
     checkpoint = load_for_resume(run)
-    saver = Checkpointer(checkpoint.config, run, outputs=checkpoint.outputs)
+    saver = Checkpointer(checkpoint.config, run, resumed=checkpoint)
     return train(checkpoint.config, out=run, overwrite=True, progress=progress,
                  observers=[saver, *observers], start_from=checkpoint)

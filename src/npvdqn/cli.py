@@ -14,7 +14,7 @@ from typing import Annotated
 import tyro
 
 from npvdqn.bench import bench
-from npvdqn.checkpoint import Checkpointer, CheckpointError, load_for_resume, supported
+from npvdqn.checkpoint import Checkpointer, CheckpointError, load_for_resume
 from npvdqn.config import Config, ConfigError
 from npvdqn.reproduce import ReproduceError, plot, report, reproduce
 from npvdqn.results import OutputDirError
@@ -46,11 +46,7 @@ def train(config: Annotated[Config, tyro.conf.OmitArgPrefixes], out: Path = Path
         _refuse_flags_with_resume(config, out)
         start_from = load_for_resume(resume)
         config, out, overwrite = start_from.config, resume, True
-    if config.checkpoint_every and not supported(config):
-        raise CheckpointError(f"invalid checkpoint_every={config.checkpoint_every}: "
-                              f"env={config.env!r} runs on the host and is not checkpointed")
-    observers = ([Checkpointer(config, out, outputs=start_from.outputs if start_from else ())]
-                 if supported(config) else [])
+    observers = [Checkpointer(config, out, resumed=start_from)]
     if tensorboard is not None:
         from npvdqn.tensorboard import TensorBoardLogger
 

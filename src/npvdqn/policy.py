@@ -4,7 +4,8 @@ The policy is greedy (ε = 0) and NPV-DQN keeps its selector, exactly as in the 
 evaluations: the selector may draw (Q' is taken with probability P), so an action depends on
 a key; without one the policy uses a fixed key, and the same observation always gives the same
 action. `greedy_rollout` plays whole greedy episodes in one compiled program, for
-`npvdqn eval` and `npvdqn render`.
+`npvdqn eval` and `npvdqn render`; a `gymnasium:` run's episodes are played on the host
+(`host.greedy_episodes`).
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from npvdqn import checkpoint
+from npvdqn import checkpoint, host
 from npvdqn.agent import make_agent
 from npvdqn.config import Config
 from npvdqn.trainer import env_for
@@ -40,9 +41,13 @@ class Policy:
         self.params = params
         self.seed_index = seed_index
         self.seed = config.seed_list[seed_index]
-        env, env_params = env_for(config)
-        self.num_actions = env.num_actions(env_params)
-        self.observation_shape = tuple(env.observation_shape(env_params))
+        if host.on_host(config):  # a gymnasium: env; observations are flattened
+            self.num_actions, self.observation_shape, self.action_start = host.spaces(config)
+        else:
+            env, env_params = env_for(config)
+            self.num_actions = env.num_actions(env_params)
+            self.observation_shape = tuple(env.observation_shape(env_params))
+            self.action_start = 0
         agent = make_agent(config, self.num_actions)
 
         def act(key, params, obs):
@@ -52,14 +57,15 @@ class Policy:
         self._act_batch = jax.jit(jax.vmap(act, in_axes=(0, None, 0)))
 
     def __call__(self, obs, key: jax.Array | None = None) -> int | np.ndarray:
-        """The action for `obs` [D] (an int), or one per row of `obs` [N, D] (an int array)."""
+        """The action for `obs` [D] (an int), or one per row of `obs` [N, D] (an int array), as
+        the env takes it (a Gymnasium Discrete(n, start) space's start included)."""
         obs = jnp.asarray(obs, jnp.float32)
         key = jax.random.key(0) if key is None else key
         if obs.shape == self.observation_shape:
-            return int(self._act(key, self.params, obs))
+            return int(self._act(key, self.params, obs)) + self.action_start
         if obs.shape[1:] == self.observation_shape:
             keys = jax.random.split(key, obs.shape[0])
-            return np.asarray(self._act_batch(keys, self.params, obs))
+            return np.asarray(self._act_batch(keys, self.params, obs)) + self.action_start
         raise ValueError(f"observation of shape {tuple(obs.shape)}: expected "
                          f"{self.observation_shape} or (N, *{self.observation_shape})")
 
@@ -71,7 +77,8 @@ def load_agent(path: str | Path, seed_index: int = 0) -> Policy:
     if isinstance(seed_index, bool) or not 0 <= seed_index < seeds:
         raise checkpoint.CheckpointError(f"invalid seed_index={seed_index!r}: the run has "
                                          f"{seeds} seed(s), 0 to {seeds - 1}")
-    params = jax.tree.map(lambda x: x[seed_index], saved.runners.agent.params)
+    agent = saved.runners.state.agent if host.on_host(saved.config) else saved.runners.agent
+    params = jax.tree.map(lambda x: x[seed_index], agent.params)
     return Policy(saved.config, params, seed_index)
 
 
@@ -116,7 +123,11 @@ def greedy_rollout(policy: Policy, *, seed: int = 0) -> Rollout:
 
 def greedy_episodes(policy: Policy, *, episodes: int, seed: int = 0) -> tuple[np.ndarray,
                                                                                np.ndarray]:
-    """Returns and lengths of `episodes` greedy episodes, their keys drawn from `seed`."""
+    """Returns and lengths of `episodes` greedy episodes, their keys drawn from `seed` (a
+    `gymnasium:` run's play on the host, the others in one compiled program)."""
+    if host.on_host(policy.config):
+        return host.greedy_episodes(policy.config, policy._act_batch, policy.params,
+                                    episodes=episodes, seed=seed)
     keys = jax.random.split(jax.random.key(seed), episodes)
     rollouts = jax.jit(jax.vmap(make_rollout(policy.config), in_axes=(None, 0)))(
         policy.params, keys)
