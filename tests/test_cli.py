@@ -32,7 +32,21 @@ def test_train_writes_the_run_folder(tmp_path):
     assert (out / "episodes.csv").read_bytes() == before
 
 
+def test_train_a_gymnasium_env_with_several_envs_per_seed_then_eval_it(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["train", "--env", "gymnasium:CartPole-v1", "--envs-per-seed", "3",
+                 "--out", str(out), *TINY]) == 0
+    assert (out / "checkpoint" / "state.msgpack").is_file()
+    episodes = pd.read_csv(out / "episodes.csv")
+    assert set(episodes["seed"]) == {0, 1} and episodes["step"].max() <= 1200
+    capsys.readouterr()
+    assert main(["eval", str(out), "--episodes", "2"]) == 0
+    assert capsys.readouterr().out.strip().splitlines()[-1].startswith(
+        "mean return over 2 episodes: ")
+
+
 @pytest.mark.parametrize("args", [
+    ["--envs-per-seed", "2"],  # the default env is the compiled cartpole
     ["--gamma-short", "0.99"],
     ["--k", "0"],
     ["--steps", "500"],
