@@ -297,27 +297,41 @@ def _unpack(packed: np.ndarray, num_horizons: int) -> UpdateMetrics:
     return UpdateMetrics(updated[..., 0].astype(bool), loss, target_var, sameq[..., 0], q_mean)
 
 
-def _evaluate(compiled: _Compiled, envs, params, eval_keys, config: Config, period: int,
-              action_start: int, step_cap: int) -> tuple[np.ndarray, np.ndarray]:
-    """`eval_episodes` greedy episodes per seed, all at once: returns and lengths [S, E]."""
-    num_seeds, num_episodes = config.seeds, config.eval_episodes
-    seeds = [int(x) for s in config.seed_list
-             for x in np.random.SeedSequence((s, period)).generate_state(num_episodes)]
-    obs, _ = envs.reset(seed=seeds)
-    returns = np.zeros(num_seeds * num_episodes, np.float32)
-    lengths = np.zeros(num_seeds * num_episodes, np.int32)
-    running = np.ones(num_seeds * num_episodes, bool)
-    keys = jax.vmap(lambda k: jax.random.fold_in(k, period))(eval_keys)
-    for t in range(step_cap):
-        batch = _flat(obs, len(seeds)).reshape(num_seeds, num_episodes, -1)
-        action = np.asarray(compiled.greedy(params, batch, keys, t)).reshape(-1)
+def _step_cap(envs: gymnasium.vector.SyncVectorEnv) -> int:
+    """The env's `max_episode_steps`, else EVAL_STEP_CAP: where a greedy episode is cut."""
+    spec = envs.envs[0].spec
+    return spec.max_episode_steps if spec and spec.max_episode_steps else EVAL_STEP_CAP
+
+
+def _play(envs: gymnasium.vector.SyncVectorEnv, resets: list[int], actions,
+          action_start: int) -> tuple[np.ndarray, np.ndarray]:
+    """One greedy episode in each of the vector env's envs, all at once, reset with `resets`;
+    `actions(flat_obs [E, D], t)` gives the agent's actions. Returns and lengths [E]."""
+    num_envs = len(resets)
+    obs, _ = envs.reset(seed=resets)
+    returns = np.zeros(num_envs, np.float32)
+    lengths = np.zeros(num_envs, np.int32)
+    running = np.ones(num_envs, bool)
+    for t in range(_step_cap(envs)):
+        action = np.asarray(actions(_flat(obs, num_envs), t)).reshape(-1)
         obs, reward, terminated, truncated, _ = envs.step(action + action_start)
         returns += np.where(running, reward, 0).astype(np.float32)
         lengths += running
         running &= ~(terminated | truncated)
         if not running.any():
             break
-    shape = (num_seeds, num_episodes)
+    return returns, lengths
+
+
+def _evaluate(compiled: _Compiled, envs, params, eval_keys, config: Config, period: int,
+              action_start: int) -> tuple[np.ndarray, np.ndarray]:
+    """`eval_episodes` greedy episodes per seed, all at once: returns and lengths [S, E]."""
+    shape = (config.seeds, config.eval_episodes)
+    resets = [int(x) for s in config.seed_list
+              for x in np.random.SeedSequence((s, period)).generate_state(shape[1])]
+    keys = jax.vmap(lambda k: jax.random.fold_in(k, period))(eval_keys)
+    returns, lengths = _play(envs, resets, lambda obs, t: compiled.greedy(
+        params, obs.reshape(*shape, -1), keys, t), action_start)
     return returns.reshape(shape), lengths.reshape(shape)
 
 
@@ -328,27 +342,13 @@ def greedy_episodes(config: Config, act_batch, params, *, episodes: int, seed: i
     are seeded from `seed`, and each episode is cut after the env's step limit."""
     _, _, action_start = spaces(config)
     envs = _vector_env(config, episodes)
-    spec = envs.envs[0].spec
-    step_cap = spec.max_episode_steps if spec and spec.max_episode_steps else EVAL_STEP_CAP
     resets = [int(x) for x in np.random.SeedSequence(seed).generate_state(episodes)]
     key = jax.random.key(seed)
     try:
-        obs, _ = envs.reset(seed=resets)
-        returns = np.zeros(episodes, np.float32)
-        lengths = np.zeros(episodes, np.int32)
-        running = np.ones(episodes, bool)
-        for t in range(step_cap):
-            keys = jax.random.split(jax.random.fold_in(key, t), episodes)
-            action = np.asarray(act_batch(keys, params, _flat(obs, episodes)))
-            obs, reward, terminated, truncated, _ = envs.step(action + action_start)
-            returns += np.where(running, reward, 0).astype(np.float32)
-            lengths += running
-            running &= ~(terminated | truncated)
-            if not running.any():
-                break
+        return _play(envs, resets, lambda obs, t: act_batch(
+            jax.random.split(jax.random.fold_in(key, t), episodes), params, obs), action_start)
     finally:
         envs.close()
-    return returns, lengths
 
 
 def _warm_up(compiled: _Compiled, state: HostState, eval_keys, config: Config) -> None:
@@ -482,14 +482,12 @@ def run_host(config: Config, *, observers: Sequence[Any] = (),
         outputs = list(start_from.outputs)
     runners = runners.replace(envs=tuple(envs.envs))
     action_start = int(envs.single_action_space.start)
-    spec = envs.envs[0].spec
-    step_cap = spec.max_episode_steps if spec and spec.max_episode_steps else EVAL_STEP_CAP
     try:
         for period in range(len(outputs), config.num_evals):
             runners, steps, metrics = _train_period(compiled, envs, runners, config, period,
                                                     action_start)
             returns, lengths = _evaluate(compiled, eval_envs, runners.state.agent.params,
-                                         eval_keys, config, period, action_start, step_cap)
+                                         eval_keys, config, period, action_start)
             outputs.append(PeriodOutput(steps, metrics, returns, lengths))
             for observe in observers:
                 observe(period + 1, outputs[-1], runners)
