@@ -231,6 +231,11 @@ def test_host_unsupported_envs_are_refused(env, what):
         assert "supported: Discrete actions and Box observations" in str(error.value)
 
 
+def test_host_runs_refuse_worker_processes():
+    with pytest.raises(ConfigError, match="invalid workers=2: must be 0 or 1"):
+        npvdqn.train(Config(env="gymnasium:" + COUNTER_ID, **TINY), workers=2)
+
+
 @pytest.mark.parametrize("env", ["gymnasium:Pendulum-v1", "gymnax:Pendulum-v1"])
 def test_cli_refuses_an_unsupported_space_with_exit_2(env, tmp_path, capsys):
     out = tmp_path / "run"

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from npvdqn.config import Config
+from npvdqn.config import Config, ConfigError
 from npvdqn.results import RunResult, check_output_dir, from_output, write_run
 from npvdqn.trainer import (
     PeriodOutput,
@@ -136,6 +136,9 @@ def train(config: Config, *, out: str | Path | None = None, overwrite: bool = Fa
     on_host = host.on_host(config)
     if on_host:  # the env runs on the host (npvdqn.host), in this process
         host.inspect_env(config)
+        if workers > 1:
+            raise ConfigError("workers", workers, f"must be 0 or 1 for env={config.env!r}: "
+                              "gymnasium: envs step in this one process")
     else:
         env_for(config)  # an unsupported env is a ConfigError before any training
     bar = _ProgressBar(config) if progress else None

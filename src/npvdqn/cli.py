@@ -37,7 +37,8 @@ def train(config: Annotated[Config, tyro.conf.OmitArgPrefixes], out: Path = Path
             stored there; config flags and --out are refused with it.
         workers: Processes to split the seeds over, one per CPU core (0: one per available
             core for runs of >= 100,000 steps in all, at most one per seed; a resumed run uses
-            one). Results are the same for any number.
+            one; a gymnasium: env runs in this process, so 0 or 1). Results are the same for
+            any number.
     """
     from npvdqn.api import train as run_training
 
