@@ -187,7 +187,11 @@ def _restore(data: bytes, what: str) -> dict:
         state = flax.serialization.msgpack_restore(data)
     except Exception as error:  # msgpack raises several unrelated types on a damaged file
         raise CheckpointError(f"the checkpoint's {what} is damaged ({error})") from error
-    if not isinstance(state, dict) or state.get("format") != FORMAT:
+    found = state.get("format") if isinstance(state, dict) else None
+    if isinstance(found, str) and found.startswith("npvdqn-checkpoint/") and found != FORMAT:
+        raise CheckpointError(f"the checkpoint's {what} has format {found}, written by another "
+                              f"version of npvdqn; this one reads {FORMAT}")
+    if found != FORMAT:
         raise CheckpointError(f"not an npvdqn checkpoint (expected format {FORMAT} in its "
                               f"{what})")
     return state

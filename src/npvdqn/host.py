@@ -164,7 +164,8 @@ def pickle_envs(runners: HostRunners) -> bytes:
 
 
 def unpickle_envs(data: bytes, config: Config) -> list[gymnasium.Env]:
-    """Environments saved by `pickle_envs`, checked against the config (count and spaces)."""
+    """Environments saved by `pickle_envs`, their number checked against the config (the
+    vector env they go into checks that their spaces agree)."""
     from npvdqn.checkpoint import CheckpointError
 
     try:
