@@ -17,9 +17,11 @@ from gymnasium import spaces
 
 import npvdqn
 from npvdqn import host
+from npvdqn.checkpoint import Checkpointer
 from npvdqn.cli import main
 from npvdqn.config import Config, ConfigError
 from npvdqn.envs import CartPole, register_jax_env
+from npvdqn.policy import greedy_episodes
 from npvdqn.trainer import env_for, learns_at
 
 gymnax = pytest.importorskip("gymnax")
@@ -49,13 +51,33 @@ class Counter(gymnasium.Env):
         return np.array([self.count], np.float32), float(action), terminated, False, {}
 
 
+class Shifted(Counter):
+    """2-D observations and actions -1 and 0 (Discrete(2, start=-1)): reward 1 for action 0."""
+
+    def __init__(self):
+        super().__init__()
+        self.action_space = spaces.Discrete(2, start=-1)
+        self.observation_space = spaces.Box(0.0, 100.0, shape=(2, 3), dtype=np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros((2, 3), np.float32), {}
+
+    def step(self, action):
+        assert action in (-1, 0), action
+        self.count += 1
+        return np.full((2, 3), self.count, np.float32), float(action + 1), False, False, {}
+
+
 class Image(Counter):
     def __init__(self):
         super().__init__()
         self.observation_space = spaces.Box(0, 255, shape=(8, 8, 3), dtype=np.uint8)
 
 
-for env_id, entry_point in ((COUNTER_ID, Counter), (IMAGE_ID, Image)):
+SHIFTED_ID = "npvdqn-test/Shifted-v0"
+
+for env_id, entry_point in ((COUNTER_ID, Counter), (IMAGE_ID, Image), (SHIFTED_ID, Shifted)):
     if env_id not in gymnasium.registry:
         gymnasium.register(id=env_id, entry_point=entry_point, max_episode_steps=5)
 
@@ -229,6 +251,23 @@ def test_host_unsupported_envs_are_refused(env, what):
     assert what in str(error.value)
     if "Box" in what:
         assert "supported: Discrete actions and Box observations" in str(error.value)
+
+
+def test_a_saved_host_agent_takes_the_envs_own_observations_and_actions(tmp_path):
+    """2-D observations are flattened for the network, and a Discrete(n, start) action space
+    is shifted both ways: the env only ever sees -1 or 0 (it asserts so), and so does the user
+    of the saved policy."""
+    config = Config(env="gymnasium:" + SHIFTED_ID, **TINY)
+    out = tmp_path / "run"
+    result = npvdqn.train(config, out=out, observers=[Checkpointer(config, out)])
+    assert len(result.episodes) == 2 * 40 // 5
+    policy = npvdqn.load_agent(out)
+    assert policy.observation_shape == (2, 3)
+    assert policy(np.zeros((2, 3), np.float32)) in (-1, 0)
+    batch = policy(np.ones((4, 2, 3), np.float32))
+    assert batch.shape == (4,) and set(batch.tolist()) <= {-1, 0}
+    returns, lengths = greedy_episodes(policy, episodes=2)
+    assert (lengths == 5).all() and ((returns >= 0) & (returns <= 5)).all()
 
 
 def test_host_runs_refuse_worker_processes():

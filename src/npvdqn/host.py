@@ -113,13 +113,22 @@ def env_id(config: Config) -> str:
 def inspect_env(config: Config) -> tuple[int, tuple[int, ...]]:
     """(num_actions, flat observation shape) of the config's Gymnasium env; ConfigError if it
     cannot be made or its spaces are not supported."""
-    num_actions, obs_shape, _ = spaces(config)
-    return num_actions, obs_shape
+    found = spaces(config)
+    return found.num_actions, found.obs_shape
 
 
-def spaces(config: Config) -> tuple[int, tuple[int, ...], int]:
-    """`inspect_env` and the env's first action (Discrete(n, start)): actions are start … start
-    + n − 1 in the env, 0 … n − 1 in the agent."""
+class Spaces(NamedTuple):
+    """What the agent needs to know of a Gymnasium env's spaces."""
+
+    num_actions: int
+    obs_shape: tuple[int, ...]  # flat: (D,)
+    action_start: int  # Discrete(n, start): the env's actions are start … start + n − 1
+    env_obs_shape: tuple[int, ...]  # the env's own (1-D or 2-D)
+
+
+def spaces(config: Config) -> Spaces:
+    """The config's Gymnasium env's spaces; ConfigError if it cannot be made or its spaces are
+    not supported."""
     try:
         env = gymnasium.make(env_id(config))
     except (gymnasium.error.Error, ImportError) as error:
@@ -134,7 +143,8 @@ def spaces(config: Config) -> tuple[int, tuple[int, ...], int]:
     if not isinstance(obs_space, gymnasium.spaces.Box) or len(obs_space.shape) >= 3:
         raise ConfigError("env", config.env, f"its observation space is {obs_space} (images need "
                           "a convolutional network, which npvdqn does not have); " + SUPPORTED)
-    return int(action_space.n), (int(np.prod(obs_space.shape)),), int(action_space.start)
+    return Spaces(int(action_space.n), (int(np.prod(obs_space.shape)),),
+                  int(action_space.start), tuple(obs_space.shape))
 
 
 def _vector_env(config: Config, num_envs: int, envs: Sequence[gymnasium.Env] = ()
@@ -341,7 +351,7 @@ def greedy_episodes(config: Config, act_batch, params, *, episodes: int, seed: i
     """Returns and lengths of `episodes` greedy episodes of one seed's `params` on the host,
     all at once: `act_batch(keys [E], params, obs [E, D])` gives the agent's actions; resets
     are seeded from `seed`, and each episode is cut after the env's step limit."""
-    _, _, action_start = spaces(config)
+    action_start = spaces(config).action_start
     envs = _vector_env(config, episodes)
     resets = [int(x) for x in np.random.SeedSequence(seed).generate_state(episodes)]
     key = jax.random.key(seed)

@@ -41,8 +41,10 @@ class Policy:
         self.params = params
         self.seed_index = seed_index
         self.seed = config.seed_list[seed_index]
-        if host.on_host(config):  # a gymnasium: env; observations are flattened
-            self.num_actions, self.observation_shape, self.action_start = host.spaces(config)
+        if host.on_host(config):  # a gymnasium: env: the agent sees flat observations
+            found = host.spaces(config)
+            self.num_actions, self.action_start = found.num_actions, found.action_start
+            self.observation_shape = found.env_obs_shape
         else:
             env, env_params = env_for(config)
             self.num_actions = env.num_actions(env_params)
@@ -62,10 +64,11 @@ class Policy:
         obs = jnp.asarray(obs, jnp.float32)
         key = jax.random.key(0) if key is None else key
         if obs.shape == self.observation_shape:
-            return int(self._act(key, self.params, obs)) + self.action_start
+            return int(self._act(key, self.params, obs.reshape(-1))) + self.action_start
         if obs.shape[1:] == self.observation_shape:
             keys = jax.random.split(key, obs.shape[0])
-            return np.asarray(self._act_batch(keys, self.params, obs)) + self.action_start
+            flat = obs.reshape(obs.shape[0], -1)
+            return np.asarray(self._act_batch(keys, self.params, flat)) + self.action_start
         raise ValueError(f"observation of shape {tuple(obs.shape)}: expected "
                          f"{self.observation_shape} or (N, *{self.observation_shape})")
 
