@@ -310,6 +310,30 @@ def test_a_host_run_stopped_and_resumed_equals_the_uninterrupted_one(tmp_path, m
     assert all(1 <= r <= 500 for r in returns)  # CartPole-v1: +1 per step, at most 500 steps
 
 
+def test_a_killed_host_run_resumed_by_the_cli_equals_the_uninterrupted_one(tmp_path,
+                                                                           cache_env):
+    """The same as the compiled run's kill test, for a gymnasium: env (its envs pickled)."""
+    config = dataclasses.replace(HOST, steps=4000)
+    whole, out = tmp_path / "whole", tmp_path / "killed"
+    npvdqn.train(config, out=whole)
+    flags = ["--env", config.env, "--seeds", "2", "--envs-per-seed", "2", "--steps", "4000",
+             "--eval-every", "500", "--learning-starts", "200", "--eval-episodes", "2",
+             "--checkpoint-every", "500", "--quiet"]
+    state = out / "checkpoint" / checkpoint.STATE_FILE
+    proc = npvdqn_cli(["train", *flags, "--out", str(out)], cache_env)
+    deadline = time.monotonic() + 120
+    while not state.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()[-2000:]
+    saved = checkpoint.load(out, with_outputs=False)
+    assert 0 < saved.periods_done < saved.config.num_evals and saved.config == config
+    finish(npvdqn_cli(["train", "--resume", str(out)], cache_env))
+    for name in COMPARED:
+        assert (out / name).read_bytes() == (whole / name).read_bytes(), name
+
+
 class Unpicklable(gymnasium.Env):
     """A one-observation env holding a lambda, which pickle refuses."""
 
