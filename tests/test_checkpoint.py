@@ -70,6 +70,21 @@ def finish(proc: subprocess.Popen) -> None:
     assert proc.returncode == 0, err.decode()[-2000:]
 
 
+def train_and_kill_after_the_first_checkpoint(flags: list[str], out, env
+                                              ) -> checkpoint.Checkpoint:
+    """`npvdqn train FLAGS --out OUT` in a real process, SIGKILLed as soon as its first
+    checkpoint is on disk; that checkpoint, without outputs."""
+    state = out / "checkpoint" / checkpoint.STATE_FILE
+    proc = npvdqn_cli(["train", *flags, "--out", str(out)], env)
+    deadline = time.monotonic() + 120
+    while not state.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()[-2000:]
+    return checkpoint.load(out, with_outputs=False)
+
+
 @pytest.fixture(scope="module")
 def finished_run(tmp_path_factory, cache_env):
     """An uninterrupted gridworld run trained by `npvdqn train` (with its final checkpoint).
@@ -130,15 +145,7 @@ def test_a_crash_mid_write_keeps_the_previous_checkpoint(cartpole_checkpoint, tm
 def test_killed_and_resumed_run_equals_the_uninterrupted_one(finished_run, cache_env,
                                                              tmp_path):
     out = tmp_path / "killed"
-    state = out / "checkpoint" / checkpoint.STATE_FILE
-    proc = npvdqn_cli(["train", *RUN, "--out", str(out)], cache_env)
-    deadline = time.monotonic() + 120
-    while not state.exists() and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.01)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait(timeout=30)
-    assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()[-2000:]
-    saved = checkpoint.load(out, with_outputs=False)
+    saved = train_and_kill_after_the_first_checkpoint(RUN, out, cache_env)
     assert 0 < saved.periods_done < saved.config.num_evals  # killed mid-run
     assert not (out / "episodes.csv").exists()
 
@@ -319,15 +326,7 @@ def test_a_killed_host_run_resumed_by_the_cli_equals_the_uninterrupted_one(tmp_p
     flags = ["--env", config.env, "--seeds", "2", "--envs-per-seed", "2", "--steps", "4000",
              "--eval-every", "500", "--learning-starts", "200", "--eval-episodes", "2",
              "--checkpoint-every", "500", "--quiet"]
-    state = out / "checkpoint" / checkpoint.STATE_FILE
-    proc = npvdqn_cli(["train", *flags, "--out", str(out)], cache_env)
-    deadline = time.monotonic() + 120
-    while not state.exists() and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.01)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait(timeout=30)
-    assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()[-2000:]
-    saved = checkpoint.load(out, with_outputs=False)
+    saved = train_and_kill_after_the_first_checkpoint(flags, out, cache_env)
     assert 0 < saved.periods_done < saved.config.num_evals and saved.config == config
     finish(npvdqn_cli(["train", "--resume", str(out)], cache_env))
     for name in COMPARED:
