@@ -133,8 +133,7 @@ def train(config: Config, *, out: str | Path | None = None, overwrite: bool = Fa
         check_output_dir(Path(out), overwrite=overwrite)
     from npvdqn import host
 
-    on_host = host.on_host(config)
-    if on_host:  # the env runs on the host (npvdqn.host), in this process
+    if config.on_host:  # the env runs on the host (npvdqn.host), in this process
         host.inspect_env(config)
         if workers > 1:
             raise ConfigError("workers", workers, f"must be 0 or 1 for env={config.env!r}: "
@@ -144,7 +143,7 @@ def train(config: Config, *, out: str | Path | None = None, overwrite: bool = Fa
     bar = _ProgressBar(config) if progress else None
     observers = [*observers, *([bar.update] if bar else [])]
     with bar or contextlib.nullcontext():
-        if on_host:
+        if config.on_host:
             output, timings = host.run_host(config, observers=observers,
                                              start_from=start_from)
         else:

@@ -174,7 +174,7 @@ def templates(config: Config) -> tuple[Any, PeriodOutput]:
     """Shapes and dtypes of the config's training state and of one period's output."""
     from npvdqn import host
 
-    if host.on_host(config):
+    if config.on_host:
         return host.templates(config)
     trainer = make_trainer(config)
     keys = seed_keys(config)
@@ -294,7 +294,7 @@ def load_for_resume(run: str | Path) -> Checkpoint:
     if checkpoint.periods_done >= config.num_evals:
         raise CheckpointError(f"invalid resume={str(run)!r}: the run is finished "
                               f"({config.steps:,} of {config.steps:,} steps); nothing to resume")
-    if config.env.startswith("gymnasium:") and not checkpoint.host_envs:
+    if config.on_host and not checkpoint.host_envs:
         raise CheckpointError(f"invalid resume={str(run)!r}: its environments could not be "
                               "pickled when it was saved, so the run cannot continue exactly")
     return checkpoint

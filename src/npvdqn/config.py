@@ -129,6 +129,12 @@ class Config:
         return (self.gamma, self.gamma_short)[: self.num_horizons]
 
     @property
+    def on_host(self) -> bool:
+        """Whether the environment steps on the host, outside the compiled program (a
+        `gymnasium:` one; see npvdqn.host)."""
+        return self.env.startswith("gymnasium:")
+
+    @property
     def num_evals(self) -> int:
         return self.steps // self.eval_every
 
@@ -230,7 +236,7 @@ def validate(cfg: Config) -> None:
     _in_range(cfg, "exploration_fraction", 0.0, 1.0, low_open=True, high_open=False)
     _at_least(cfg, "eval_every", 1)
     _at_least(cfg, "envs_per_seed", 1)
-    if cfg.envs_per_seed > 1 and not cfg.env.startswith("gymnasium:"):
+    if cfg.envs_per_seed > 1 and not cfg.on_host:
         raise ConfigError("envs_per_seed", cfg.envs_per_seed,
                           f"must be 1 for env={cfg.env!r}: several environments per seed are "
                           "for gymnasium: envs (compiled envs batch the seeds instead)")

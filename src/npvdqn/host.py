@@ -101,11 +101,6 @@ class HostRunners:
     envs: tuple = flax.struct.field(pytree_node=False, default=())
 
 
-def on_host(config: Config) -> bool:
-    """Whether the config's environment runs on the host (a `gymnasium:` one)."""
-    return config.env.startswith(GYMNASIUM_PREFIX)
-
-
 def env_id(config: Config) -> str:
     return config.env.removeprefix(GYMNASIUM_PREFIX)
 

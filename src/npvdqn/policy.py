@@ -41,7 +41,7 @@ class Policy:
         self.params = params
         self.seed_index = seed_index
         self.seed = config.seed_list[seed_index]
-        if host.on_host(config):  # a gymnasium: env: the agent sees flat observations
+        if config.on_host:  # a gymnasium: env: the agent sees flat observations
             found = host.spaces(config)
             self.num_actions, self.action_start = found.num_actions, found.action_start
             self.observation_shape = found.env_obs_shape
@@ -80,7 +80,7 @@ def load_agent(path: str | Path, seed_index: int = 0) -> Policy:
     if isinstance(seed_index, bool) or not 0 <= seed_index < seeds:
         raise checkpoint.CheckpointError(f"invalid seed_index={seed_index!r}: the run has "
                                          f"{seeds} seed(s), 0 to {seeds - 1}")
-    agent = saved.runners.state.agent if host.on_host(saved.config) else saved.runners.agent
+    agent = saved.runners.state.agent if saved.config.on_host else saved.runners.agent
     params = jax.tree.map(lambda x: x[seed_index], agent.params)
     return Policy(saved.config, params, seed_index)
 
@@ -128,7 +128,7 @@ def greedy_episodes(policy: Policy, *, episodes: int, seed: int = 0) -> tuple[np
                                                                                np.ndarray]:
     """Returns and lengths of `episodes` greedy episodes, their keys drawn from `seed` (a
     `gymnasium:` run's play on the host, the others in one compiled program)."""
-    if host.on_host(policy.config):
+    if policy.config.on_host:
         return host.greedy_episodes(policy.config, policy._act_batch, policy.params,
                                     episodes=episodes, seed=seed)
     keys = jax.random.split(jax.random.key(seed), episodes)
