@@ -484,7 +484,7 @@ def run_host(config: Config, *, observers: Sequence[Any] = (),
     else:
         envs = _vector_env(config, 0, unpickle_envs(start_from.host_envs, config))
         saved = jax.tree.map(np.asarray, start_from.runners.replace(state=None))
-        runners = HostRunners(state, saved.obs, _Episodes(*saved.episode))
+        runners = HostRunners(state, saved.obs, saved.episode)
         outputs = list(start_from.outputs)
     runners = runners.replace(envs=tuple(envs.envs))
     action_start = int(envs.single_action_space.start)
