@@ -10,6 +10,7 @@ import textwrap
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import requires
 
 from npvdqn.results import RUN_FILES
 from npvdqn.sweep import SweepError, read_sweep
@@ -118,8 +119,8 @@ def test_bad_sweep_file_exits_2_in_one_line_before_ray_starts(tmp_path):
     assert not out.exists()
 
 
+@requires("ray.tune", "sweep")
 def test_real_sweep_on_local_ray(tmp_path):
-    pytest.importorskip("ray.tune")
     config = write(tmp_path, TINY_BASE + "[grid]\ngamma_short = [0.7, 0.8]\n")
     out = tmp_path / "sweep"
     proc = subprocess.run([sys.executable, "-m", "npvdqn.cli", "sweep", str(config),

@@ -8,14 +8,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import requires
 
-pytest.importorskip("tensorboardX")
-from tensorboardX.proto import event_pb2  # noqa: E402
+from npvdqn.api import train
+from npvdqn.cli import main
+from npvdqn.config import Config
+from npvdqn.tensorboard import TensorBoardLogger
 
-from npvdqn.api import train  # noqa: E402
-from npvdqn.cli import main  # noqa: E402
-from npvdqn.config import Config  # noqa: E402
-from npvdqn.tensorboard import TensorBoardLogger  # noqa: E402
+# Skipped only where tensorboardX is absent; installed but broken, the tests fail.
+pytestmark = requires("tensorboardX", "tensorboard")
 
 TINY = dict(env="gridworld", algo="npv", seeds=2, steps=1500, learning_starts=500,
             eval_every=500, eval_episodes=2, log_every=250, grid_max_steps=100)
@@ -24,6 +25,8 @@ TINY = dict(env="gridworld", algo="npv", seeds=2, steps=1500, learning_starts=50
 def read_scalars(run: Path) -> dict[str, list[tuple[int, float]]]:
     """Every scalar of a run folder's event files, parsed from the TFRecord framing:
     u64 length, u32 crc, `length` bytes of an Event proto, u32 crc."""
+    from tensorboardX.proto import event_pb2
+
     scalars = defaultdict(list)
     for path in sorted(run.glob("events.out.tfevents.*")):
         data = path.read_bytes()

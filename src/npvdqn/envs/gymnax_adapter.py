@@ -32,6 +32,7 @@ group `npvdqn.envs` in your package's metadata (`myenv = "mypkg.envs:make_myenv"
 from __future__ import annotations
 
 import importlib.metadata
+import importlib.util
 import math
 from collections.abc import Callable
 from typing import Any
@@ -115,14 +116,23 @@ def _flat(obs: jax.Array) -> jax.Array:
     return jnp.reshape(obs, (-1,)).astype(jnp.float32)
 
 
+def import_gymnax(name: str = GYMNAX_PREFIX + "ID"):
+    """The gymnax module; ConfigError saying whether it is absent or installed but broken."""
+    if importlib.util.find_spec("gymnax") is None:
+        raise ConfigError("env", name, "gymnax is not installed: pip install 'npvdqn[gymnax]'")
+    try:
+        import gymnax
+    except Exception as error:  # noqa: BLE001 (any failure of an installed package's import)
+        raise ConfigError("env", name, f"gymnax is installed but fails to import "
+                          f"({type(error).__name__}: {error}); reinstall it with "
+                          "pip install 'npvdqn[gymnax]'") from error
+    return gymnax
+
+
 def make_gymnax_env(env_id: str) -> tuple[GymnaxEnv, GymnaxParams]:
     """`gymnax.make(env_id)` behind the trainer's protocol; ConfigError if it cannot be run."""
     name = GYMNAX_PREFIX + env_id
-    try:
-        import gymnax
-    except ImportError as error:
-        raise ConfigError("env", name, "gymnax is not installed: pip install 'npvdqn[gymnax]'"
-                          ) from error
+    gymnax = import_gymnax(name)
     if env_id not in gymnax.registered_envs:
         known = ", ".join(gymnax.registered_envs)
         raise ConfigError("env", name, f"not a gymnax id; known: {known}")

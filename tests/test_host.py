@@ -1,7 +1,7 @@
-"""The user's own environments: gymnax compiled (gymnax_adapter), Gymnasium on the host (host.py).
-
-Termination against truncation and the true final observation, refusals of unsupported spaces,
-determinism, and learning two environments that are not the paper's to a stated threshold.
+"""Gymnasium environments on the host (host.py): termination against truncation and the true final
+observation, several environments per seed, refusals of unsupported spaces, determinism, saved
+agents, and learning Acrobot to a stated threshold. Needs no optional extra (gymnax's tests are
+in test_gymnax.py).
 """
 
 from __future__ import annotations
@@ -10,7 +10,6 @@ import dataclasses
 
 import gymnasium
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 from gymnasium import spaces
@@ -20,11 +19,8 @@ from npvdqn import host
 from npvdqn.checkpoint import Checkpointer
 from npvdqn.cli import main
 from npvdqn.config import Config, ConfigError
-from npvdqn.envs import CartPole, register_jax_env
 from npvdqn.policy import greedy_episodes
-from npvdqn.trainer import env_for, learns_at
-
-gymnax = pytest.importorskip("gymnax")
+from npvdqn.trainer import learns_at
 
 COUNTER_ID = "npvdqn-test/Counter-v0"
 IMAGE_ID = "npvdqn-test/Image-v0"
@@ -84,75 +80,6 @@ for env_id, entry_point in ((COUNTER_ID, Counter), (IMAGE_ID, Image), (SHIFTED_I
 TINY = dict(seeds=2, steps=40, eval_every=20, eval_episodes=2, learning_starts=8, batch_size=8,
             buffer_size=64, target_update_every=10)
 
-
-# ---- gymnax, compiled ----
-
-def _acrobot():
-    env, params = env_for(Config(env="gymnax:Acrobot-v1"))
-    raw_env, raw_params = gymnax.make("Acrobot-v1")
-    return env, params, raw_env, raw_params
-
-
-def test_gymnax_step_is_step_env_with_done_split_and_no_reset():
-    env, params, raw_env, raw_params = _acrobot()
-    assert (env.num_actions(params), env.observation_shape(params), params.max_steps) == (
-        3, (6,), 500)
-    _, state = env.reset(jax.random.key(0), params)
-    key = jax.random.key(1)
-    obs, next_state, reward, terminated, truncated = env.step(key, state, 2, params)
-    raw_obs, raw_state, raw_reward, raw_done, _ = raw_env.step_env(key, state, 2, raw_params)
-    np.testing.assert_array_equal(obs, raw_obs.astype(np.float32))
-    assert obs.dtype == jnp.float32 and reward == raw_reward == -1.0
-    assert not terminated and not truncated and not raw_done
-    assert next_state.time == 1
-
-
-def test_gymnax_time_limit_is_a_truncation_and_the_goal_a_termination():
-    env, params, raw_env, raw_params = _acrobot()
-    _, state = env.reset(jax.random.key(0), params)
-    key = jax.random.key(1)
-    # At the step limit, hanging down (-cos a1 - cos(a1 + a2) = -2 < 1): gymnax's done is
-    # only the limit, so a truncation; the state is not reset (time reaches 500).
-    last = state.replace(time=499)
-    _, after, _, terminated, truncated = env.step(key, last, 1, params)
-    assert raw_env.step_env(key, last, 1, raw_params)[3]
-    assert (bool(terminated), bool(truncated), int(after.time)) == (False, True, 500)
-    # Swung up (a1 = pi, a2 = 0: -cos a1 - cos(a1 + a2) = 2 > 1): a termination, at the limit
-    # too (the terminal condition wins), with reward 0 as gymnax gives it.
-    for time in (10, 499):
-        up = state.replace(joint_angle1=jnp.float32(np.pi), joint_angle2=jnp.float32(0.0),
-                           velocity_1=jnp.float32(0.0), velocity_2=jnp.float32(0.0),
-                           time=time)
-        _, _, reward, terminated, truncated = env.step(key, up, 1, params)
-        assert (bool(terminated), bool(truncated), float(reward)) == (True, False, 0.0)
-
-
-def test_gymnax_cartpole_terminates_like_gymnax():
-    env, params = env_for(Config(env="gymnax:CartPole-v1"))
-    _, state = env.reset(jax.random.key(0), params)
-    edge = state.replace(x=jnp.float32(2.399), x_dot=jnp.float32(1.0))
-    _, _, reward, terminated, truncated = env.step(jax.random.key(1), edge, 1, params)
-    assert (bool(terminated), bool(truncated), float(reward)) == (True, False, 1.0)
-
-
-@pytest.mark.parametrize("env, what", [("gymnax:Pendulum-v1", "action space is Box"),
-                                       ("gymnax:Breakout-MinAtar", "Box(10, 10, 4)"),
-                                       ("gymnax:NoSuch-v0", "not a gymnax id")])
-def test_gymnax_unsupported_envs_are_refused(env, what):
-    with pytest.raises(ConfigError, match="env") as error:
-        npvdqn.train(Config(env=env, **TINY))
-    assert what in str(error.value)
-
-
-def test_a_registered_jax_env_is_a_valid_env():
-    register_jax_env("test-cartpole", lambda: (CartPole(), CartPole().default_params()))
-    env, params = env_for(Config(env="test-cartpole"))
-    assert isinstance(env, CartPole) and params.max_steps == 500
-    with pytest.raises(ConfigError, match="register_jax_env"):
-        Config(env="not-registered")
-
-
-# ---- Gymnasium, on the host ----
 
 @pytest.mark.parametrize("terminate_at", [None, 3])
 def test_host_stores_the_true_final_observation(terminate_at):
@@ -275,16 +202,17 @@ def test_host_runs_refuse_worker_processes():
         npvdqn.train(Config(env="gymnasium:" + COUNTER_ID, **TINY), workers=2)
 
 
-@pytest.mark.parametrize("env", ["gymnasium:Pendulum-v1", "gymnax:Pendulum-v1"])
-def test_cli_refuses_an_unsupported_space_with_exit_2(env, tmp_path, capsys):
+def test_cli_refuses_an_unsupported_space_with_exit_2(tmp_path, capsys):
     out = tmp_path / "run"
-    assert main(["train", "--env", env, "--out", str(out), "--quiet"]) == 2
+    assert main(["train", "--env", "gymnasium:Pendulum-v1", "--out", str(out), "--quiet"]) == 2
     message = capsys.readouterr().err.strip()
     assert message.count("\n") == 0 and "Discrete actions and Box observations" in message
     assert not out.exists()
 
 
-# ---- learning two environments that are not the paper's ----
+
+# ---- learning an environment that is not the paper's ----
+
 
 LEARN = dict(lr=1e-3, loss="huber", batch_size=64, target_update_every=250,
              learning_starts=1_000, exploration_fraction=0.2, eval_episodes=5)
@@ -306,12 +234,3 @@ def test_learns_acrobot_with_four_envs_per_seed():
     result = npvdqn.train(Config(env="gymnasium:Acrobot-v1", seeds=2, steps=30_000,
                                  eval_every=5_000, envs_per_seed=4, **LEARN))
     assert result.summary["final_eval_return_mean"] > -150, result.summary
-
-
-def test_learns_catch_compiled():
-    """bsuite's Catch (gymnax, compiled): +1 for a caught ball, -1 for a missed one, so a random
-    policy scores about -0.6. Threshold: every seed's mean greedy return > 0.8 (measured: 1.0,
-    every evaluation of every seed)."""
-    result = npvdqn.train(Config(env="gymnax:Catch-bsuite", seeds=3, steps=5_000,
-                                 eval_every=2_500, **{**LEARN, "eval_episodes": 10}))
-    assert min(result.summary["final_eval_return_per_seed"]) > 0.8, result.summary
