@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from npvdqn import stats
+from npvdqn.analysis import stats
 
 
 def test_identical_groups_are_not_supported():

@@ -148,7 +148,7 @@ def plot(out: Path = Path("results/paper")) -> list[Path]:
     Args:
         out: Folder of the reproduction.
     """
-    from npvdqn import plots  # matplotlib is loaded only when figures are drawn
+    from npvdqn.analysis import plots  # matplotlib is loaded only when figures are drawn
 
     _require_runs(Path(out))
     paths = plots.plot(Path(out))
@@ -162,7 +162,7 @@ def report(out: Path = Path("results/paper")) -> Path:
     Args:
         out: Folder of the reproduction.
     """
-    from npvdqn import report as reporting
+    from npvdqn.analysis import report as reporting
 
     _require_runs(Path(out))
     path = reporting.write_report(Path(out))

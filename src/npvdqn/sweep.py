@@ -53,9 +53,9 @@ import numpy as np
 import pandas as pd
 import tyro
 
+from npvdqn.analysis.stats import mean_ci
 from npvdqn.config import Config, ConfigError
 from npvdqn.results import RUN_FILES, check_output_dir
-from npvdqn.stats import mean_ci
 
 SECTIONS = ("base", "grid", "random", "sweep")
 SWEEP_KEYS = ("num_samples", "seed")

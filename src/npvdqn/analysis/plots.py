@@ -14,6 +14,7 @@ import pandas as pd
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
+from npvdqn.analysis.stats import band, threshold
 from npvdqn.envs import (
     PatrolGridParams,
     discounted_optimal_return,
@@ -22,7 +23,6 @@ from npvdqn.envs import (
 )
 from npvdqn.presets import read_experiments
 from npvdqn.results import RunResult
-from npvdqn.stats import band, threshold
 
 FIGURES_DIR = "figures"
 STEP_BINS = 50

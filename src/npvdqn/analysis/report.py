@@ -16,16 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from npvdqn.config import Config
-from npvdqn.envs import (
-    PatrolGridParams,
-    discounted_optimal_return,
-    optimal_return,
-    random_policy_return,
-)
-from npvdqn.presets import EXPERIMENTS, quick, read_experiments, read_manifest
-from npvdqn.results import RunResult
-from npvdqn.stats import (
+from npvdqn.analysis.stats import (
     ALPHA,
     Comparison,
     Interval,
@@ -35,6 +26,15 @@ from npvdqn.stats import (
     ratio_of_means_ci,
     threshold,
 )
+from npvdqn.config import Config
+from npvdqn.envs import (
+    PatrolGridParams,
+    discounted_optimal_return,
+    optimal_return,
+    random_policy_return,
+)
+from npvdqn.presets import EXPERIMENTS, quick, read_experiments, read_manifest
+from npvdqn.results import RunResult
 
 REPORT = "report.md"
 THRESHOLD_FRACTIONS = (0.90, 0.95, 0.99)
