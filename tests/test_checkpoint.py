@@ -20,7 +20,7 @@ import npvdqn
 from npvdqn import checkpoint
 from npvdqn.cli import main
 from npvdqn.config import Config, ConfigError
-from npvdqn.trainer import make_trainer, seed_keys
+from npvdqn.runners.compiled import make_trainer, seed_keys
 
 # Gridworld, 2 seeds, 10 periods of 500 steps: long enough after the first checkpoint (step
 # 1,000) for the kill to land mid-run, short enough to train in seconds once compiled.
@@ -111,7 +111,7 @@ def test_round_trip_is_bit_identical_including_keys(finished_run, cartpole_check
     out, runners = cartpole_checkpoint
     loaded = checkpoint.load(out)
     assert loaded.config == CARTPOLE and loaded.periods_done == 0 and loaded.outputs == []
-    assert jax.dtypes.issubdtype(loaded.runners.key.dtype, jax.dtypes.prng_key)
+    assert jax.dtypes.issubdtype(loaded.runners.learner.key.dtype, jax.dtypes.prng_key)
     assert_identical(loaded.runners, runners)
     # A real mid-training state with its period outputs: load, save again, load again.
     trained = checkpoint.load(finished_run)
@@ -304,7 +304,7 @@ def test_a_host_run_stopped_and_resumed_equals_the_uninterrupted_one(tmp_path, m
                      observers=[checkpoint.Checkpointer(HOST, stopped), stop_after_two])
     saved = checkpoint.load(stopped)
     assert saved.periods_done == 2 and saved.host_envs and not (stopped / "episodes.csv").exists()
-    checkpoint.resume(stopped)
+    npvdqn.resume(stopped)
     for name in COMPARED:
         assert (stopped / name).read_bytes() == (whole / name).read_bytes(), name
 

@@ -8,6 +8,7 @@ import sys
 
 import pandas as pd
 import pytest
+from conftest import requires
 
 from npvdqn.cli import main
 
@@ -60,4 +61,15 @@ def test_bad_input_exits_2_without_traceback_or_files(tmp_path, args):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("env", ["gymnasium:Pendulum-v1",
+                                 pytest.param("gymnax:Pendulum-v1",
+                                              marks=requires("gymnax", "gymnax"))])
+def test_an_unsupported_space_exits_2_with_one_line(env, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["train", "--env", env, "--out", str(out), "--quiet"]) == 2
+    message = capsys.readouterr().err.strip()
+    assert message.count("\n") == 0 and "Discrete actions and Box observations" in message
     assert not out.exists()

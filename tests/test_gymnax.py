@@ -15,10 +15,9 @@ import pytest
 from conftest import requires
 
 import npvdqn
-from npvdqn.cli import main
 from npvdqn.config import Config, ConfigError
 from npvdqn.envs import CartPole, register_jax_env
-from npvdqn.trainer import env_for
+from npvdqn.runners.compiled import env_for
 
 if importlib.util.find_spec("gymnax") is not None:
     import gymnax
@@ -93,19 +92,15 @@ def test_a_registered_jax_env_is_a_valid_env():
     register_jax_env("test-cartpole", lambda: (CartPole(), CartPole().default_params()))
     env, params = env_for(Config(env="test-cartpole"))
     assert isinstance(env, CartPole) and params.max_steps == 500
+    # A Config checks the name's syntax only (a run folder of a user's env reads back
+    # without it); the run refuses a name nobody registered, in one line.
+    config = Config(env="not-registered", **TINY)
+    with pytest.raises(ConfigError, match="not a registered JAX environment"):
+        npvdqn.train(config)
     with pytest.raises(ConfigError, match="register_jax_env"):
-        Config(env="not-registered")
+        Config(env="no spaces allowed")
 
 
-
-
-@needs_gymnax
-def test_cli_refuses_an_unsupported_space_with_exit_2(tmp_path, capsys):
-    out = tmp_path / "run"
-    assert main(["train", "--env", "gymnax:Pendulum-v1", "--out", str(out), "--quiet"]) == 2
-    message = capsys.readouterr().err.strip()
-    assert message.count("\n") == 0 and "Discrete actions and Box observations" in message
-    assert not out.exists()
 
 
 LEARN = dict(lr=1e-3, loss="huber", batch_size=64, target_update_every=250,

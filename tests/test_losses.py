@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from npvdqn.losses import double_q_learning_target, q_learning_target, td_loss
+from npvdqn.core.losses import double_q_learning_target, q_learning_target, td_loss
 
 # ---------------------------------------------------------------- q_learning_target
 

@@ -10,7 +10,7 @@ import pytest
 
 import npvdqn
 from npvdqn.config import ConfigError
-from npvdqn.parallel import resolve_workers, split_seeds
+from npvdqn.runners.parallel import resolve_workers, split_seeds
 
 SMALL = dict(steps=2_000, learning_starts=500, eval_every=1_000, eval_episodes=2, log_every=500)
 
@@ -43,7 +43,7 @@ def test_two_workers_give_the_one_process_run_bit_for_bit():
     assert [done for done, _ in seen] == [1, 2]
     final = seen[-1][1]
     assert final.obs.shape[0] == cfg.seeds
-    assert jax.dtypes.issubdtype(final.key.dtype, jax.dtypes.prng_key)
+    assert jax.dtypes.issubdtype(final.learner.key.dtype, jax.dtypes.prng_key)
     alone = npvdqn.train(dataclasses.replace(cfg, seed=2, seeds=1), workers=1)
     np.testing.assert_array_equal(
         alone.episodes["return"],
@@ -54,11 +54,11 @@ def test_a_worker_that_dies_before_connecting_is_an_error_not_a_hang(tmp_path, m
     # The workers import a package that raises, so each exits with code 1 before its hello.
     (tmp_path / "npvdqn").mkdir()
     (tmp_path / "npvdqn" / "__init__.py").write_text("raise ImportError('broken worker')\n")
-    from npvdqn import parallel
+    from npvdqn.runners import parallel
 
     environment = parallel._worker_environment
     monkeypatch.setattr(parallel, "_worker_environment",
                         lambda: {**environment(), "PYTHONPATH": str(tmp_path)})
     config = npvdqn.Config(seeds=2, steps=2_000, learning_starts=500, eval_every=1_000)
     with pytest.raises(RuntimeError, match="exited with code 1 before it connected"):
-        parallel.run_periods_parallel(config, workers=2)
+        parallel.run_parallel(config, workers=2)

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from npvdqn.selection import (
+from npvdqn.core.selection import (
     ambiguity,
     gap_ambiguity,
     ratio,

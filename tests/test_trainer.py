@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import npvdqn
-from npvdqn.trainer import make_train, seed_keys
+from npvdqn.runners.compiled import make_train, seed_keys
 
 SMALL = dict(steps=3_000, learning_starts=500, eval_every=1_500, eval_episodes=2, log_every=500)
 
@@ -96,7 +96,7 @@ def test_truncation_is_never_stored_as_termination():
     cfg = npvdqn.Config(env="gridworld", algo="dqn", seeds=1, grid_max_steps=5, grid_goals=100,
                         **SMALL)
     out = jax.jit(make_train(cfg))(seed_keys(cfg))
-    assert not np.asarray(out.final.buffer.data.terminated).any()
+    assert not np.asarray(out.final.learner.buffer.data.terminated).any()
     assert not np.asarray(out.steps.terminated).any()
     assert np.asarray(out.steps.done).sum() == 3_000 // 5
 
@@ -104,10 +104,10 @@ def test_truncation_is_never_stored_as_termination():
 def test_cartpole_terminations_are_stored(cartpole_npv):
     cfg, _ = cartpole_npv
     out = jax.jit(make_train(cfg))(seed_keys(cfg))
-    stored = np.asarray(out.final.buffer.data.terminated)
+    stored = np.asarray(out.final.learner.buffer.data.terminated)
     assert stored.any()
     # Every stored termination is a real one: the stored next state is beyond the limits.
-    next_obs = np.asarray(out.final.buffer.data.next_obs)[stored]
+    next_obs = np.asarray(out.final.learner.buffer.data.next_obs)[stored]
     beyond = (np.abs(next_obs[:, 0]) > 2.4) | (np.abs(next_obs[:, 2]) > 12 * 2 * np.pi / 360)
     assert beyond.all()
 

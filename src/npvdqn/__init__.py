@@ -4,12 +4,13 @@ Importing the package registers the patrol gridworld with Gymnasium as `npvdqn/P
 """
 
 from npvdqn import envs  # noqa: F401  (registers npvdqn/PatrolGrid-v0)
-from npvdqn.api import train
-from npvdqn.config import Config, ConfigError
+from npvdqn.api import resume, train
+from npvdqn.config import Config
+from npvdqn.errors import CheckpointError, ConfigError
 from npvdqn.policy import load_agent
 from npvdqn.results import RunResult, read_run, write_run
-from npvdqn.trainer import make_train
+from npvdqn.runners import make_train
 
-__all__ = ["Config", "ConfigError", "RunResult", "load_agent", "make_train", "read_run", "train",
-           "write_run"]
+__all__ = ["CheckpointError", "Config", "ConfigError", "RunResult", "load_agent", "make_train",
+           "read_run", "resume", "train", "write_run"]
 __version__ = "0.1.0"

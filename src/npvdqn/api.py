@@ -8,38 +8,23 @@
 from __future__ import annotations
 
 import contextlib
-import os
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Protocol
+from typing import Any
 
-import jax
-import jax.numpy as jnp
-import numpy as np
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from npvdqn.config import Config, ConfigError
+from npvdqn.checkpoint import Checkpoint, Checkpointer, load_for_resume
+from npvdqn.config import Config
 from npvdqn.results import RunResult, check_output_dir, from_output, write_run
-from npvdqn.trainer import (
-    PeriodOutput,
-    RunnerState,
-    TrainOutput,
-    env_for,
-    join_periods,
-    make_trainer,
-    seed_keys,
-)
-
-if TYPE_CHECKING:
-    from npvdqn.checkpoint import Checkpoint
+from npvdqn.runners import PeriodObserver, PeriodOutput, make_runner
 
 
 class _ProgressBar:
     """A rich progress bar, updated between evaluation periods (never inside the program)."""
 
     def __init__(self, config: Config):
-        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
         self.config = config
         self.progress = Progress(
             TextColumn(f"{config.algo} {config.env} x{config.seeds} seeds"), BarColumn(),
@@ -58,7 +43,7 @@ class _ProgressBar:
     def __exit__(self, *exc):
         self.progress.stop()
 
-    def update(self, periods_done: int, output: PeriodOutput, runners: RunnerState) -> None:
+    def update(self, periods_done: int, output: PeriodOutput, runners: Any) -> None:
         steps = output.steps
         done = periods_done * self.config.eval_every
         finished = steps.done.sum()
@@ -66,56 +51,6 @@ class _ProgressBar:
         elapsed = time.perf_counter() - self.start
         self.progress.update(self.task, completed=done, ret=float(recent),
                              rate=done * self.config.seeds / max(elapsed, 1e-9))
-
-
-class PeriodObserver(Protocol):
-    """Called on the host after each evaluation period (progress, logging, checkpoints).
-
-    `periods_done` counts the finished periods (1-based); `output` is that period's numpy
-    output; `runners` is the batched training state after it (do not modify it).
-    """
-
-    def __call__(self, periods_done: int, output: PeriodOutput, runners: RunnerState) -> None: ...
-
-
-def run_periods(config: Config, *, observers: Sequence[PeriodObserver] = (), workers: int = 1,
-                start_from: Checkpoint | None = None) -> tuple[TrainOutput, dict]:
-    """Run the compiled period program once per evaluation period; return the joined run.
-
-    Identical, bit for bit, to `jax.jit(make_train(config))(keys)`: the same program, cut at
-    the evaluation boundaries so that the host can observe the run between the periods.
-    `workers` > 1 splits the seeds over that many processes, one per CPU core (0: one per
-    available core for runs of 100,000 steps or more in all), with the same result
-    (npvdqn.parallel).
-    `start_from` (a checkpoint.Checkpoint) continues a stopped run after its finished periods,
-    with their outputs, so that the joined run is still the uninterrupted one (one process).
-    """
-    from npvdqn.parallel import resolve_workers, run_periods_parallel
-
-    workers = resolve_workers(workers, config.seeds, config.seeds * config.steps)
-    if workers > 1 and start_from is not None:
-        raise ValueError("a run resumes in one process: give workers=1 with start_from")
-    if workers > 1:
-        return run_periods_parallel(config, workers=workers, observers=observers)
-    keys = seed_keys(config)
-    trainer = make_trainer(config)
-    start = time.perf_counter()
-    runners = jax.jit(trainer.init)(keys) if start_from is None else start_from.runners
-    period = jax.jit(trainer.period, donate_argnums=0).lower(
-        runners, keys, jnp.int32(0)).compile()
-    compile_seconds = time.perf_counter() - start
-    start = time.perf_counter()
-    outputs = [] if start_from is None else list(start_from.outputs)
-    for index in range(len(outputs), config.num_evals):
-        runners, output = period(runners, keys, jnp.int32(index))
-        outputs.append(jax.device_get(output))
-        for observe in observers:
-            observe(index + 1, outputs[-1], runners)
-    runners = jax.block_until_ready(runners)
-    run_seconds = time.perf_counter() - start
-    stacked = jax.tree.map(lambda *xs: np.stack(xs), *outputs)
-    return join_periods(stacked, runners), {"compile_seconds": compile_seconds,
-                                            "run_seconds": run_seconds}
 
 
 def train(config: Config, *, out: str | Path | None = None, overwrite: bool = False,
@@ -127,28 +62,16 @@ def train(config: Config, *, out: str | Path | None = None, overwrite: bool = Fa
     unless `overwrite`), so a refused run costs nothing and writes nothing. `observers` are
     called after each evaluation period (see PeriodObserver); they never change a result.
     `workers`: processes to split the seeds over (0: one per CPU core); never changes a result.
-    `start_from` continues a stopped run (see run_periods and checkpoint.resume).
+    `start_from` (a checkpoint.Checkpoint) continues a stopped run after its finished periods,
+    so that the joined run is still the uninterrupted one (one process; see `resume`).
     """
     if out is not None:
         check_output_dir(Path(out), overwrite=overwrite)
-    from npvdqn import host
-
-    if config.on_host:  # the env runs on the host (npvdqn.host), in this process
-        host.inspect_env(config)
-        if workers > 1:
-            raise ConfigError("workers", workers, f"must be 0 or 1 for env={config.env!r}: "
-                              "gymnasium: envs step in this one process")
-    else:
-        env_for(config)  # an unsupported env is a ConfigError before any training
+    runner = make_runner(config, workers=workers)  # an unsupported env: ConfigError here
     bar = _ProgressBar(config) if progress else None
     observers = [*observers, *([bar.update] if bar else [])]
     with bar or contextlib.nullcontext():
-        if config.on_host:
-            output, timings = host.run_host(config, observers=observers,
-                                             start_from=start_from)
-        else:
-            output, timings = run_periods(config, observers=observers, workers=workers,
-                                          start_from=start_from)
+        output, timings = runner.run(observers=observers, start_from=start_from)
     result = from_output(config, output, timings)
     if out is not None:
         # Observers that write into `out` while training (checkpoints) name what they wrote.
@@ -157,16 +80,14 @@ def train(config: Config, *, out: str | Path | None = None, overwrite: bool = Fa
     return result
 
 
-def enable_compilation_cache(path: str | Path | None = None) -> Path | None:
-    """Keep compiled programs on disk, so a run of an already-seen config skips compiling.
+def resume(run: str | Path, *, progress: bool = False,
+           observers: Sequence[PeriodObserver] = ()) -> RunResult:
+    """Continue the stopped run in folder `run` from its last checkpoint, with its stored config.
 
-    The folder is `path`, else $NPVDQN_JAX_CACHE, else ~/.cache/npvdqn/jax; the value `off`
-    turns the cache off. Cached programs are keyed by JAX on the program and its versions,
-    so the cache never changes a result.
+    The run folder is written as if the run had never stopped (the timings in summary.json are
+    those of the resumed part), and checkpoints go on at the stored `checkpoint_every`.
     """
-    choice = str(path or os.environ.get("NPVDQN_JAX_CACHE", Path.home() / ".cache/npvdqn/jax"))
-    if choice == "off":
-        return None
-    jax.config.update("jax_compilation_cache_dir", choice)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-    return Path(choice)
+    checkpoint = load_for_resume(run)
+    saver = Checkpointer(checkpoint.config, run, resumed=checkpoint)
+    return train(checkpoint.config, out=run, overwrite=True, progress=progress,
+                 observers=[saver, *observers], start_from=checkpoint)

@@ -21,8 +21,10 @@ import subprocess
 import sys
 import time
 
+from npvdqn.cache import enable_compilation_cache
 from npvdqn.config import Config
-from npvdqn.parallel import WORKER_XLA_FLAGS, available_cores, resolve_workers
+from npvdqn.runners import make_runner
+from npvdqn.runners.parallel import WORKER_XLA_FLAGS, available_cores, resolve_workers
 
 BEDS = {"cartpole": (4, 2), "gridworld": (4, 4)}  # observation size, number of actions
 VARIANTS = {"dqn": dict(algo="dqn"), "npv": dict(algo="npv", layout="separate"),
@@ -122,11 +124,9 @@ def matmul_rate_processes(processes: int, obs_size: int, hidden: tuple[int, ...]
 
 def time_project(config: Config, *, repeats: int, workers: int) -> dict:
     """Median steps/s of the config over `repeats` runs (compile apart), and its compile time."""
-    from npvdqn.api import run_periods
-
     rates, compiles = [], []
     for _ in range(repeats):
-        _, timings = run_periods(config, workers=workers)
+        _, timings = make_runner(config, workers=workers).run()
         rates.append(config.steps * config.seeds / timings["run_seconds"])
         compiles.append(timings["compile_seconds"])
     return {"sps": statistics.median(rates), "sps_min": min(rates), "sps_max": max(rates),
@@ -169,8 +169,6 @@ def bench(json: bool = False, quick: bool = False, steps: int = 20_000, repeats:
         workers: Processes for the 10-seed runs (0: one per CPU core); 1-seed runs use one.
         sb3_repeats: Timed runs of Stable-Baselines3 (about 40 s each at 20,000 steps).
     """
-    from npvdqn.api import enable_compilation_cache
-
     enable_compilation_cache()
     learning_starts = 1_000
     beds, variants, seed_counts = tuple(BEDS), tuple(VARIANTS), (1, 10)

@@ -31,8 +31,6 @@ import json
 import os
 import tempfile
 import uuid
-import warnings
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -42,19 +40,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from npvdqn.config import Config
-from npvdqn.results import CHECKPOINT_DIR, RunResult
-from npvdqn.trainer import PeriodOutput, RunnerState, make_trainer, seed_keys
+from npvdqn.errors import CheckpointError
+from npvdqn.results import CHECKPOINT_DIR
+from npvdqn.runners import PeriodOutput, Runner, make_runner
+from npvdqn.runners.base import seed_keys
 
 STATE_FILE = "state.msgpack"
 PERIODS_DIR = "periods"
-FORMAT = "npvdqn-checkpoint/2"
-
-
-class CheckpointError(Exception):
-    """A saved agent cannot be loaded, resumed or used as asked; the message says why.
-
-    Not a ValueError, for the reason given at ConfigError: the CLI reports it in one line.
-    """
+FORMAT = "npvdqn-checkpoint/3"
 
 
 class Checkpoint(NamedTuple):
@@ -62,10 +55,11 @@ class Checkpoint(NamedTuple):
 
     config: Config
     periods_done: int
-    runners: Any  # RunnerState or host.HostRunners, batched over seeds
+    runners: Any  # the runner's state (compiled.RunnerState, host.HostRunners), batched
     outputs: list[PeriodOutput]  # numpy, one per finished period (empty if not loaded)
     host_envs: bytes = b""  # a gymnasium: run's pickled environments
     run_id: str = ""  # ties the period files to the state file; new for each fresh run
+    resumable: bool = True  # False where the runner could not save all it needs to go on
 
 
 def new_run_id() -> str:
@@ -97,6 +91,7 @@ def state_bytes(checkpoint: Checkpoint) -> bytes:
         "key_impl": _key_impl(checkpoint.runners) or "",
         "runners": _raw(checkpoint.runners),
         "host_envs": checkpoint.host_envs,
+        "resumable": checkpoint.resumable,
     })
 
 
@@ -170,18 +165,6 @@ def _fit(template, state: dict, what: str, impl: str):
     return jax.tree.unflatten(treedef, leaves)
 
 
-def templates(config: Config) -> tuple[Any, PeriodOutput]:
-    """Shapes and dtypes of the config's training state and of one period's output."""
-    from npvdqn import host
-
-    if config.on_host:
-        return host.templates(config)
-    trainer = make_trainer(config)
-    keys = seed_keys(config)
-    runners = jax.eval_shape(trainer.init, keys)
-    return runners, jax.eval_shape(trainer.period, runners, keys, jnp.int32(0))[1]
-
-
 def _restore(data: bytes, what: str) -> dict:
     try:
         state = flax.serialization.msgpack_restore(data)
@@ -201,7 +184,7 @@ def load_folder(folder: Path, *, with_outputs: bool = True) -> Checkpoint:
     """Rebuild a checkpoint; the state comes back as jax arrays, the outputs as numpy."""
     state = _restore((folder / STATE_FILE).read_bytes(), "state file")
     config = Config.from_dict(json.loads(state["config"]))
-    runner_template, output_template = templates(config)
+    runner_template, output_template = make_runner(config).templates()
     impl = state["key_impl"] or str(jax.random.key_impl(seed_keys(config)))
     runners = jax.device_put(_fit(runner_template, state["runners"], "training state", impl))
     periods_done, run_id = int(state["periods_done"]), str(state["run_id"])
@@ -216,7 +199,8 @@ def load_folder(folder: Path, *, with_outputs: bool = True) -> Checkpoint:
                                   "run than its state file")
         outputs.append(jax.device_get(_fit(output_template, period["output"],
                                            "period outputs", impl)))
-    return Checkpoint(config, periods_done, runners, outputs, bytes(state["host_envs"]), run_id)
+    return Checkpoint(config, periods_done, runners, outputs, bytes(state["host_envs"]), run_id,
+                      bool(state["resumable"]))
 
 
 def checkpoint_folder(path: str | Path) -> Path:
@@ -247,13 +231,14 @@ class Checkpointer:
 
     writes = (CHECKPOINT_DIR,)
 
-    def __init__(self, config: Config, out: str | Path, *, resumed: Checkpoint | None = None):
+    def __init__(self, config: Config, out: str | Path, *, resumed: Checkpoint | None = None,
+                 runner: Runner | None = None):
         self.config = config
         self.folder = Path(out) / CHECKPOINT_DIR
         self.outputs = list(resumed.outputs) if resumed else []
         self.run_id = resumed.run_id if resumed else new_run_id()
         self.saved = len(self.outputs)  # period files on disk that belong to this run
-        self.warned = False
+        self.runner = runner or make_runner(config)
 
     def due(self, periods_done: int) -> bool:
         every = self.config.checkpoint_every
@@ -261,29 +246,19 @@ class Checkpointer:
         return periods_done == self.config.num_evals or (every > 0 and steps % every == 0)
 
     def __call__(self, periods_done: int, output: PeriodOutput, runners: Any) -> None:
-        from npvdqn import host
-
         self.outputs.append(output)
         if len(self.outputs) != periods_done:
             raise CheckpointError(f"the checkpointer saw {len(self.outputs)} periods, the run "
                                   f"{periods_done}: give it the checkpoint of a resumed run")
         if not self.due(periods_done):
             return
-        host_envs = b""
-        if isinstance(runners, host.HostRunners):
-            try:
-                host_envs = host.pickle_envs(runners)
-            except CheckpointError as error:  # still save the agent, for eval and load_agent
-                if not self.warned:
-                    warnings.warn(f"{error}: the checkpoints in {self.folder} hold the agent "
-                                  "but cannot resume the run", stacklevel=2)
-                    self.warned = True
-            runners = runners.replace(envs=())
-        elif not isinstance(runners, RunnerState):
+        if runners is None:
             raise CheckpointError("checkpoints need the whole training state on this process; "
                                   "this runner does not provide it (train without workers)")
-        save(self.folder, Checkpoint(self.config, periods_done, runners, self.outputs,
-                                     host_envs, self.run_id), periods_from=self.saved)
+        state, extra = self.runner.saved_state(runners)
+        save(self.folder, Checkpoint(self.config, periods_done, state, self.outputs,
+                                     extra or b"", self.run_id, resumable=extra is not None),
+             periods_from=self.saved)
         self.saved = periods_done
 
 
@@ -294,22 +269,7 @@ def load_for_resume(run: str | Path) -> Checkpoint:
     if checkpoint.periods_done >= config.num_evals:
         raise CheckpointError(f"invalid resume={str(run)!r}: the run is finished "
                               f"({config.steps:,} of {config.steps:,} steps); nothing to resume")
-    if config.on_host and not checkpoint.host_envs:
+    if not checkpoint.resumable:
         raise CheckpointError(f"invalid resume={str(run)!r}: its environments could not be "
                               "pickled when it was saved, so the run cannot continue exactly")
     return checkpoint
-
-
-def resume(run: str | Path, *, progress: bool = False,
-           observers: Sequence[Any] = ()) -> RunResult:
-    """Continue the stopped run in folder `run` from its last checkpoint, with its stored config.
-
-    The run folder is written as if the run had never stopped (the timings in summary.json are
-    those of the resumed part), and checkpoints go on at the stored `checkpoint_every`.
-    """
-    from npvdqn.api import train
-
-    checkpoint = load_for_resume(run)
-    saver = Checkpointer(checkpoint.config, run, resumed=checkpoint)
-    return train(checkpoint.config, out=run, overwrite=True, progress=progress,
-                 observers=[saver, *observers], start_from=checkpoint)

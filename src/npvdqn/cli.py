@@ -13,9 +13,13 @@ from typing import Annotated
 
 import tyro
 
+from npvdqn.api import train as run_training
 from npvdqn.bench import bench
-from npvdqn.checkpoint import Checkpointer, CheckpointError, load_for_resume
-from npvdqn.config import Config, ConfigError
+from npvdqn.cache import enable_compilation_cache
+from npvdqn.checkpoint import Checkpointer, load_for_resume
+from npvdqn.config import Config
+from npvdqn.errors import CheckpointError, ConfigError
+from npvdqn.policy import greedy_episodes, greedy_rollout, load_agent
 from npvdqn.reproduce import ReproduceError, plot, report, reproduce
 from npvdqn.results import OutputDirError
 from npvdqn.sweep import sweep
@@ -40,8 +44,6 @@ def train(config: Annotated[Config, tyro.conf.OmitArgPrefixes], out: Path = Path
             one; a gymnasium: env runs in this process, so 0 or 1). Results are the same for
             any number.
     """
-    from npvdqn.api import train as run_training
-
     start_from = None
     if resume is not None:
         _refuse_flags_with_resume(config, out)
@@ -83,8 +85,6 @@ def evaluate(run: Annotated[Path, tyro.conf.Positional], episodes: int = 10, see
         seed: Seed of the episodes' resets and selector draws.
         seed_index: Which of the run's seeds plays (0-based).
     """
-    from npvdqn.policy import greedy_episodes, load_agent
-
     if isinstance(episodes, bool) or episodes < 1:
         raise ConfigError("episodes", episodes, "must be an integer >= 1")
     policy = load_agent(run, seed_index=seed_index)
@@ -107,8 +107,6 @@ def render(run: Annotated[Path, tyro.conf.Positional], out: Path, seed_index: in
         seed_index: Which of the run's seeds plays (0-based).
         seed: Seed of the episode's reset and selector draws.
     """
-    from npvdqn.policy import greedy_rollout, load_agent
-
     if out.suffix.lower() != ".gif":
         raise CheckpointError(f"invalid out={str(out)!r}: give a file name ending in .gif")
     policy = load_agent(run, seed_index=seed_index)
@@ -129,8 +127,6 @@ COMMANDS = {"train": train, "reproduce": reproduce, "plot": plot, "report": repo
 
 
 def main(argv: list[str] | None = None) -> int:
-    from npvdqn.api import enable_compilation_cache
-
     enable_compilation_cache()
     try:
         tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="npvdqn", args=argv)

@@ -10,29 +10,21 @@ from __future__ import annotations
 import dataclasses
 import json
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, get_args
 
-ENVS = ("cartpole", "gridworld")
-EXTERNAL_ENV_PREFIXES = ("gymnasium:", "gymnax:")
-ALGOS = ("dqn", "npv")
-RULES = ("paper", "intent")
-AMBIGUITIES = ("range", "gap")
-LAYOUTS = ("separate", "shared")
-LOSSES = ("mse", "huber")
+from npvdqn.envs.registry import GYMNASIUM_PREFIX, check_env_name
+from npvdqn.errors import ConfigError
 
+# Each set of allowed values once: the type of its field, and the tuple validation reads.
+Algo = Literal["dqn", "npv"]
+Rule = Literal["paper", "intent"]
+Ambiguity = Literal["range", "gap"]
+Layout = Literal["separate", "shared"]
+Loss = Literal["mse", "huber"]
+ALGOS, RULES, AMBIGUITIES, LAYOUTS, LOSSES = (get_args(t) for t in (Algo, Rule, Ambiguity,
+                                                                    Layout, Loss))
 
-class ConfigError(Exception):
-    """A config field holds a value that is not allowed; the message names field and range.
-
-    Not a ValueError on purpose: the CLI parser (tyro) swallows ValueErrors into a panel,
-    and the CLI reports a bad field in one line itself.
-    """
-
-    def __init__(self, field: str, value: object, allowed: str):
-        self.field = field
-        self.value = value
-        self.allowed = allowed
-        super().__init__(f"invalid {field}={value!r}: {allowed}")
+__all__ = ["Config", "ConfigError", "validate"]
 
 
 @dataclass(frozen=True)
@@ -43,7 +35,7 @@ class Config:
     """`cartpole` (CartPole-v1 dynamics in JAX), `gridworld` (the patrol grid), `gymnasium:ID`
     (any Gymnasium env with Discrete actions and Box observations, run on the host) or
     `gymnax:ID` (a gymnax env, compiled like the built-in beds)."""
-    algo: Literal["dqn", "npv"] = "npv"
+    algo: Algo = "npv"
     """`dqn`: one Q-function; `npv`: adds the short-horizon Q' and the NPV action selector."""
     seeds: int = 10
     """Number of independent runs (restarts), batched in one compiled program. >= 1."""
@@ -62,20 +54,20 @@ class Config:
     """Discount γ' of the short-horizon Q-function (npv only), in (0, gamma)."""
     k: float = 2.0
     """Exponent k of eq. 10 in the probability of taking Q''s action. > 0."""
-    rule: Literal["paper", "intent"] = "paper"
+    rule: Rule = "paper"
     """Selector rule: `paper` = eq. 10 as printed, `intent` = the text's intent (SPEC.md §2)."""
-    ambiguity: Literal["range", "gap"] = "range"
+    ambiguity: Ambiguity = "range"
     """Ambiguity measure: `range` = eq. 11's ratio, `gap` = exp(-(1-γ)(max-second)/tau)."""
     tau: float = 1.0
     """Scale of the `gap` ambiguity, in reward units. > 0."""
-    layout: Literal["separate", "shared"] = "separate"
+    layout: Layout = "separate"
     """`separate`: Q and Q' are two networks of the DQN's size; `shared`: one trunk, two heads."""
 
     hidden: tuple[int, ...] = (120, 84)
     """Hidden layer sizes of the ReLU MLP. Each >= 1."""
     lr: float = 1e-4
     """Adam learning rate. > 0."""
-    loss: Literal["mse", "huber"] = "mse"
+    loss: Loss = "mse"
     """TD loss: `mse` (the paper's squared TD error) or `huber`."""
     huber_delta: float = 1.0
     """Huber loss threshold (loss=huber only). > 0."""
@@ -131,8 +123,8 @@ class Config:
     @property
     def on_host(self) -> bool:
         """Whether the environment steps on the host, outside the compiled program (a
-        `gymnasium:` one; see npvdqn.host)."""
-        return self.env.startswith("gymnasium:")
+        `gymnasium:` one; see npvdqn.runners.host)."""
+        return self.env.startswith(GYMNASIUM_PREFIX)
 
     @property
     def num_evals(self) -> int:
@@ -193,23 +185,9 @@ def _in_range(cfg: Config, field: str, low: float, high: float, *, low_open: boo
         raise ConfigError(field, value, f"must be in {lo}{low}, {high}{hi}")
 
 
-def _known_env(env: str) -> bool:
-    """A built-in bed, a prefixed id (the env itself is inspected when the run starts), or a
-    registered JAX environment."""
-    if env in ENVS or any(env.startswith(p) and len(env) > len(p)
-                          for p in EXTERNAL_ENV_PREFIXES):
-        return True
-    from npvdqn.envs.gymnax_adapter import jax_env_names
-
-    return env in jax_env_names()
-
-
 def validate(cfg: Config) -> None:
     """Raise ConfigError on the first field that is out of range."""
-    if not _known_env(cfg.env):
-        raise ConfigError("env", cfg.env, f"allowed: {', '.join(ENVS)}, "
-                          f"{', '.join(p + 'ID' for p in EXTERNAL_ENV_PREFIXES)} or a name "
-                          "registered with npvdqn.envs.register_jax_env")
+    check_env_name(cfg.env)
     _choice(cfg, "algo", ALGOS)
     _choice(cfg, "rule", RULES)
     _choice(cfg, "ambiguity", AMBIGUITIES)

@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from npvdqn.policy import Rollout
-from npvdqn.trainer import env_for
+from npvdqn.runners.compiled import env_for
+from npvdqn.runners.greedy import GreedyCarry
 
 MAX_FRAMES = 300
 BACKGROUND = (250, 250, 250)
@@ -89,15 +89,16 @@ def cartpole_frame(states, t: int, *, x_threshold: float, pole_length: float,
     return image
 
 
-def render_gif(config, rollout: Rollout, out: str | Path, *,
+def render_gif(config, rollout: GreedyCarry, out: str | Path, *,
                max_frames: int = MAX_FRAMES) -> int:
-    """Draw the episode into the GIF file `out`; returns the number of frames."""
+    """Draw the recorded episode (`policy.greedy_rollout`) into the GIF file `out`; returns
+    the number of frames."""
     _, env_params = env_for(config)
     length = int(rollout.length)
-    states = rollout.env_states
+    states = rollout.trace.env_states
     steps = frame_steps(length, max_frames)
     if config.env == "gridworld":
-        frames = [gridworld_frame(states, np.asarray(rollout.rewards), int(t),
+        frames = [gridworld_frame(states, np.asarray(rollout.trace.rewards), int(t),
                                   half_width=int(env_params.half_width),
                                   num_goals=int(env_params.num_goals)) for t in steps]
         milliseconds = 120

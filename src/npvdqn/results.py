@@ -25,7 +25,7 @@ import numpy as np
 import pandas as pd
 
 from npvdqn.config import Config
-from npvdqn.trainer import epsilon_at
+from npvdqn.core.schedules import epsilon_at
 
 RUN_FILES = ("config.json", "episodes.csv", "evals.csv", "train_log.csv", "summary.json")
 CHECKPOINT_DIR = "checkpoint"  # written into the run folder during training (npvdqn.checkpoint)

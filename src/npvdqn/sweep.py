@@ -217,7 +217,8 @@ def _run_trial(params: dict) -> None:
     """A Ray Tune trainable: train one trial's Config and write its run folder."""
     from ray import tune
 
-    from npvdqn.api import enable_compilation_cache, train
+    from npvdqn.api import train
+    from npvdqn.cache import enable_compilation_cache
 
     enable_compilation_cache()
     trial = params["trial"]

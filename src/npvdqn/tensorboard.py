@@ -25,11 +25,13 @@ Logging only reads the period's outputs; it never changes a result.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from npvdqn.config import Config, ConfigError
-from npvdqn.trainer import PeriodOutput, RunnerState, epsilon_at
+from npvdqn.core.schedules import epsilon_at
+from npvdqn.runners import PeriodOutput
 
 HORIZON_NAMES = ("long", "short")
 
@@ -56,7 +58,7 @@ class TensorBoardLogger:
             writer.add_text("config", f"```\n{self.config.to_json()}\n```", 0)
         return writers
 
-    def __call__(self, periods_done: int, output: PeriodOutput, runners: RunnerState) -> None:
+    def __call__(self, periods_done: int, output: PeriodOutput, runners: Any) -> None:
         if self.writers is None:
             self.writers = self._open()
         start = (periods_done - 1) * self.config.eval_every  # steps before this period

@@ -1,7 +1,8 @@
 """The two test beds as pure JAX environments, a lookup by name, and a Gymnasium front end.
 
 gymnax environments and other JAX ones (``register_jax_env``) go through ``gymnax_adapter``,
-whose docstring gives the environment protocol the trainer runs.
+whose docstring gives the environment protocol the trainer runs; ``registry`` holds every
+environment name npvdqn knows.
 
 Importing this package registers the Gymnasium id ``npvdqn/PatrolGrid-v0``.
 """
@@ -18,7 +19,8 @@ from npvdqn.envs.gridworld import (
     random_policy_return,
 )
 from npvdqn.envs.gymnasium_wrapper import GymnasiumEnv, PatrolGridGymnasium
-from npvdqn.envs.gymnax_adapter import GymnaxEnv, register_jax_env
+from npvdqn.envs.gymnax_adapter import GymnaxEnv
+from npvdqn.envs.registry import BUILTIN_ENVS, register_jax_env
 
 __all__ = [
     "CartPole",
@@ -37,13 +39,13 @@ __all__ = [
     "register_jax_env",
 ]
 
-_ENVS = {"cartpole": CartPole, "gridworld": PatrolGrid}
+_ENVS = dict(zip(BUILTIN_ENVS, (CartPole, PatrolGrid), strict=True))
 
 PATROL_GRID_ID = "npvdqn/PatrolGrid-v0"
 
 
 def make_env(name: str):
-    """Returns ``(env, env.default_params())`` for ``name`` in {"cartpole", "gridworld"}."""
+    """Returns ``(env, env.default_params())`` for a built-in bed (``BUILTIN_ENVS``)."""
     if name not in _ENVS:
         raise ValueError(f"unknown environment {name!r}; allowed values: {sorted(_ENVS)}")
     env = _ENVS[name]()

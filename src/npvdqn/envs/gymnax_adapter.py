@@ -19,38 +19,25 @@ gridworld's convention). Observations are flattened to float32 vectors; environm
 actions are not `Discrete` or whose observations are images (3 or more axes) are refused.
 
 Environments of another JAX library: write a small class with the five methods above (as
-`GymnaxEnv` does for gymnax) and register a factory returning `(env, params)`::
-
-    import npvdqn
-    npvdqn.envs.register_jax_env("myenv", lambda: (MyEnv(), MyEnv().default_params()))
-    npvdqn.train(npvdqn.Config(env="myenv"))
-
-For the CLI (`npvdqn train --env myenv`), expose the same factory as an entry point of the
-group `npvdqn.envs` in your package's metadata (`myenv = "mypkg.envs:make_myenv"`).
+`GymnaxEnv` does for gymnax) and register it by name (`npvdqn.envs.registry`).
 """
 
 from __future__ import annotations
 
-import importlib.metadata
 import importlib.util
 import math
-from collections.abc import Callable
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-from npvdqn.config import ConfigError
+from npvdqn.errors import ConfigError
 
 GYMNAX_PREFIX = "gymnax:"
-ENTRY_POINT_GROUP = "npvdqn.envs"
 SUPPORTED = "supported: Discrete actions and Box observations (vectors, or 2-D arrays, flattened)"
 # The step limit used to ask an env's is_terminal about its own terminal condition alone.
 _NO_TIME_LIMIT = 2**31 - 1
-
-_REGISTRY: dict[str, Callable[[], tuple[Any, Any]]] = {}
-
 
 @struct.dataclass
 class GymnaxParams:
@@ -139,28 +126,3 @@ def make_gymnax_env(env_id: str) -> tuple[GymnaxEnv, GymnaxParams]:
     env, env_params = gymnax.make(env_id)
     adapter = GymnaxEnv(env, env_params, name)
     return adapter, adapter.default_params()
-
-
-def register_jax_env(name: str, factory: Callable[[], tuple[Any, Any]]) -> None:
-    """Make `Config(env=name)` run `factory()`'s `(env, params)` (the protocol above)."""
-    if ":" in name or name in ("cartpole", "gridworld"):
-        raise ValueError(f"cannot register {name!r}: names with ':' and built-in names are taken")
-    _REGISTRY[name] = factory
-
-
-def jax_env_names() -> list[str]:
-    """Registered JAX environments: by `register_jax_env`, then by entry point."""
-    entry_points = importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)
-    return sorted(set(_REGISTRY) | {ep.name for ep in entry_points})
-
-
-def make_jax_env(name: str) -> tuple[Any, Any]:
-    """`(env, params)` for `gymnax:ID` or a registered name."""
-    if name.startswith(GYMNAX_PREFIX):
-        return make_gymnax_env(name.removeprefix(GYMNAX_PREFIX))
-    if name in _REGISTRY:
-        return _REGISTRY[name]()
-    for entry_point in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP, name=name):
-        return entry_point.load()()
-    raise ConfigError("env", name, "not a JAX environment: use cartpole, gridworld, gymnax:ID "
-                                   "or a name registered with npvdqn.envs.register_jax_env")

@@ -15,10 +15,10 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from npvdqn import losses, selection
 from npvdqn.config import Config
-from npvdqn.networks import QNetwork, make_q_network
-from npvdqn.replay import Transition
+from npvdqn.core import losses, selection
+from npvdqn.core.networks import QNetwork, make_q_network
+from npvdqn.core.replay import Transition
 
 
 @flax.struct.dataclass
@@ -53,8 +53,12 @@ def make_agent(config: Config, num_actions: int) -> Agent:
                              layout=config.layout)
     optimizer = optax.adam(config.lr)
     gammas = jnp.asarray(config.gammas, jnp.float32)  # [H]
-    select_kwargs = dict(k=config.k, rule=config.rule, ambiguity=config.ambiguity,
-                         gamma=config.gamma, gamma_short=config.gamma_short, tau=config.tau)
+    # Every variant is chosen here, once: the functions below never look at a name.
+    short_probability = selection.make_short_probability(
+        k=config.k, rule=config.rule, ambiguity=config.ambiguity, gamma=config.gamma,
+        gamma_short=config.gamma_short, tau=config.tau) if config.num_horizons == 2 else None
+    select = selection.make_selector(short_probability)
+    td_loss = losses.loss_function(config.loss, huber_delta=config.huber_delta)
 
     def init(key, obs) -> AgentState:
         params = network.init(key, obs)
@@ -63,23 +67,28 @@ def make_agent(config: Config, num_actions: int) -> Agent:
     def act(key, params, obs, epsilon):
         """(action, took_short, differed) for one observation [D]."""
         q = network.apply(params, obs)  # [H, A]
-        q_short = q[1] if config.num_horizons == 2 else None
-        return selection.select_action(key, q[0], q_short, epsilon, **select_kwargs)
+        return select(key, q[0], q[1] if config.num_horizons == 2 else None, epsilon)
 
-    def td_targets(batch: Transition, target_params, params):
+    def q_targets(batch: Transition, target_params, params):
+        """Each head's target r + γᵢ max Q̂ᵢ(s'), [H, B], and the target values [H, B, A]."""
         q_next = network.apply(target_params, batch.next_obs)  # [H, B, A]
-        if config.double_q:
-            q_next_online = network.apply(params, batch.next_obs)  # [H, B, A]
-            per_transition = jax.vmap(
-                lambda r, d, qt, qo, g: losses.double_q_learning_target(r, d, qt, qo, gamma=g),
-                in_axes=(0, 0, 0, 0, None))
-            per_head = jax.vmap(per_transition, in_axes=(None, None, 0, 0, 0))
-            return per_head(batch.reward, batch.terminated, q_next, q_next_online, gammas), q_next
         per_transition = jax.vmap(
             lambda r, d, qt, g: losses.q_learning_target(r, d, qt, gamma=g),
             in_axes=(0, 0, 0, None))
         per_head = jax.vmap(per_transition, in_axes=(None, None, 0, 0))
         return per_head(batch.reward, batch.terminated, q_next, gammas), q_next  # [H, B]
+
+    def double_q_targets(batch: Transition, target_params, params):
+        """Double DQN: each head's action by its online network, its value by its target."""
+        q_next = network.apply(target_params, batch.next_obs)  # [H, B, A]
+        q_next_online = network.apply(params, batch.next_obs)  # [H, B, A]
+        per_transition = jax.vmap(
+            lambda r, d, qt, qo, g: losses.double_q_learning_target(r, d, qt, qo, gamma=g),
+            in_axes=(0, 0, 0, 0, None))
+        per_head = jax.vmap(per_transition, in_axes=(None, None, 0, 0, 0))
+        return per_head(batch.reward, batch.terminated, q_next, q_next_online, gammas), q_next
+
+    td_targets = double_q_targets if config.double_q else q_targets
 
     def learn(agent: AgentState, batch: Transition) -> tuple[AgentState, UpdateMetrics]:
         """One gradient step of every horizon on the same minibatch, each towards its own γ."""
@@ -88,8 +97,7 @@ def make_agent(config: Config, num_actions: int) -> Agent:
         def loss_fn(params):
             q = network.apply(params, batch.obs)  # [H, B, A]
             q_taken = jnp.take_along_axis(q, batch.action[None, :, None], axis=-1)[..., 0]
-            per_head = losses.td_loss(q_taken, targets, loss=config.loss,
-                                      huber_delta=config.huber_delta).mean(axis=1)  # [H]
+            per_head = td_loss(q_taken, targets).mean(axis=1)  # [H]
             # Separate networks share no parameter, so the summed loss trains each on its own
             # loss; Adam is elementwise, so one Adam over both is two independent Adams.
             return per_head.sum(), (per_head, q_taken.mean(axis=1))

@@ -17,11 +17,15 @@ Functions reduce the last (action) axis and accept any leading batch shape, exce
 `select_action`, which acts in one state and is meant to be `jax.vmap`-ed.
 """
 
+from collections.abc import Callable
+
 import jax
 import jax.numpy as jnp
 
-AMBIGUITY_MEASURES = ("range", "gap")
-SELECTION_RULES = ("paper", "intent")
+from npvdqn.config import AMBIGUITIES, RULES
+
+AMBIGUITY_MEASURES = AMBIGUITIES
+SELECTION_RULES = RULES
 
 
 def _as_float(q: jax.Array) -> jax.Array:
@@ -99,8 +103,21 @@ def gap_ambiguity(q: jax.Array, *, gamma: float, tau: float = 1.0) -> jax.Array:
     return jnp.exp(-(1.0 - gamma) * (q_max - q_second) / tau)
 
 
+def range_ambiguity(q: jax.Array, *, gamma: float, tau: float = 1.0) -> jax.Array:
+    """Eq. 11's `ratio(q)`, with the signature every measure shares (`gamma` and `tau` unused)."""
+    del gamma, tau
+    return ratio(q)
+
+
+def ambiguity_function(measure: str) -> Callable[..., jax.Array]:
+    """The measure named by the config, `fn(q, *, gamma, tau)`, chosen once: `"range"` is eq.
+    11's ratio, `"gap"` the gap measure."""
+    _check_measure(measure)
+    return range_ambiguity if measure == "range" else gap_ambiguity
+
+
 def ambiguity(q: jax.Array, *, gamma: float, measure: str = "range", tau: float = 1.0) -> jax.Array:
-    """How ambiguous the maximum of `q` is: `"range"` is eq. 11's ratio, `"gap"` the gap measure.
+    """How ambiguous the maximum of `q` is, by the measure `ambiguity_function(measure)`.
 
     Args:
       q: action values, shape `[..., A]`.
@@ -111,15 +128,29 @@ def ambiguity(q: jax.Array, *, gamma: float, measure: str = "range", tau: float 
     Returns:
       the ambiguity in [0, 1], shape `[...]`; 1 is a tie at the top.
     """
-    _check_measure(measure)
-    if measure == "range":
-        return ratio(q)
-    return gap_ambiguity(q, gamma=gamma, tau=tau)
+    return ambiguity_function(measure)(q, gamma=gamma, tau=tau)
 
 
-# `short_probability` and `select_action` take an argument named `ambiguity` (the measure's
-# name, as in the config), which shadows the function inside them.
-_ambiguity = ambiguity
+def make_short_probability(*, k: float = 2.0, rule: str = "paper", ambiguity: str = "range",
+                           gamma: float = 0.99, gamma_short: float = 0.7, tau: float = 1.0
+                           ) -> Callable[[jax.Array, jax.Array], jax.Array]:
+    """`probability(q_long, q_short)` of `short_probability` with the rule and the measure
+    chosen once (the agent builds it in `make_agent`); `k` and the discounts may be traced."""
+    if rule not in SELECTION_RULES:
+        raise ValueError(f"rule must be one of {SELECTION_RULES}, got {rule!r}.")
+    measure = ambiguity_function(ambiguity)
+    # eq. 10 as printed puts r' over (r + r'); the text's intent puts r there.
+    takes_own = rule == "paper"
+
+    def probability(q_long: jax.Array, q_short: jax.Array) -> jax.Array:
+        r_long = measure(q_long, gamma=gamma, tau=tau)
+        r_short = measure(q_short, gamma=gamma_short, tau=tau)
+        short_is_clearer = r_short < r_long
+        safe_total = jnp.where(short_is_clearer, r_long + r_short, 1.0)
+        numerator = r_short if takes_own else r_long
+        return jnp.where(short_is_clearer, (numerator / safe_total) ** k, 0.0)
+
+    return probability
 
 
 def short_probability(
@@ -157,15 +188,8 @@ def short_probability(
     Returns:
       P in [0, 1], shape `[...]`.
     """
-    if rule not in SELECTION_RULES:
-        raise ValueError(f"rule must be one of {SELECTION_RULES}, got {rule!r}.")
-    r_long = _ambiguity(q_long, gamma=gamma, measure=ambiguity, tau=tau)
-    r_short = _ambiguity(q_short, gamma=gamma_short, measure=ambiguity, tau=tau)
-    short_is_clearer = r_short < r_long
-    total = r_long + r_short
-    safe_total = jnp.where(short_is_clearer, total, 1.0)
-    numerator = r_short if rule == "paper" else r_long
-    return jnp.where(short_is_clearer, (numerator / safe_total) ** k, 0.0)
+    return make_short_probability(k=k, rule=rule, ambiguity=ambiguity, gamma=gamma,
+                                  gamma_short=gamma_short, tau=tau)(q_long, q_short)
 
 
 def select_action(
@@ -200,35 +224,39 @@ def select_action(
       Q' (whether or not the two argmaxes coincide); and whether it did so with an action
       different from `argmax q_long`. Both flags are False on exploring steps and for DQN.
     """
-    q_long = _as_float(q_long)
-    if q_long.ndim != 1:
-        raise ValueError(f"q_long must have shape [A] (one state), got {q_long.shape}.")
-    explore_key, action_key, choice_key = jax.random.split(key, 3)
-    num_actions = q_long.shape[0]
-    explores = jax.random.uniform(explore_key) < epsilon
-    random_action = jax.random.randint(action_key, (), 0, num_actions, dtype=jnp.int32)
-    long_action = jnp.argmax(q_long).astype(jnp.int32)
-    if q_short is None:
-        action = jnp.where(explores, random_action, long_action)
-        return action, jnp.bool_(False), jnp.bool_(False)
-    q_short = _as_float(q_short)
-    if q_short.shape != q_long.shape:
-        raise ValueError(
-            f"q_short must have the shape of q_long {q_long.shape}, got {q_short.shape}."
-        )
-    p_short = short_probability(
-        q_long,
-        q_short,
-        k,
-        rule,
-        ambiguity,
-        gamma=gamma,
-        gamma_short=gamma_short,
-        tau=tau,
-    )
-    short_action = jnp.argmax(q_short).astype(jnp.int32)
-    took_short = jnp.logical_and(~explores, jax.random.bernoulli(choice_key, p_short))
-    greedy_action = jnp.where(took_short, short_action, long_action)
-    action = jnp.where(explores, random_action, greedy_action)
-    differed = jnp.logical_and(took_short, short_action != long_action)
-    return action, took_short, differed
+    probability = make_short_probability(k=k, rule=rule, ambiguity=ambiguity, gamma=gamma,
+                                         gamma_short=gamma_short, tau=tau)
+    return make_selector(probability)(key, q_long, q_short, epsilon)
+
+
+def make_selector(probability: Callable[[jax.Array, jax.Array], jax.Array] | None):
+    """`select(key, q_long, q_short, epsilon) -> (action, took_short, differed)` of
+    `select_action`, for a `probability(q_long, q_short)` of taking Q''s action
+    (`make_short_probability`), or plain ε-greedy DQN on `q_long` when it is None."""
+
+    def select(key, q_long, q_short, epsilon):
+        q_long = _as_float(q_long)
+        if q_long.ndim != 1:
+            raise ValueError(f"q_long must have shape [A] (one state), got {q_long.shape}.")
+        explore_key, action_key, choice_key = jax.random.split(key, 3)
+        num_actions = q_long.shape[0]
+        explores = jax.random.uniform(explore_key) < epsilon
+        random_action = jax.random.randint(action_key, (), 0, num_actions, dtype=jnp.int32)
+        long_action = jnp.argmax(q_long).astype(jnp.int32)
+        if q_short is None or probability is None:
+            action = jnp.where(explores, random_action, long_action)
+            return action, jnp.bool_(False), jnp.bool_(False)
+        q_short = _as_float(q_short)
+        if q_short.shape != q_long.shape:
+            raise ValueError(
+                f"q_short must have the shape of q_long {q_long.shape}, got {q_short.shape}."
+            )
+        p_short = probability(q_long, q_short)
+        short_action = jnp.argmax(q_short).astype(jnp.int32)
+        took_short = jnp.logical_and(~explores, jax.random.bernoulli(choice_key, p_short))
+        greedy_action = jnp.where(took_short, short_action, long_action)
+        action = jnp.where(explores, random_action, greedy_action)
+        differed = jnp.logical_and(took_short, short_action != long_action)
+        return action, took_short, differed
+
+    return select

@@ -9,11 +9,16 @@ bootstrap; a time limit (truncation) does not (SPEC.md section 2), which is why 
 here takes a `truncated` argument.
 """
 
+import functools
+from collections.abc import Callable
+
 import jax
 import jax.numpy as jnp
 import optax
 
-TD_LOSSES = ("mse", "huber")
+from npvdqn.config import LOSSES
+
+TD_LOSSES = LOSSES
 
 
 def _check_q_next(q_next: jax.Array, name: str) -> jax.Array:
@@ -91,27 +96,39 @@ def double_q_learning_target(
     return _bootstrapped(r_t, terminated_t, q_next_target[next_action], gamma)
 
 
+def mse(q_pred: jax.Array, target: jax.Array) -> jax.Array:
+    """The paper's squared TD error `(y - Q(s, a))²` (no factor 1/2), elementwise."""
+    return jnp.square(target - q_pred)
+
+
+def huber(q_pred: jax.Array, target: jax.Array, *, delta: float = 1.0) -> jax.Array:
+    """`optax.huber_loss(q_pred, target, delta)`: `0.5 x²` for `|x| <= delta` and
+    `0.5 delta² + delta (|x| - delta)` beyond, `x = y - Q(s, a)`; inside `delta` it is half the
+    `mse` value (the usual Huber convention)."""
+    return optax.huber_loss(q_pred, target, delta=delta)
+
+
+def loss_function(loss: str, *, huber_delta: float = 1.0
+                  ) -> Callable[[jax.Array, jax.Array], jax.Array]:
+    """The elementwise TD loss named by the config (`mse` or `huber`), chosen once."""
+    if loss not in TD_LOSSES:
+        raise ValueError(f"loss must be one of {TD_LOSSES}, got {loss!r}.")
+    return mse if loss == "mse" else functools.partial(huber, delta=huber_delta)
+
+
 def td_loss(
     q_pred: jax.Array, target: jax.Array, *, loss: str = "mse", huber_delta: float = 1.0
 ) -> jax.Array:
-    """Per-element loss between Q(s, a) and its target y (Algorithm 1's gradient step).
-
-    - `"mse"`: the paper's squared TD error `(y - Q(s, a))²` (no factor 1/2).
-    - `"huber"`: `optax.huber_loss(q_pred, target, huber_delta)`, i.e. `0.5 x²` for
-      `|x| <= delta` and `0.5 delta² + delta (|x| - delta)` beyond, with `x = y - Q(s, a)`.
-      Inside `delta` it is half the `"mse"` value (the usual Huber convention).
+    """Per-element loss between Q(s, a) and its target y (Algorithm 1's gradient step):
+    `loss_function(loss, huber_delta=…)(q_pred, target)`.
 
     Args:
       q_pred: predicted Q(s, a), any shape.
       target: the target y, the shape of `q_pred`.
-      loss: `"mse"` or `"huber"`; a Python string.
+      loss: `"mse"` (`mse`) or `"huber"` (`huber`); a Python string.
       huber_delta: where the Huber loss turns linear, > 0.
 
     Returns:
-      the loss, the shape of `q_pred`; the trainer averages it over the batch.
+      the loss, the shape of `q_pred`; the learner averages it over the batch.
     """
-    if loss not in TD_LOSSES:
-        raise ValueError(f"loss must be one of {TD_LOSSES}, got {loss!r}.")
-    if loss == "mse":
-        return jnp.square(target - q_pred)
-    return optax.huber_loss(q_pred, target, delta=huber_delta)
+    return loss_function(loss, huber_delta=huber_delta)(q_pred, target)

@@ -1,16 +1,16 @@
 """Split a run's seeds over worker processes, one per CPU core, with results bit for bit unchanged.
 
 XLA's CPU backend runs the trainer's small matrix products on one core, so a batch of seeds
-leaves the other cores idle. `run_periods_parallel(config, workers=N)` gives each of N fresh
+leaves the other cores idle. `run_parallel(config, workers=N)` gives each of N fresh
 Python processes a contiguous share of the seeds, pins it to one core (`os.sched_setaffinity`) and
 limits its XLA to one thread; every worker compiles and runs the same period program as a
 single process would, for its seeds. A seed's result does not depend on which seeds share its
-batch (`trainer.seed_keys`), so the joined output equals the one-process run exactly.
+batch (`base.seed_keys`), so the joined output equals the one-process run exactly.
 
 The workers compile, then wait until all are ready, so `run_seconds` counts training only.
 After each period every worker sends its period output (and, when the caller observes the
 run, its training state) to the parent, which joins them along the seed axis and calls the
-observers as `api.run_periods` does.
+observers as `CompiledRunner.run` does; `ParallelRunner` is that runner.
 """
 
 from __future__ import annotations
@@ -24,11 +24,17 @@ import tempfile
 import threading
 import time
 from collections.abc import Sequence
-from multiprocessing.connection import Listener
+from multiprocessing.connection import Client, Listener
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
-from npvdqn.config import Config, ConfigError
+from npvdqn.cache import enable_compilation_cache
+from npvdqn.config import Config
+from npvdqn.errors import ConfigError
+from npvdqn.runners.base import PeriodObserver, TrainOutput, loop_periods, seed_keys, stack_periods
+from npvdqn.runners.compiled import CompiledRunner, compile_period, make_trainer
 
 # One XLA thread per worker: the worker owns one core; more threads only contend for it.
 WORKER_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
@@ -70,8 +76,6 @@ def split_seeds(config: Config, workers: int) -> list[Config]:
 
 def _to_host(tree):
     """Numpy copies of a pytree; PRNG key arrays become their raw key data (picklable)."""
-    import jax
-
     def one(x):
         if jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key):
             return np.asarray(jax.random.key_data(x))
@@ -82,36 +86,28 @@ def _to_host(tree):
 
 def _worker(index: int, address: str, authkey: bytes) -> None:
     """One worker: receive its share, compile, report ready, wait for `go`, run, send periods."""
-    from multiprocessing.connection import Client
 
     conn = Client(address, authkey=authkey)
     try:
         conn.send(("hello", index))
         config_dict, core, cache_dir, send_state = conn.recv()
-        os.sched_setaffinity(0, {core})
-        import jax
-        import jax.numpy as jnp
-
+        os.sched_setaffinity(0, {core})  # before XLA starts its threads (on first use)
         if cache_dir:
-            from npvdqn.api import enable_compilation_cache
-
             enable_compilation_cache(cache_dir)
-        from npvdqn.trainer import make_trainer, seed_keys
-
         config = Config.from_dict(config_dict)
         start = time.perf_counter()
         keys = seed_keys(config)
         trainer = make_trainer(config)
         runners = jax.jit(trainer.init)(keys)
-        period = jax.jit(trainer.period, donate_argnums=0).lower(
-            runners, keys, jnp.int32(0)).compile()
+        period = compile_period(trainer, runners, keys)
         conn.send(("ready", time.perf_counter() - start))
         conn.recv()  # go
-        for period_index in range(config.num_evals):
-            runners, output = period(runners, keys, jnp.int32(period_index))
-            last = period_index == config.num_evals - 1
-            state = _to_host(runners) if send_state or last else None
-            conn.send(("period", jax.device_get(output), state))
+
+        def send(done, output, runners):
+            state = _to_host(runners) if send_state or done == config.num_evals else None
+            conn.send(("period", output, state))
+
+        loop_periods(period, runners, keys, first=0, last=config.num_evals, on_period=send)
     except BaseException as error:  # the parent raises it again with the worker's message
         conn.send(("error", f"{type(error).__name__}: {error}"))
         raise
@@ -135,16 +131,11 @@ def _receive(conn, expected: str):
 
 
 def _join_seeds(parts):
-    import jax
-
     return jax.tree.map(lambda *xs: np.concatenate(xs, axis=0), *parts)
 
 
 def _state_from_host(tree, like):
     """The joined numpy state as jax arrays, key data wrapped back into PRNG keys."""
-    import jax
-    import jax.numpy as jnp
-
     def one(x, ref):
         if jax.dtypes.issubdtype(ref.dtype, jax.dtypes.prng_key):
             return jax.random.wrap_key_data(jnp.asarray(x))
@@ -159,7 +150,6 @@ def _report_early_exits(processes, address, authkey: bytes, connected: threading
     A worker that exits while the parent still waits for its hello gets an "error" message
     sent in its place; once every worker has connected this returns.
     """
-    from multiprocessing.connection import Client
 
     pending = {index: process for index, process in enumerate(processes)}
     while pending and not connected.is_set():
@@ -178,12 +168,9 @@ def _report_early_exits(processes, address, authkey: bytes, connected: threading
         time.sleep(0.2)
 
 
-def run_periods_parallel(config: Config, *, workers: int, observers: Sequence = ()):
-    """`api.run_periods` with the seeds split over `workers` processes; the same output."""
-    import jax
-
-    from npvdqn.trainer import join_periods, make_trainer, seed_keys
-
+def run_parallel(config: Config, *, workers: int, observers: Sequence[PeriodObserver] = ()
+                 ) -> tuple[TrainOutput, dict]:
+    """`CompiledRunner.run` with the seeds split over `workers` processes; the same output."""
     shares = split_seeds(config, workers)
     cores = available_cores()
     cache_dir = jax.config.jax_compilation_cache_dir
@@ -195,7 +182,7 @@ def run_periods_parallel(config: Config, *, workers: int, observers: Sequence = 
     with tempfile.TemporaryDirectory() as folder, Listener(
             os.path.join(folder, "workers"), family="AF_UNIX", authkey=authkey) as listener:
         for index in range(len(shares)):
-            code = (f"from npvdqn.parallel import _worker; "
+            code = (f"from npvdqn.runners.parallel import _worker; "
                     f"_worker({index}, {listener.address!r}, {authkey!r})")
             processes.append(subprocess.Popen([sys.executable, "-c", code],
                                               env=_worker_environment()))
@@ -233,6 +220,20 @@ def run_periods_parallel(config: Config, *, workers: int, observers: Sequence = 
                     process.wait(timeout=30)
                 except subprocess.TimeoutExpired:
                     process.kill()
-    stacked = jax.tree.map(lambda *xs: np.stack(xs), *outputs)
-    return join_periods(stacked, state), {"compile_seconds": compile_seconds,
-                                            "run_seconds": run_seconds, "workers": workers}
+    return stack_periods(outputs, state), {"compile_seconds": compile_seconds,
+                                           "run_seconds": run_seconds, "workers": workers}
+
+
+class ParallelRunner(CompiledRunner):
+    """A `CompiledRunner` whose seeds are split over `workers` processes (one per core)."""
+
+    def __init__(self, config: Config, workers: int):
+        super().__init__(config)
+        self.workers = workers
+
+    def run(self, *, observers: Sequence[PeriodObserver] = (),
+            start_from=None) -> tuple[TrainOutput, dict]:
+        if start_from is not None:
+            raise ConfigError("workers", self.workers, "a run resumes in one process: give "
+                              "workers=1 with start_from")
+        return run_parallel(self.config, workers=self.workers, observers=observers)

@@ -1,0 +1,32 @@
+"""Runners: who steps the environment around the one training step (`step.py`).
+
+`make_runner(config, workers=…)` chooses, once per run: `CompiledRunner` (a JAX environment:
+the whole run compiled, one program per evaluation period), `ParallelRunner` (the same, with
+the seeds split over one process per core) or `HostRunner` (a `gymnasium:` environment stepped
+in Python around compiled acting and learning). Everything else — `npvdqn.train`, checkpoints,
+saved agents — talks to the `Runner` interface of `base.py` and never asks which it has.
+"""
+
+from __future__ import annotations
+
+from npvdqn.config import Config
+from npvdqn.errors import ConfigError
+from npvdqn.runners.base import PeriodObserver, PeriodOutput, Runner, TrainOutput
+from npvdqn.runners.compiled import CompiledRunner, make_train
+from npvdqn.runners.host import HostRunner
+from npvdqn.runners.parallel import ParallelRunner, resolve_workers
+
+__all__ = ["CompiledRunner", "HostRunner", "ParallelRunner", "PeriodObserver", "PeriodOutput",
+           "Runner", "TrainOutput", "make_runner", "make_train"]
+
+
+def make_runner(config: Config, *, workers: int = 1) -> Runner:
+    """The runner of `config`; `workers` processes for a compiled run (0: one per available
+    core for runs of 100,000 steps or more in all; see `parallel.resolve_workers`)."""
+    if config.on_host:
+        if workers > 1:
+            raise ConfigError("workers", workers, f"must be 0 or 1 for env={config.env!r}: "
+                              "gymnasium: envs step in this one process")
+        return HostRunner(config)
+    workers = resolve_workers(workers, config.seeds, config.seeds * config.steps)
+    return ParallelRunner(config, workers) if workers > 1 else CompiledRunner(config)

@@ -1,0 +1,219 @@
+"""The compiled runner: `make_train(config) -> train(keys)` runs all seeds of a run at once.
+
+One `jax.jit` program holds everything: environment steps, the training step of
+`npvdqn.runners.step` (acting with the NPV selector, replay, gradient steps on every horizon
+from the same minibatch, target copies) and the greedy evaluations. The run is an outer
+`lax.scan` over evaluation periods, each an inner `lax.scan` over `eval_every` environment
+steps followed by one evaluation. Seeds are a `vmap` inside the step; the global step counter
+stays a scalar outside it.
+
+DQN is the same program with one horizon (H = 1); NPV-DQN has two (H = 2, long first).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from functools import partial
+from typing import Any, NamedTuple
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from npvdqn.config import Config
+from npvdqn.core.agent import make_agent
+from npvdqn.core.schedules import epsilon_at
+from npvdqn.envs import make_env
+from npvdqn.envs.registry import BUILTIN_ENVS, make_jax_env
+from npvdqn.runners.base import (
+    PeriodObserver,
+    PeriodOutput,
+    Spaces,
+    TrainOutput,
+    eval_period_keys,
+    join_periods,
+    loop_periods,
+    seed_keys,
+    stack_periods,
+)
+from npvdqn.runners.greedy import GreedyCarry, play_greedy
+from npvdqn.runners.step import EpisodeStats, Learner, StepRecord, make_step, zero_episode
+
+
+@flax.struct.dataclass
+class RunnerState:
+    """Everything one seed carries from step to step (batched: a leading seed axis)."""
+
+    learner: Learner
+    episode: EpisodeStats
+    env_state: Any
+    obs: jax.Array  # [D]
+
+
+class Trainer(NamedTuple):
+    """A run as two pure functions: `init(keys[S])` and `period(runners, keys, p)`.
+
+    `period` advances every seed by `eval_every` environment steps, then evaluates; a whole run
+    is `init` followed by `period` for p = 0 … num_evals − 1. The CLI calls the compiled
+    `period` from Python once per period (progress bar, checkpoints); `make_train` scans it.
+    """
+
+    init: Callable[[jax.Array], RunnerState]
+    period: Callable[[RunnerState, jax.Array, jax.Array], tuple[RunnerState, PeriodOutput]]
+
+
+def make_trainer(config: Config) -> Trainer:
+    """Build the run's pure functions for the config (jit them; they hold no Python per step)."""
+    env, env_params = env_for(config)
+    obs_shape = env.observation_shape(env_params)
+    agent = make_agent(config, env.num_actions(env_params))
+    train_step = make_step(config, agent, obs_shape)
+
+    def init_runner(key) -> RunnerState:
+        learner, env_key = train_step.init(key)
+        obs, env_state = env.reset(env_key, env_params)
+        return RunnerState(learner, zero_episode(), env_state, obs)
+
+    def env_step(runner: RunnerState, epsilon) -> tuple[RunnerState, StepRecord]:
+        """One seed's environment step: act, step, observe, reset where the episode ended."""
+        learner, action, env_keys = train_step.act(runner.learner, runner.obs, epsilon)
+        next_obs, env_state, reward, terminated, truncated = env.step(
+            env_keys.step, runner.env_state, action.action, env_params)
+        learner, episode, record = train_step.observe(learner, runner.episode, runner.obs,
+                                                      action, reward, next_obs, terminated,
+                                                      truncated)
+        reset_obs, reset_state = env.reset(env_keys.reset, env_params)
+        env_state = jax.tree.map(lambda r, s: jnp.where(record.done, r, s), reset_state,
+                                 env_state)
+        obs = jnp.where(record.done, reset_obs, next_obs)
+        return RunnerState(learner, episode, env_state, obs), record
+
+    def one_step(runners: RunnerState, step) -> tuple[RunnerState, tuple]:
+        """One environment step (and maybe a gradient step) for every seed; `step` is 0-based."""
+        runners, record = jax.vmap(env_step, in_axes=(0, None))(runners, epsilon_at(config, step))
+        learners, metrics = train_step.update(runners.learner, step)
+        return runners.replace(learner=learners), (record, metrics)
+
+    def evaluate(runners: RunnerState, keys, period) -> tuple[jax.Array, jax.Array]:
+        episode_keys = jax.vmap(partial(jax.random.split, num=config.eval_episodes))(
+            eval_period_keys(keys, period))
+
+        play = partial(play_greedy, env, env_params, agent.act)
+
+        def per_seed(params, keys_of_seed):
+            ends = jax.vmap(play, in_axes=(None, 0))(params, keys_of_seed)
+            return ends.episode_return, ends.length
+
+        return jax.vmap(per_seed)(runners.learner.agent.params, episode_keys)
+
+    def init(keys: jax.Array) -> RunnerState:
+        return jax.vmap(init_runner)(keys)
+
+    def period(runners: RunnerState, keys: jax.Array, period_index) -> tuple[
+            RunnerState, PeriodOutput]:
+        steps = period_index * config.eval_every + jnp.arange(config.eval_every)
+        runners, (records, metrics) = jax.lax.scan(one_step, runners, steps)
+        returns, lengths = evaluate(runners, keys, period_index)
+        seed_major = partial(jnp.moveaxis, source=0, destination=1)  # [E, S, ...] -> [S, E, ...]
+        return runners, PeriodOutput(jax.tree.map(seed_major, records),
+                                     jax.tree.map(seed_major, metrics), returns, lengths)
+
+    return Trainer(init, period)
+
+
+def make_train(config: Config) -> Callable[[jax.Array], TrainOutput]:
+    """`train(keys[S]) -> TrainOutput`: the whole run as one function; jit it to compile it."""
+    trainer = make_trainer(config)
+
+    def train(keys: jax.Array) -> TrainOutput:
+        def one_period(runners, period_index):
+            return trainer.period(runners, keys, period_index)
+
+        runners, outputs = jax.lax.scan(one_period, trainer.init(keys),
+                                        jnp.arange(config.num_evals))
+        return join_periods(outputs, runners)
+
+    return train
+
+
+def env_for(config: Config) -> tuple[Any, Any]:
+    """The config's JAX environment and its parameters (the gridworld's from the grid_* fields);
+    ConfigError if there is none of that name.
+
+    `gymnax:ID` and names registered with `npvdqn.envs.register_jax_env` go through
+    `npvdqn.envs.registry`; `gymnasium:ID` environments are not JAX ones (see `host.py`).
+    """
+    if config.env not in BUILTIN_ENVS:
+        return make_jax_env(config.env)
+    env, env_params = make_env(config.env)
+    if config.env == "gridworld":
+        env_params = env_params.replace(half_width=config.grid_half_width,
+                                        num_goals=config.grid_goals,
+                                        max_steps=config.grid_max_steps)
+    return env, env_params
+
+
+def compile_period(trainer: Trainer, runners: RunnerState, keys: jax.Array):
+    """The period program compiled for these shapes (its first argument donated)."""
+    return jax.jit(trainer.period, donate_argnums=0).lower(runners, keys, jnp.int32(0)).compile()
+
+
+class CompiledRunner:
+    """JAX environments: the period program compiled once and run once per evaluation period
+    in this process; the joined run is bit for bit `jax.jit(make_train(config))(keys)`."""
+
+    def __init__(self, config: Config):
+        self.config = config
+        env, env_params = env_for(config)  # ConfigError before any training
+        obs_shape = tuple(env.observation_shape(env_params))
+        self.spaces = Spaces(env.num_actions(env_params), obs_shape, 0, obs_shape)
+        self._env = (env, env_params)
+
+    def run(self, *, observers: Sequence[PeriodObserver] = (),
+            start_from: Any = None) -> tuple[TrainOutput, dict]:
+        config = self.config
+        keys = seed_keys(config)
+        trainer = make_trainer(config)
+        start = time.perf_counter()
+        runners = jax.jit(trainer.init)(keys) if start_from is None else start_from.runners
+        period = compile_period(trainer, runners, keys)
+        compile_seconds = time.perf_counter() - start
+        start = time.perf_counter()
+        outputs = [] if start_from is None else list(start_from.outputs)
+
+        def on_period(done: int, output: PeriodOutput, runners: RunnerState) -> None:
+            outputs.append(output)
+            for observe in observers:
+                observe(done, output, runners)
+
+        runners = loop_periods(period, runners, keys, first=len(outputs),
+                               last=config.num_evals, on_period=on_period)
+        runners = jax.block_until_ready(runners)
+        run_seconds = time.perf_counter() - start
+        return stack_periods(outputs, runners), {"compile_seconds": compile_seconds,
+                                                 "run_seconds": run_seconds}
+
+    def templates(self) -> tuple[RunnerState, PeriodOutput]:
+        trainer, keys = make_trainer(self.config), seed_keys(self.config)
+        runners = jax.eval_shape(trainer.init, keys)
+        return runners, jax.eval_shape(trainer.period, runners, keys, jnp.int32(0))[1]
+
+    def saved_state(self, runners: RunnerState) -> tuple[RunnerState, bytes]:
+        return runners, b""
+
+    def _play(self, *, record: bool):
+        env, env_params = self._env
+        agent = make_agent(self.config, self.spaces.num_actions)
+        return partial(play_greedy, env, env_params, agent.act, record=record)
+
+    def greedy_episodes(self, params, *, episodes: int, seed: int
+                        ) -> tuple[np.ndarray, np.ndarray]:
+        keys = jax.random.split(jax.random.key(seed), episodes)
+        ends = jax.jit(jax.vmap(self._play(record=False), in_axes=(None, 0)))(params, keys)
+        return np.asarray(ends.episode_return), np.asarray(ends.length)
+
+    def greedy_rollout(self, params, *, seed: int) -> GreedyCarry:
+        """One recorded greedy episode (for render), its keys drawn from `seed`."""
+        return jax.device_get(jax.jit(self._play(record=True))(params, jax.random.key(seed)))

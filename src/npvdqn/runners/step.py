@@ -1,0 +1,147 @@
+"""One step of training, written once for every runner.
+
+A step of one seed is: draw the step's keys and act (`act`), let the environment move (the
+runner's part: a compiled JAX env, or Gymnasium on the host), then store the transition and
+update the episode totals (`observe`), then, for all seeds at once, maybe one gradient step and
+maybe a target copy (`update`). The runners differ only in who steps the environment, so a
+compiled run and a host run of the same deterministic environment are the same run: the keys
+are drawn in the same order, from the same stream, in both.
+
+Keys: a seed's `Learner.key` is split into (next key, act key, env step key, env reset key) by
+`act`, then into (next key, sample key) by a gradient step. A host runner draws the env keys
+too and leaves them unused, so its key stream stays that of the compiled runner.
+
+`act` and `observe` are per seed and per transition (vmap them over seeds); `update` takes
+the batch of all seeds, so that "learning has started" and "copy the targets now" are real
+branches (`lax.cond` on the global step, a scalar outside the vmap), not selects.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import NamedTuple
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+
+from npvdqn.config import Config
+from npvdqn.core import replay
+from npvdqn.core.agent import Agent, AgentState, UpdateMetrics
+from npvdqn.core.schedules import copies_targets_at, learns_at
+
+
+@flax.struct.dataclass
+class EpisodeStats:
+    """Running totals of the episode in progress (one environment)."""
+
+    ret: jax.Array  # float32
+    length: jax.Array  # int32
+    short_steps: jax.Array  # int32: steps that took Q''s action
+    differ_steps: jax.Array  # int32: of those, steps where it differed from argmax Q
+
+
+@flax.struct.dataclass
+class Learner:
+    """What one seed carries from step to step besides its environment(s)."""
+
+    agent: AgentState
+    buffer: replay.ReplayBuffer
+    key: jax.Array
+
+
+class Action(NamedTuple):
+    """The agent's choice in one state."""
+
+    action: jax.Array  # int32
+    took_short: jax.Array  # bool: the selector took Q''s action
+    differed: jax.Array  # bool: ...and it differed from argmax Q
+
+
+class EnvKeys(NamedTuple):
+    """The keys a JAX environment steps and resets with (a host env ignores them)."""
+
+    step: jax.Array
+    reset: jax.Array
+
+
+class StepRecord(NamedTuple):
+    """Per environment step; the episode fields are meaningful where `done`."""
+
+    done: jax.Array  # bool: an episode ended at this step
+    terminated: jax.Array  # bool: ...by a true termination (else truncation)
+    episode_return: jax.Array  # float32
+    episode_length: jax.Array  # int32
+    episode_short_frac: jax.Array  # float32
+    episode_differ_frac: jax.Array  # float32
+    took_short: jax.Array  # bool: this step took Q''s action
+    differed: jax.Array  # bool: ...and it differed from argmax Q
+
+
+class TrainStep(NamedTuple):
+    """The step's pure functions (see the module docstring)."""
+
+    init: Callable[[jax.Array], tuple[Learner, jax.Array]]  # seed key -> (learner, env key)
+    act: Callable[[Learner, jax.Array, jax.Array], tuple[Learner, Action, EnvKeys]]
+    observe: Callable[..., tuple[Learner, EpisodeStats, StepRecord]]
+    update: Callable[[Learner, jax.Array], tuple[Learner, UpdateMetrics]]
+
+
+def zero_episode() -> EpisodeStats:
+    return EpisodeStats(jnp.float32(0), jnp.int32(0), jnp.int32(0), jnp.int32(0))
+
+
+def make_step(config: Config, agent: Agent, obs_shape: tuple[int, ...]) -> TrainStep:
+    """The training step of `config` for the agent `make_agent(config, …)` gave."""
+
+    def init(key) -> tuple[Learner, jax.Array]:
+        """A seed's learner from its seed key, and the key its environment resets with (the
+        networks' initial values depend on the observation's shape only)."""
+        net_key, env_key, run_key = jax.random.split(key, 3)
+        learner = Learner(agent.init(net_key, jnp.zeros(obs_shape, jnp.float32)),
+                          replay.init_buffer(config.buffer_size, obs_shape), run_key)
+        return learner, env_key
+
+    def act(learner: Learner, obs, epsilon) -> tuple[Learner, Action, EnvKeys]:
+        key, act_key, step_key, reset_key = jax.random.split(learner.key, 4)
+        action = Action(*agent.act(act_key, learner.agent.params, obs, epsilon))
+        return learner.replace(key=key), action, EnvKeys(step_key, reset_key)
+
+    def observe(learner: Learner, episode: EpisodeStats, obs, action: Action, reward,
+                next_obs, terminated, truncated) -> tuple[Learner, EpisodeStats, StepRecord]:
+        """Store the transition (`next_obs` the true next observation, also at a time limit)
+        and add it to the episode; the episode totals restart where it ended."""
+        buffer = replay.add(learner.buffer, replay.Transition(
+            obs, action.action, reward, next_obs, terminated))
+        ep = EpisodeStats(episode.ret + reward, episode.length + 1,
+                          episode.short_steps + action.took_short,
+                          episode.differ_steps + action.differed)
+        done = terminated | truncated
+        record = StepRecord(done, terminated, ep.ret, ep.length, ep.short_steps / ep.length,
+                            ep.differ_steps / ep.length, action.took_short, action.differed)
+        ep = jax.tree.map(lambda x: jnp.where(done, jnp.zeros_like(x), x), ep)
+        return learner.replace(buffer=buffer), ep, record
+
+    def learn(learner: Learner) -> tuple[Learner, UpdateMetrics]:
+        key, sample_key = jax.random.split(learner.key)
+        batch = replay.sample(learner.buffer, sample_key, config.batch_size)
+        state, metrics = agent.learn(learner.agent, batch)
+        return learner.replace(agent=state, key=key), metrics
+
+    def skip_learn(learner: Learner) -> tuple[Learner, UpdateMetrics]:
+        state, metrics = agent.skip_learn(learner.agent)
+        return learner.replace(agent=state), metrics
+
+    def copy_targets(learner: Learner) -> Learner:
+        return learner.replace(agent=agent.copy_targets(learner.agent))
+
+    def update(learners: Learner, step) -> tuple[Learner, UpdateMetrics]:
+        """After 0-based step `step`, for every seed [S]: maybe learn, maybe copy targets."""
+        learners, metrics = jax.lax.cond(learns_at(config, step), jax.vmap(learn),
+                                         jax.vmap(skip_learn), learners)
+        learners = jax.lax.cond(copies_targets_at(config, step), jax.vmap(copy_targets),
+                                lambda same: same, learners)
+        return learners, metrics
+
+    return TrainStep(init, act, observe, update)
+
