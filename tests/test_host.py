@@ -234,3 +234,14 @@ def test_learns_acrobot_with_four_envs_per_seed():
     result = npvdqn.train(Config(env="gymnasium:Acrobot-v1", seeds=2, steps=30_000,
                                  eval_every=5_000, envs_per_seed=4, **LEARN))
     assert result.summary["final_eval_return_mean"] > -150, result.summary
+
+
+def test_host_stores_truncation_as_termination_when_asked():
+    # Counter episodes end only at the 5-step limit: with the paper-literal option each of
+    # those truncations is stored as a termination; the episodes keep Gymnasium's own flag.
+    config = Config(env="gymnasium:" + COUNTER_ID, truncation_is_termination=True, **TINY)
+    output, _ = host.run_host(config)
+    data = output.final.state.buffer.data  # 40 transitions per seed in a buffer of 64
+    next_obs = np.asarray(data.next_obs)[:, :40, 0]
+    np.testing.assert_array_equal(np.asarray(data.terminated)[:, :40], next_obs == 5)
+    assert not np.asarray(output.steps.terminated).any()

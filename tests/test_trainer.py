@@ -101,6 +101,18 @@ def test_truncation_is_never_stored_as_termination():
     assert np.asarray(out.steps.done).sum() == 3_000 // 5
 
 
+
+def test_truncation_is_stored_as_termination_when_asked():
+    # The same all-truncated episodes with the paper-literal option: each of the 3,000 / 5
+    # truncations is stored as a termination, while the episodes table keeps the env's own flag.
+    cfg = npvdqn.Config(env="gridworld", algo="dqn", seeds=1, grid_max_steps=5, grid_goals=100,
+                        truncation_is_termination=True, **SMALL)
+    out = jax.jit(make_train(cfg))(seed_keys(cfg))
+    stored = np.asarray(out.final.buffer.data.terminated)[0]
+    np.testing.assert_array_equal(np.flatnonzero(stored), np.arange(4, 3_000, 5))
+    assert not np.asarray(out.steps.terminated).any()
+    assert np.asarray(out.steps.done).sum() == 3_000 // 5
+
 def test_cartpole_terminations_are_stored(cartpole_npv):
     cfg, _ = cartpole_npv
     out = jax.jit(make_train(cfg))(seed_keys(cfg))

@@ -92,6 +92,10 @@ class Config:
     """One gradient step every `train_every` environment steps. >= 1."""
     target_update_every: int = 500
     """Hard copy of the online networks into the target networks every C steps. >= 1."""
+    truncation_is_termination: bool = False
+    """Paper-literal time-limit semantics: a truncation is stored as a termination, so the TD
+    target does not bootstrap through a time limit, as the paper's Algorithm 2 and PureJaxRL
+    do; off by default (SPEC §2: a time limit is a truncation)."""
 
     eps_start: float = 1.0
     """Initial ε of ε-greedy exploration, in [0, 1]."""

@@ -401,7 +401,8 @@ def _train_period(compiled: _Compiled, envs, runners: HostRunners, config: Confi
         next_obs = flat_next.reshape(*shape, -1)
         reward = np.asarray(reward, np.float32).reshape(shape)
         terminated, truncated = terminated.reshape(shape), truncated.reshape(shape)
-        transition = replay.Transition(obs, action, reward, true_next, terminated)
+        transition = replay.Transition(obs, action, reward, true_next,
+                                       terminated | (truncated & config.truncation_is_termination))
         state, step_metrics = compiled.learn(state.replace(key=keys), transition, np.int32(t))
         metrics.append(step_metrics)
         ep = _Episodes(episodes.ret + reward, episodes.length + 1,

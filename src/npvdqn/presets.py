@@ -43,6 +43,12 @@ EXPERIMENTS: dict[str, Experiment] = {
         {"dqn": Config(env="gridworld", algo="dqn"),
          "npv-0.7": _npv("gridworld", gamma_short=0.7, rule="paper", ambiguity="range"),
          "npv-0.8": _npv("gridworld", gamma_short=0.8, rule="paper", ambiguity="range")}),
+    "cartpole-literal": Experiment(
+        "cartpole-literal", "Figure 4 again with the paper-literal time limit: a truncation "
+        "is stored as a termination (Algorithm 2, PureJaxRL), DQN against NPV-DQN γ' = 0.7",
+        {"dqn": Config(env="cartpole", algo="dqn", truncation_is_termination=True),
+         "npv": _npv("cartpole", gamma_short=0.7, rule="paper", ambiguity="range",
+                     truncation_is_termination=True)}),
     "selectors": Experiment(
         "selectors", "The alternative selectors of SPEC.md §2 (γ' = 0.7) on both test beds",
         {f"{env}-{variant}": _npv(env, gamma_short=0.7, **fields)

@@ -105,7 +105,8 @@ def reproduce(out: Path = Path("results/paper"), quick: bool = False,
     Args:
         out: Folder of the reproduction: OUT/<experiment>/<run>/, figures/, report.md.
         quick: 2 seeds and 4,000 steps per run: checks the pipeline, says nothing of the paper.
-        only: Experiments to run (default: all): cartpole, gridworld, selectors.
+        only: Experiments to run (default: all): cartpole, gridworld, cartpole-literal,
+            selectors.
         overwrite: Retrain finished runs, and replace a reproduction of the other kind.
         workers: Processes to split each run's seeds over (0: one per CPU core); results are
             the same for any number.

@@ -132,7 +132,8 @@ def make_trainer(config: Config) -> Trainer:
         next_obs, env_state, reward, terminated, truncated = env.step(
             step_key, runner.env_state, action, env_params)
         buffer = replay.add(runner.buffer, replay.Transition(
-            runner.obs, action, reward, next_obs, terminated))
+            runner.obs, action, reward, next_obs,
+            terminated | (truncated & config.truncation_is_termination)))
         ep = runner.episode
         ep = EpisodeStats(ep.ret + reward, ep.length + 1, ep.short_steps + took_short,
                           ep.differ_steps + differed)
