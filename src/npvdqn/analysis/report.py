@@ -1,226 +1,368 @@
 """report.md: each claim of SPEC.md §4 against the data, with intervals, tests and a verdict.
 
 Every number in the report is computed here from the run folders and reproduce.json; the only
-numbers in the text are the paper's own words and the claims' definitions (episode 60,
-episodes 1–15 and 15–50, the 90/95/99% thresholds). One seed is one sample.
+numbers in the text are the paper's own words and the claims' definitions (episodes 15, 60 and
+1–15, 15–50, the 90/95/99% levels, the 5-episode window). One seed is one sample.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Callable
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from npvdqn.analysis import measures
 from npvdqn.analysis.stats import (
     ALPHA,
+    PROPOSITION_COUNTEREXAMPLE,
     Comparison,
     Interval,
-    censor,
     compare,
-    episodes_to_threshold,
+    compare_crossings,
+    covariance,
+    covariance_bound,
+    holm,
     ratio_of_means_ci,
-    threshold,
+    td_target_variance,
+    verdict,
 )
 from npvdqn.config import Config
-from npvdqn.envs import (
-    PatrolGridParams,
-    discounted_optimal_return,
-    optimal_return,
-    random_policy_return,
-)
+from npvdqn.envs import discounted_optimal_return, optimal_return, random_policy_return
 from npvdqn.presets import EXPERIMENTS, quick, read_experiments, read_manifest
 from npvdqn.results import RunResult
 
 REPORT = "report.md"
 THRESHOLD_FRACTIONS = (0.90, 0.95, 0.99)
 PRIMARY_FRACTION = 0.95
+ROLLING_WINDOW = 5
+CLAIM3_EPISODE = 15
+"""The episode at which the paper says γ' = 0.8 is a bit behind DQN."""
+LAST_GRID_EPISODE = 50
+"""The end of the paper's Fig. 6."""
+CARTPOLE_EXPERIMENTS = {"cartpole": "", "cartpole-literal": "time limit as termination"}
+"""The experiments that answer claim 1, and the tag of each one's row."""
+
+PROPOSITION = {"cartpole": "Prop. 1: rewards all >= 0 (CartPole: +1 per step)",
+               "gridworld": "Prop. 2: rewards all <= 0 (gridworld: −distance to the goal)"}
+VARIANCE_OBJECTS = {"target_var_short_sameq": "the same target Q̂ (exact object)",
+                    "target_var_short": "Q' with its own target Q̂' (NPV runs)"}
+"""The train-log column of each variance under γ', and what it compares."""
+
+Experiments = dict[str, dict[str, RunResult]]
 
 
 @dataclass(frozen=True)
-class Row:
-    """One line of the claims table."""
+class ClaimRow:
+    """One tested line of the claims table: a subject against a baseline on one measure."""
 
-    claim: str
+    family: str
+    """The claim number: Holm's adjustment runs over the rows of one family."""
+    tag: str
+    """What tells this reading apart within its claim ("primary", a level, …), or ""."""
     words: str
     measure: str
     subject: str
     baseline: str
-    comparison: Comparison | None = None
+    comparison: Comparison
     notes: str = ""
+    only_censoring: bool = False
+    """No seed of either group reached the level: the values are episode counts alone."""
+    holm_p: float = np.nan
     verdict: str = ""
-    """Set for rows that are not a two-group comparison (the propositions)."""
+    """From holm_p, set by `with_holm_verdicts`."""
+
+    @property
+    def label(self) -> str:
+        return f"{self.family} ({self.tag})" if self.tag else self.family
+
+
+@dataclass(frozen=True)
+class PropositionRow:
+    """One line of the propositions: how often Var under γ' <= Var under γ, and where not."""
+
+    bed: str
+    which: str
+    """The object compared: the same target Q̂ under both discounts, or Q' with its own."""
+    held: int
+    total: int
+    failures: pd.DataFrame
+    """The violating points (measures.violations)."""
+
+    @property
+    def words(self) -> str:
+        return (f"“the variance of the TD target is no larger under γ' < γ” — "
+                f"{PROPOSITION[self.bed]}")
+
+    @property
+    def measure(self) -> str:
+        return (f"{self.bed}: share of logged points (seed × bin, all {self.bed} runs) where "
+                f"Var[r + γ'·max Q(s')] <= Var[r + γ·max Q(s')], with "
+                f"{VARIANCE_OBJECTS[self.which]}")
+
+    @property
+    def verdict(self) -> str:
+        return "supported" if self.held == self.total else "contradicted"
+
+    @property
+    def notes(self) -> str:
+        if self.held == self.total:
+            return "holds at every logged point"
+        k = measures.updates_before_holding(self.failures)
+        steps = sorted(self.failures["step"].unique())
+        events = measures.distinct_events(self.failures)
+        return (f"fails at {self.total - self.held} points, {events} distinct events (runs "
+                f"that share a seed's initial networks repeat a point), "
+                f"at step{'s' if len(steps) > 1 else ''} {', '.join(map(str, steps))} only; "
+                f"holds at every logged point after the first {k} gradient "
+                f"update{'' if k == 1 else 's'}")
 
 
 def _fmt(x: float) -> str:
     return "n/a" if not np.isfinite(x) else f"{x:.4g}"
 
 
-def _interval(i: Interval) -> str:
-    return f"{_fmt(i.estimate)} [{_fmt(i.low)}, {_fmt(i.high)}]"
+def _interval(i: Interval | None) -> str:
+    return "—" if i is None else f"{_fmt(i.estimate)} [{_fmt(i.low)}, {_fmt(i.high)}]"
 
 
 def _p(p: float) -> str:
     return "n/a" if not np.isfinite(p) else f"{p:.3g}"
 
 
-# ---- per-seed measures -------------------------------------------------------------------------
-
-def per_seed(result: RunResult, pick: Callable[[pd.DataFrame], float]) -> np.ndarray:
-    return np.asarray([pick(group) for _, group in result.episodes.groupby("seed")], dtype=float)
-
-
-def mean_after(result: RunResult, episode: int) -> np.ndarray:
-    """Per seed: the mean training return over its episodes after `episode`."""
-    return per_seed(result, lambda e: e.loc[e["episode"] > episode, "return"].mean())
+def common_last_episode(runs: Iterable[RunResult], cap: int | None = None) -> int:
+    """The fewest episodes any seed of these runs finished, at most `cap`."""
+    fewest = min(measures.fewest_episodes(r.episodes) for r in runs)
+    return fewest if cap is None else min(cap, fewest)
 
 
-def mean_window(result: RunResult, first: int, last: int) -> np.ndarray:
-    """Per seed: the mean training return over episodes first..last."""
-    return per_seed(result, lambda e: e.loc[e["episode"].between(first, last), "return"].mean())
+def identical_note(a: str, b: str) -> str:
+    return f"{a} and {b} are identical episode for episode (every return, length and step)"
 
 
-def return_at(result: RunResult, episode: int) -> np.ndarray:
-    return mean_window(result, episode, episode)
+# ---- claim 1: CartPole ---------------------------------------------------------------------------
+
+def cartpole_rows(experiment: str, runs: dict[str, RunResult]) -> list[ClaimRow]:
+    npv, dqn = (measures.mean_after(runs[r].episodes, 60) for r in ("npv", "dqn"))
+    notes = f"ratio NPV/DQN of the means: {_interval(ratio_of_means_ci(npv, dqn))} (paper: 1.6)"
+    if measures.identical_episodes(runs["npv"].episodes, runs["dqn"].episodes):
+        notes += (f"; {identical_note(f'{experiment}/npv', f'{experiment}/dqn')}, so this "
+                  "row compares a run with itself")
+    return [ClaimRow(
+        "1", CARTPOLE_EXPERIMENTS[experiment],
+        "“the sum of the rewards is getting gradually higher after the 60th episode, leading "
+        "to a 60% increase over the original DQN” (Fig. 4)",
+        f"{experiment}: per seed: mean training return over its episodes 61..end",
+        "NPV-DQN γ'=0.7", "DQN", compare(npv, dqn, direction=1), notes)]
 
 
-def grid_params(config: Config) -> PatrolGridParams:
-    return PatrolGridParams(half_width=config.grid_half_width, num_goals=config.grid_goals,
-                            max_steps=config.grid_max_steps)
+# ---- claim 2: episodes to the final state --------------------------------------------------------
+
+FINAL_STATE_WORDS = ("“reaches the final state after 35 episodes instead of 45” (Figs. 5–6; "
+                     "claimed: NPV fewer)")
+TARGET_WORDS = {"plateau": "the γ-optimal return", "optimum": "the undiscounted optimum"}
 
 
-def grid_threshold(config: Config, fraction: float) -> float:
-    params = grid_params(config)
-    return threshold(random_policy_return(params), optimal_return(params), fraction)
+ONLY_CENSORING_NOTE = "; neither reached it, so the test compares episode counts"
 
 
-def episodes_to_final(result: RunResult, fraction: float) -> tuple[np.ndarray, int]:
-    """Per seed: episodes to the final state (censored at episodes + 1), and how many censored."""
-    level = grid_threshold(result.config, fraction)
-    groups = [g.sort_values("episode")["return"].to_numpy()
-              for _, g in result.episodes.groupby("seed")]
-    reached = [episodes_to_threshold(g, level) for g in groups]
-    return censor(reached, [len(g) for g in groups])
+def _final_state_row(tag: str, measure: str, name: str, runs: dict[str, RunResult],
+                     comparison: Comparison, notes: str, only_censoring: bool) -> ClaimRow:
+    return ClaimRow("2", tag, FINAL_STATE_WORDS, measure,
+                    f"NPV-DQN γ'={runs[name].config.gamma_short:g}", "DQN", comparison,
+                    notes + (ONLY_CENSORING_NOTE if only_censoring else ""), only_censoring)
 
 
-def common_last_episode(runs: list[RunResult], cap: int) -> int:
-    """min(cap, the fewest episodes any seed of these runs finished)."""
-    return min(cap, *(int(r.episodes.groupby("seed").size().min()) for r in runs))
+def _stays_row(runs: dict[str, RunResult], name: str, line: measures.FinalStateLine,
+               tag: str, window: int = 1) -> ClaimRow:
+    """Per seed: the first episode from which every later return (or `window`-episode mean)
+    stays at or above the line."""
+    npv, npv_cens = measures.episodes_to_level(runs[name].episodes, line.level, window=window)
+    dqn, dqn_cens = measures.episodes_to_level(runs["dqn"].episodes, line.level, window=window)
+    what = "training return" if window == 1 else f"mean of {window} consecutive training returns"
+    measure = (f"per seed: first episode from which every later {what} is >= "
+               f"{line.fraction:.0%} of the way from random to {TARGET_WORDS[line.target]} "
+               f"({_fmt(line.level)})")
+    notes = (f"censored (never stays there; counted as episodes + 1): NPV {npv_cens}/"
+             f"{len(npv)}, DQN {dqn_cens}/{len(dqn)}")
+    return _final_state_row(tag, measure, name, runs, compare(npv, dqn, direction=-1), notes,
+                            (npv_cens, dqn_cens) == (len(npv), len(dqn)))
 
 
-# ---- the claims ---------------------------------------------------------------------------------
+def _crossing_row(runs: dict[str, RunResult], name: str,
+                  line: measures.FinalStateLine) -> ClaimRow:
+    """Where the seed-averaged curves first reach the line, as one reads a figure."""
+    last = common_last_episode([runs[name], runs["dqn"]])
+    npv = measures.return_curves(runs[name].episodes, last)
+    dqn = measures.return_curves(runs["dqn"].episodes, last)
+    measure = (f"first episode at which the seed-mean training return reaches {line.fraction:.0%}"
+               f" of the way from random to {TARGET_WORDS[line.target]} ({_fmt(line.level)}); "
+               f"episodes 1–{last}, every seed in each point; never: {last + 1}")
+    comparison = compare_crossings(npv, dqn, line.level, direction=-1)
+    never = (comparison.mean_x.estimate, comparison.mean_y.estimate) == (last + 1, last + 1)
+    return _final_state_row(f"{line.fraction:.0%} {line.target}, seed-mean curve", measure, name,
+                            runs, comparison, "", never)
 
-def cartpole_rows(runs: dict[str, RunResult]) -> list[Row]:
-    npv, dqn = mean_after(runs["npv"], 60), mean_after(runs["dqn"], 60)
-    ratio = ratio_of_means_ci(npv, dqn)
-    return [Row("1", "“the sum of the rewards is getting gradually higher after the 60th "
-                "episode, leading to a 60% increase over the original DQN” (Fig. 4)",
-                "per seed: mean training return over its episodes 61..end",
-                "NPV-DQN γ'=0.7", "DQN", compare(npv, dqn, direction=1),
-                f"ratio NPV/DQN of the means: {_interval(ratio)} (paper: 1.6)")]
 
-
-def final_state_rows(runs: dict[str, RunResult]) -> list[Row]:
+def final_state_rows(runs: dict[str, RunResult]) -> list[ClaimRow]:
+    config = runs["dqn"].config
     rows = []
-    for fraction in THRESHOLD_FRACTIONS:
-        level = grid_threshold(runs["dqn"].config, fraction)
-        dqn, dqn_cens = episodes_to_final(runs["dqn"], fraction)
-        for name in ("npv-0.7", "npv-0.8"):
-            npv, npv_cens = episodes_to_final(runs[name], fraction)
-            primary = " (primary)" if fraction == PRIMARY_FRACTION else ""
-            comparison = compare(npv, dqn, direction=-1)
-            notes = (f"censored (never reached; counted as episodes + 1): NPV {npv_cens}/"
-                     f"{len(npv)}, DQN {dqn_cens}/{len(dqn)}")
-            if npv_cens == len(npv) and dqn_cens == len(dqn):
-                # Nothing reached the final state: the numbers are censoring values alone (how
-                # many episodes each run had), so no difference between them is about the claim.
-                comparison = dataclasses.replace(comparison, verdict="not supported")
-                notes += "; no seed of either reached it, so the test compares episode counts"
-            rows.append(Row(
-                f"2{primary}", "“reaches the final state after 35 episodes instead of 45” "
-                "(Figs. 5–6; claimed: NPV fewer)",
-                f"per seed: first episode from which every later training return is >= "
-                f"{fraction:.0%} of the way from random to optimum ({_fmt(level)})",
-                f"NPV-DQN γ'={runs[name].config.gamma_short:g}", "DQN", comparison, notes))
+    for name in ("npv-0.7", "npv-0.8"):
+        primary = measures.final_state_line(config, "plateau", PRIMARY_FRACTION)
+        rows.append(_stays_row(runs, name, primary, "primary"))
+        rows += [_stays_row(runs, name, measures.final_state_line(config, "plateau", f),
+                            f"{f:.0%} plateau")
+                 for f in THRESHOLD_FRACTIONS if f != PRIMARY_FRACTION]
+        rows.append(_stays_row(runs, name, primary,
+                               f"{PRIMARY_FRACTION:.0%} plateau, {ROLLING_WINDOW}-episode mean",
+                               window=ROLLING_WINDOW))
+        rows.append(_crossing_row(runs, name, primary))
+        rows += [_stays_row(runs, name, measures.final_state_line(config, "optimum", f),
+                            f"{f:.0%} optimum, the paper's literal line")
+                 for f in THRESHOLD_FRACTIONS]
     return rows
 
 
-def gridworld_curve_rows(runs: dict[str, RunResult]) -> list[Row]:
-    dqn, npv7, npv8 = runs["dqn"], runs["npv-0.7"], runs["npv-0.8"]
-    last = common_last_episode([dqn, npv7, npv8], 50)
-    words = "“γ' = 0.8 is a bit behind DQN at episode 15 and better before and after” (Fig. 5–6)"
+# ---- claims 3 and 4: the gridworld curves --------------------------------------------------------
+
+def gridworld_curve_rows(runs: dict[str, RunResult]) -> list[ClaimRow]:
+    dqn, npv7, npv8 = (runs[r].episodes for r in ("dqn", "npv-0.7", "npv-0.8"))
+    last = common_last_episode(runs.values(), LAST_GRID_EPISODE)
+    at = CLAIM3_EPISODE
+    behind = "“γ' = 0.8 is a bit behind DQN at episode 15 and better before and after” (Fig. 5–6)"
     fast = "“NPV-DQN learns faster” (Figs. 5–6)"
+
+    def window(episodes: pd.DataFrame, first: int, end: int) -> np.ndarray:
+        return measures.mean_window(episodes, first, end)
+
     return [
-        Row("3", words, "per seed: training return of episode 15", "NPV-DQN γ'=0.8", "DQN",
-            compare(return_at(npv8, 15), return_at(dqn, 15), direction=-1)),
-        Row("3", words, f"per seed: mean training return over episodes 1–{last}",
-            "NPV-DQN γ'=0.8", "DQN",
-            compare(mean_window(npv8, 1, last), mean_window(dqn, 1, last), direction=1)),
-        Row("4", fast, "per seed: mean training return over episodes 1–15", "NPV-DQN γ'=0.7",
-            "DQN", compare(mean_window(npv7, 1, 15), mean_window(dqn, 1, 15), direction=1)),
-        Row("4", fast, f"per seed: mean training return over episodes 15–{last}",
-            "NPV-DQN γ'=0.7", "DQN",
-            compare(mean_window(npv7, 15, last), mean_window(dqn, 15, last), direction=1)),
+        ClaimRow("3", f"at {at}, claimed: behind", behind,
+                 f"per seed: training return of episode {at}", "NPV-DQN γ'=0.8", "DQN",
+                 compare(measures.return_at(npv8, at), measures.return_at(dqn, at),
+                         direction=-1)),
+        ClaimRow("3", "before", behind,
+                 f"per seed: mean training return over episodes 1–{at - 1}", "NPV-DQN γ'=0.8",
+                 "DQN", compare(window(npv8, 1, at - 1), window(dqn, 1, at - 1), direction=1)),
+        ClaimRow("3", "after", behind,
+                 f"per seed: mean training return over episodes {at + 1}–{last}",
+                 "NPV-DQN γ'=0.8", "DQN",
+                 compare(window(npv8, at + 1, last), window(dqn, at + 1, last), direction=1)),
+        ClaimRow("4", "", fast, "per seed: mean training return over episodes 1–15",
+                 "NPV-DQN γ'=0.7", "DQN",
+                 compare(window(npv7, 1, 15), window(dqn, 1, 15), direction=1)),
+        ClaimRow("4", "", fast, f"per seed: mean training return over episodes 15–{last}",
+                 "NPV-DQN γ'=0.7", "DQN",
+                 compare(window(npv7, 15, last), window(dqn, 15, last), direction=1)),
     ]
 
 
-def variance_points(runs: list[RunResult], short_column: str) -> tuple[int, int]:
-    """(points where Var under γ' <= Var under γ, logged points) over seeds × bins of runs."""
-    held = total = 0
-    for result in runs:
-        log = result.train_log
-        if short_column not in log:
-            continue
-        both = log[[short_column, "target_var_long"]].dropna()
-        held += int((both[short_column] <= both["target_var_long"]).sum())
-        total += len(both)
-    return held, total
+def with_holm_verdicts(rows: list[ClaimRow]) -> list[ClaimRow]:
+    """Holm's adjustment over the rows of each claim, and each row's verdict from it."""
+    adjusted = {}
+    for family in dict.fromkeys(r.family for r in rows):
+        members = [i for i, r in enumerate(rows) if r.family == family]
+        for i, p in zip(members, holm([rows[i].comparison.permutation_p for i in members]),
+                        strict=True):
+            adjusted[i] = float(p)
+    return [dataclasses.replace(
+        r, holm_p=adjusted[i], verdict=verdict(r.comparison.direction, r.comparison.difference,
+                                               adjusted[i], only_censoring=r.only_censoring))
+        for i, r in enumerate(rows)]
 
 
-PROPOSITION = {"cartpole": "Prop. 1: rewards all >= 0 (CartPole: +1 per step)",
-               "gridworld": "Prop. 2: rewards all <= 0 (gridworld: −distance to the goal)"}
-
-
-def proposition_rows(experiments: dict[str, dict[str, RunResult]]) -> list[Row]:
-    rows = []
-    for bed, words in PROPOSITION.items():
-        runs = [r for exp in experiments.values() for r in exp.values() if r.config.env == bed]
-        for column, which in (("target_var_short_sameq", "the same target Q̂ (exact object)"),
-                              ("target_var_short", "Q' with its own target Q̂' (NPV runs)")):
-            held, total = variance_points(runs, column)
-            if total == 0:
-                continue
-            rows.append(Row(
-                "5", f"“the variance of the TD target is no larger under γ' < γ” — {words}",
-                f"{bed}: share of logged points (seed × bin, all {bed} runs) where "
-                f"Var[r + γ'·max Q(s')] <= Var[r + γ·max Q(s')], with {which}",
-                f"{held}/{total} points ({held / total:.1%})", "",
-                notes=f"fails at {total - held} points",
-                verdict="supported" if held == total else "contradicted"))
-    return rows
-
-
-def claim_rows(experiments: dict[str, dict[str, RunResult]]) -> tuple[list[Row], list[str]]:
-    """The rows that the runs present allow, and a note for each claim they do not."""
+def claim_rows(experiments: Experiments) -> tuple[list[ClaimRow], list[str]]:
+    """The rows that the runs present allow (verdicts set), and a note for each claim they do
+    not."""
     rows, missing = [], []
-    if "cartpole" in experiments and {"dqn", "npv"} <= set(experiments["cartpole"]):
-        rows += cartpole_rows(experiments["cartpole"])
-    else:
-        missing.append("claim 1 (experiment `cartpole` not run)")
+    for name in CARTPOLE_EXPERIMENTS:
+        if {"dqn", "npv"} <= set(experiments.get(name, {})):
+            rows += cartpole_rows(name, experiments[name])
+        else:
+            missing.append(f"claim 1 on experiment `{name}` (not run)")
     grid = experiments.get("gridworld", {})
     if {"dqn", "npv-0.7", "npv-0.8"} <= set(grid):
         rows += final_state_rows(grid) + gridworld_curve_rows(grid)
     else:
         missing.append("claims 2–4 (experiment `gridworld` not run)")
-    rows += proposition_rows(experiments)
-    return rows, missing
+    return with_holm_verdicts(rows), missing
 
 
-# ---- rendering ---------------------------------------------------------------------------------
+# ---- claim 5: the propositions -------------------------------------------------------------------
+
+def bed_logs(experiments: Experiments, bed: str) -> dict[str, pd.DataFrame]:
+    return {f"{e}/{r}": res.train_log for e, runs in experiments.items()
+            for r, res in runs.items() if res.config.env == bed}
+
+
+def logged_points(logs: dict[str, pd.DataFrame], column: str) -> int:
+    return sum(len(log[[column, "target_var_long"]].dropna()) for log in logs.values()
+               if column in log)
+
+
+def proposition_rows(experiments: Experiments) -> list[PropositionRow]:
+    rows = []
+    for bed in PROPOSITION:
+        logs = bed_logs(experiments, bed)
+        for column in VARIANCE_OBJECTS:
+            total = logged_points(logs, column)
+            if total:
+                failures = measures.violations(logs, column)
+                rows.append(PropositionRow(bed, column, total - len(failures), total, failures))
+    return rows
+
+
+def violations_table(rows: list[PropositionRow]) -> list[str]:
+    """Each distinct violating point once, with the runs that log it."""
+    lines = []
+    for row in rows:
+        events = row.failures.groupby(["seed", "step", "updates", "var_short", "var_long",
+                                       "excess"], sort=True)["run"].agg(", ".join)
+        lines += [[row.bed, VARIANCE_OBJECTS[row.which], str(seed), str(step), str(updates),
+                   _fmt(short), _fmt(long_), f"{excess:+.1%}", runs]
+                  for (seed, step, updates, short, long_, excess), runs in events.items()]
+    return _table(["bed", "object", "seed", "step", "updates so far", "Var γ'", "Var γ",
+                   "(Var γ' − Var γ) / Var γ", "runs"], lines)
+
+
+def counterexample_line(gamma: float, gamma_short: float) -> str:
+    r, z = PROPOSITION_COUNTEREXAMPLE
+    long_, short = (td_target_variance(r, z, gamma=g) for g in (gamma, gamma_short))
+    bound = covariance_bound(z, gamma=gamma, gamma_short=gamma_short)
+    return (f"A minimal counterexample (worked by hand in tests/test_stats.py): two transitions "
+            f"with r = {r} and Z = max Q̂(s') = {z}, all >= 0 as Proposition 1 asks (negate both "
+            f"for Proposition 2). With γ = {gamma:g}, γ′ = {gamma_short:g}: Cov(r, Z) = "
+            f"{_fmt(covariance(r, z))} < −(γ + γ′)/2 · Var Z = {_fmt(bound)}, and indeed "
+            f"Var[r + γ′Z] = {_fmt(short)} > Var[r + γZ] = {_fmt(long_)}. The proof's step (3), "
+            "var[Y + βZ] <= var[Y + Z] for Y, Z >= 0 and 0 <= β <= 1, is what fails: it needs "
+            "the covariance condition, not signs.")
+
+
+def proposition_section(rows: list[PropositionRow], experiments: Experiments) -> list[str]:
+    configs = [r.config for runs in experiments.values() for r in runs.values()]
+    gamma = configs[0].gamma
+    gamma_short = min(c.gamma_short for c in configs if c.algo == "npv")
+    lines = ["### Propositions: where they fail, and when they hold", "",
+             "Every logged point where the variance under γ' exceeds the one under γ, each "
+             "distinct point once (a logged point is the mean over a bin of the minibatch "
+             "variances; `updates so far` counts the seed's gradient steps up to its end):", ""]
+    lines += violations_table(rows)
+    lines += ["", "For one minibatch with Z = max_a' Q̂(s', a') and the same Q̂ under both "
+              "discounts, Var[r + γZ] − Var[r + γ′Z] = (γ − γ′)·((γ + γ′)·Var Z + 2·Cov(r, Z)): "
+              "the variance grows with the discount exactly when Cov(r, Z) >= −(γ + γ′)/2 · "
+              "Var Z. The signs of the rewards (the propositions' hypotheses) do not decide it; "
+              "a reward that falls where the next value rises, enough, breaks it. In these runs "
+              "that happened only in the first logged bins (see `updates so far`), while the "
+              "networks were (nearly) untrained. With Q' and its own Q̂' the Z "
+              "differ between the two targets, and the propositions do not speak to that "
+              "comparison at all.", "", counterexample_line(gamma, gamma_short)]
+    return lines
+
+
+# ---- rendering -----------------------------------------------------------------------------------
 
 def _table(header: list[str], lines: list[list[str]]) -> list[str]:
     out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -228,33 +370,97 @@ def _table(header: list[str], lines: list[list[str]]) -> list[str]:
                   for line in lines]
 
 
-def _row_cells(row: Row) -> list[str]:
+CLAIM_HEADER = ["claim", "the paper's words", "measure", "subject [95% CI]",
+                "baseline [95% CI]", "IQM, subject [95% CI]", "IQM, baseline [95% CI]",
+                "P(subject > baseline) [95% CI]", "permutation p", "Holm p", "Welch p",
+                "verdict", "notes"]
+
+
+def _claim_cells(row: ClaimRow) -> list[str]:
     c = row.comparison
-    if c is None:
-        return [row.claim, row.words, row.measure, row.subject, "—", "—", "—", "—", "—", "—",
-                row.verdict, row.notes]
-    return [row.claim, row.words, row.measure,
+    return [row.label, row.words, row.measure,
             f"{row.subject}: {_interval(c.mean_x)}", f"{row.baseline}: {_interval(c.mean_y)}",
             _interval(c.iqm_x), _interval(c.iqm_y), _interval(c.improvement),
-            _p(c.permutation_p), _p(c.welch_p), f"**{c.verdict}**", row.notes]
+            _p(c.permutation_p), _p(row.holm_p), _p(c.welch_p), f"**{row.verdict}**",
+            row.notes]
 
 
-CLAIM_HEADER = ["claim", "the paper's words", "measure", "mean, subject [95% CI]",
-                "mean, baseline [95% CI]", "IQM, subject [95% CI]", "IQM, baseline [95% CI]",
-                "P(subject > baseline) [95% CI]", "permutation p", "Welch p", "verdict", "notes"]
+def _proposition_cells(row: PropositionRow) -> list[str]:
+    share = f"{row.held}/{row.total} points ({row.held / row.total:.1%})"
+    return ["5", row.words, row.measure, share, *["—"] * 8, row.verdict, row.notes]
 
 
-def _summary_line(row: Row) -> str:
-    if row.comparison is None:
-        return f"- Claim {row.claim} ({row.measure}): **{row.verdict}** — {row.subject}."
+def _claim_summary(row: ClaimRow) -> str:
     c = row.comparison
     direction = "more than" if c.direction > 0 else "less than"
-    return (f"- Claim {row.claim}: the paper says {row.subject} scores {direction} {row.baseline}"
-            f" on “{row.measure}”: **{c.verdict}** (means {_fmt(c.mean_x.estimate)} vs "
-            f"{_fmt(c.mean_y.estimate)}, permutation p = {_p(c.permutation_p)}).")
+    return (f"- Claim {row.label}: the paper says {row.subject} scores {direction} "
+            f"{row.baseline} on “{row.measure}”: **{row.verdict}** ({_fmt(c.mean_x.estimate)} "
+            f"vs {_fmt(c.mean_y.estimate)}, permutation p = {_p(c.permutation_p)}, Holm p = "
+            f"{_p(row.holm_p)}).")
 
 
-def selector_table(experiments: dict[str, dict[str, RunResult]]) -> list[str]:
+def _proposition_summary(row: PropositionRow) -> str:
+    return (f"- Claim 5 ({row.measure}): **{row.verdict}** — {row.held}/{row.total} points; "
+            f"{row.notes}.")
+
+
+def rules_paragraph(rows: list[ClaimRow], gamma: float) -> list[str]:
+    families = {f: sum(r.family == f for r in rows) for f in dict.fromkeys(r.family for r in rows)}
+    sizes = ", ".join(f"claim {f}: {n}" for f, n in families.items())
+    return [
+        "How to read it. Each seed is one sample. Intervals: 95% bootstrap over seeds (BCa; "
+        "percentile where BCa is undefined, and for crossings). *Subject* and *baseline*: the "
+        "mean over seeds of the row's per-seed measure, or, for a seed-mean-curve row, the "
+        "episode at which the curve averaged over seeds first reaches the level. IQM: "
+        "interquartile mean. P(subject > baseline) + ½ P(=): Mann–Whitney U / (n·m). A seed "
+        "that never stays at a level counts as its number of episodes + 1 (censored).",
+        "",
+        "The verdict rules, in full:",
+        "",
+        "1. The test of a row is the two-sided permutation test of the difference (of the means "
+        "over seeds; of the crossing episodes for a seed-mean-curve row). Welch's t-test is "
+        "shown beside it and decides nothing.",
+        f"2. Multiple comparisons: Holm's step-down adjustment over all rows of the same claim "
+        f"({sizes} rows), every reading and every subject of the claim in one family. The "
+        "verdict uses the Holm-adjusted p.",
+        f"3. *Supported*: Holm p < α = {ALPHA:g} and the difference in the claimed direction. "
+        f"*Contradicted*: Holm p < {ALPHA:g} and the difference against the claimed direction. "
+        "Otherwise *not supported*.",
+        "4. The one exception: where no seed of either group ever stays at the level (or "
+        "neither seed-mean curve reaches it), every value is a censoring value (an episode "
+        "count), so the test compares how many episodes the runs had and says nothing of the "
+        "claim: *not supported*, whatever the p.",
+        "5. Propositions 1–2 are statements about every minibatch: *supported* only if they "
+        "hold at every logged point, else *contradicted* — with where they fail, below.",
+        "",
+        "A reading chosen after seeing data: the primary reading of claim 2, the plateau a "
+        f"γ = {gamma:g} learner can reach (95% of the way from the random policy's return to "
+        "the γ-optimal one), was chosen after the first full run of this reproduction, which "
+        "had shown that no seed of any algorithm ever stays at a level measured against the "
+        "undiscounted optimum (those rows below: every seed censored). The first edition's "
+        "primary reading (95% of the way to the undiscounted optimum) is kept below as the "
+        "paper's literal line, and Holm's adjustment runs over every reading of the claim, the "
+        "primary one included.",
+    ]
+
+
+def identical_section(experiments: Experiments) -> list[str]:
+    """Runs of one experiment whose episodes are identical, and how often Q' acted in them."""
+    lines = []
+    for name, runs in experiments.items():
+        pairs = measures.identical_pairs({r: res.episodes for r, res in runs.items()})
+        for a, b in pairs:
+            never = [f"{name}/{r}" for r in (a, b) if runs[r].config.algo == "npv"
+                     and runs[r].summary["short_frac"] == 0]
+            why = (f" Q' never acted in {', '.join(never)}: with two actions eq. 11's ratio is 0 "
+                   "for both networks whenever the values differ (SPEC.md §2), so the selector "
+                   "cannot fire." if never else "")
+            lines.append(f"- {identical_note(f'{name}/{a}', f'{name}/{b}')}: their curves lie on "
+                         f"top of each other in every figure (the second one drawn dashed).{why}")
+    return ["## Identical runs", ""] + lines + [""] if lines else []
+
+
+def selector_table(experiments: Experiments) -> list[str]:
     lines = []
     for exp_name, runs in experiments.items():
         for run, r in runs.items():
@@ -269,7 +475,7 @@ def selector_table(experiments: dict[str, dict[str, RunResult]]) -> list[str]:
                    "mean over seeds of the episodes' share"], lines)
 
 
-def settings_section(experiments: dict[str, dict[str, RunResult]]) -> list[str]:
+def settings_section(experiments: Experiments) -> list[str]:
     """Fields equal in every run once, then each run's own values of the others."""
     configs = {f"{e}/{r}": res.config.to_dict() for e, runs in experiments.items()
                for r, res in runs.items()}
@@ -288,15 +494,14 @@ def settings_section(experiments: dict[str, dict[str, RunResult]]) -> list[str]:
     return lines
 
 
-def is_quick_run(experiments: dict[str, dict[str, RunResult]], manifest: dict | None) -> bool:
+def is_quick_run(experiments: Experiments, manifest: dict | None) -> bool:
     if manifest is not None:
         return bool(manifest["quick"])
     return any(res.config == quick(EXPERIMENTS[e].runs[r])
                for e, runs in experiments.items() for r, res in runs.items())
 
 
-def provenance_section(out: Path, manifest: dict | None,
-                       experiments: dict[str, dict[str, RunResult]]) -> list[str]:
+def provenance_section(out: Path, manifest: dict | None, experiments: Experiments) -> list[str]:
     first = next(iter(next(iter(experiments.values())).values()))
     source = manifest if manifest is not None else first.meta
     lines = ["## Provenance", "",
@@ -312,21 +517,21 @@ def provenance_section(out: Path, manifest: dict | None,
                   f"- last `reproduce` call (train or skip, then plot): "
                   f"{last.get('wall_seconds', float('nan')):.1f} s, experiments "
                   f"{', '.join(last.get('experiments', []))}"]
-    for runs in experiments.values():
+    for experiment, runs in experiments.items():
         for name, r in runs.items():
             s = r.summary
-            lines.append(f"- {r.config.env}/{name}: compile {_fmt(s['compile_seconds'])} s, "
+            lines.append(f"- {experiment}/{name}: compile {_fmt(s['compile_seconds'])} s, "
                          f"run {_fmt(s['run_seconds'])} s, created {r.meta.get('created')}")
     return lines
 
 
-def reference_section(experiments: dict[str, dict[str, RunResult]]) -> list[str]:
+def reference_section(experiments: Experiments) -> list[str]:
     """The gridworld's reference returns, all computed by dynamic programming, none learnt."""
     grid = [r.config for runs in experiments.values() for r in runs.values()
             if r.config.env == "gridworld"]
     if not grid:
         return []
-    params = grid_params(grid[0])
+    params = measures.grid_params(grid[0])
     best, rand = optimal_return(params), random_policy_return(params)
     discounts = sorted({c.gamma for c in grid} | {c.gamma_short for c in grid if c.algo == "npv"})
     lines = ["### Gridworld reference returns (dynamic programming, not learnt)", "",
@@ -339,8 +544,9 @@ def reference_section(experiments: dict[str, dict[str, RunResult]]) -> list[str]
     lines += ["", "Where the γ-optimal return is below the optimum, a learner that maximises "
               "the γ-discounted return — as DQN does — is *right* not to patrol: hovering beside "
               "a goal (−1 per step) is worth more under that discount than walking on to the "
-              "next corner. The \"final state\" thresholds above are measured against the "
-              "undiscounted optimum, as the paper's claim is."]
+              "next corner. So claim 2's primary reading waits for the plateau such a learner "
+              "can reach (the γ-optimal return of the runs' γ); the lines measured against the "
+              "undiscounted optimum are the paper's literal reading."]
     return lines
 
 
@@ -355,23 +561,24 @@ def build_report(out: Path) -> str:
         seeds = max(c.seeds for c in configs)
         steps = max(c.steps for c in configs)
         lines += [f"QUICK RUN — {seeds} seeds, {steps} steps: the verdicts below mean nothing", ""]
-    lines += ["# NPV-DQN: the paper's claims against the data", "",
-              "Each seed is one sample. Intervals: 95% bootstrap over seeds (BCa; percentile "
-              "where BCa is undefined). IQM: interquartile mean. P(subject > baseline) + ½ P(=):"
-              " Mann–Whitney U / (n·m). Tests: two-sided permutation test of the difference of "
-              "means and Welch's t-test. Verdict at α = "
-              f"{ALPHA:g} from the permutation test: *supported* if significant in the claimed "
-              "direction, *contradicted* if significant against it, else *not supported*. "
-              "Propositions: *supported* only if they hold at every logged point.", ""]
     rows, missing = claim_rows(experiments)
-    lines += ["## Claims", ""] + _table(CLAIM_HEADER, [_row_cells(r) for r in rows])
+    propositions = proposition_rows(experiments)
+    lines += ["# NPV-DQN: the paper's claims against the data", ""] + rules_paragraph(
+        rows, configs[0].gamma)
+    lines += ["", "## Claims", ""] + _table(
+        CLAIM_HEADER, [_claim_cells(r) for r in rows] + [_proposition_cells(r)
+                                                         for r in propositions])
     if missing:
         lines += ["", "Not evaluated: " + "; ".join(missing) + "."]
     lines += [""] + reference_section(experiments)
     lines += ["", "Proposition 1 assumes rewards all >= 0 (CartPole's are +1); Proposition 2 "
-              "all <= 0 (the gridworld's are minus a distance).", "",
-              "## Selector diagnostic (no verdict)", ""] + selector_table(experiments)
-    lines += ["", "## Summary", ""] + [_summary_line(r) for r in rows]
+              "all <= 0 (the gridworld's are minus a distance).", ""]
+    if propositions:
+        lines += proposition_section(propositions, experiments) + [""]
+    lines += identical_section(experiments)
+    lines += ["## Selector diagnostic (no verdict)", ""] + selector_table(experiments)
+    lines += ["", "## Summary", ""] + [_claim_summary(r) for r in rows]
+    lines += [_proposition_summary(r) for r in propositions]
     figures = sorted((out / "figures").glob("*.png"))
     lines += ["", "## Figures", ""] + [f"- [{p.stem}](figures/{p.name})" for p in figures]
     lines += ["", "## Settings", ""] + settings_section(experiments)

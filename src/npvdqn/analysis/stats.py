@@ -128,15 +128,38 @@ def welch_p(x: Sequence[float], y: Sequence[float]) -> float:
 
 
 def verdict(effect_direction_claimed: int, estimate: float, p_value: float,
-            alpha: float = ALPHA) -> Verdict:
+            alpha: float = ALPHA, *, only_censoring: bool = False) -> Verdict:
     """Supported: significant in the claimed direction (+1: x > y, −1: x < y); contradicted:
-    significant in the opposite direction; otherwise not supported."""
+    significant in the opposite direction; otherwise not supported.
+
+    `only_censoring`: no seed of either group reached the level the measure waits for, so the
+    values are censoring values alone (episode counts) and say nothing of the claim: never
+    supported or contradicted, whatever the test says.
+    """
     if effect_direction_claimed not in (1, -1):
         raise ValueError(f"effect_direction_claimed must be +1 or -1, "
                          f"got {effect_direction_claimed!r}")
-    if not (np.isfinite(p_value) and np.isfinite(estimate)) or p_value >= alpha or estimate == 0:
+    if only_censoring or not (np.isfinite(p_value) and np.isfinite(estimate)):
+        return "not supported"
+    if p_value >= alpha or estimate == 0:
         return "not supported"
     return "supported" if np.sign(estimate) == effect_direction_claimed else "contradicted"
+
+
+def holm(p_values: Sequence[float]) -> np.ndarray:
+    """Holm's step-down adjustment of a family of p-values (NaNs stay NaN, out of the family).
+
+    The i-th smallest of m p-values is multiplied by (m − i + 1), made non-decreasing in that
+    order and capped at 1; an adjusted p below α rejects with family-wise error at most α.
+    E.g. [0.01, 0.04, 0.03] → [0.03, 0.06, 0.06].
+    """
+    p = np.asarray(p_values, dtype=float)
+    adjusted = np.full_like(p, np.nan)
+    finite = np.flatnonzero(np.isfinite(p))
+    order = finite[np.argsort(p[finite], kind="stable")]
+    scaled = p[order] * (len(order) - np.arange(len(order)))
+    adjusted[order] = np.minimum(np.maximum.accumulate(scaled), 1.0)
+    return adjusted
 
 
 @dataclass(frozen=True)
@@ -144,17 +167,24 @@ class Comparison:
     """Group x (the claim's subject) against group y (its baseline), one value per seed."""
 
     mean_x: Interval
+    """The mean over seeds; for a crossing, the episode where the seed-mean curve crosses."""
     mean_y: Interval
-    iqm_x: Interval
-    iqm_y: Interval
-    improvement: Interval
+    iqm_x: Interval | None
+    """None where there is no per-seed value (a crossing of the seed-mean curve)."""
+    iqm_y: Interval | None
+    improvement: Interval | None
     """Probability of improvement P(x > y) + ½ P(x = y), with its interval."""
     permutation_p: float
     welch_p: float
     direction: int
     """The claimed direction: +1 if the claim is x > y, −1 if x < y."""
     verdict: Verdict
-    """From the difference of means and the permutation test at ALPHA."""
+    """From the difference of mean_x and mean_y and the permutation test at ALPHA."""
+
+    @property
+    def difference(self) -> float:
+        """mean_x − mean_y: the estimate whose sign the verdict compares with the claim."""
+        return self.mean_x.estimate - self.mean_y.estimate
 
 
 def compare(x: Sequence[float], y: Sequence[float], *, direction: int) -> Comparison:
@@ -166,6 +196,79 @@ def compare(x: Sequence[float], y: Sequence[float], *, direction: int) -> Compar
         improvement=probability_of_improvement_ci(xs, ys), permutation_p=p_perm,
         welch_p=welch_p(xs, ys), direction=direction,
         verdict=verdict(direction, float(np.mean(xs) - np.mean(ys)), p_perm))
+
+
+def first_crossing(curve: Sequence[float], level: float) -> int | None:
+    """The first episode (1-based) at which a curve is >= level; None if it never is.
+
+    The way one reads a figure: where the line first reaches the level. E.g.
+    [-10, -3, -1, -4] with level -2 → 3.
+    """
+    reached = np.flatnonzero(np.asarray(curve, dtype=float) >= level)
+    return int(reached[0]) + 1 if reached.size else None
+
+
+def _crossing_of_mean(curves: np.ndarray, level: float) -> np.ndarray:
+    """First crossing (1-based; episodes + 1 if never) of the seed mean of [..., seeds,
+    episodes] curves: one value per leading index."""
+    reached = np.mean(curves, axis=-2) >= level
+    return np.where(reached.any(axis=-1), np.argmax(reached, axis=-1) + 1.0,
+                    reached.shape[-1] + 1.0)
+
+
+def crossing_ci(curves: np.ndarray, level: float) -> Interval:
+    """First crossing of the mean over seeds of [seeds, episodes] curves (episodes + 1 if it
+    never crosses), with a 95% percentile-bootstrap interval over seeds.
+
+    SciPy resamples the seeds' indices, and each resample's curves are picked by them.
+    Percentile, because the crossing is a step function of the resample (BCa's jackknife
+    assumes a smooth statistic).
+    """
+    curves = np.asarray(curves, dtype=float)
+    estimate = float(_crossing_of_mean(curves, level))
+    if curves.shape[0] < 2:
+        return Interval(estimate, estimate, estimate)
+
+    def crossing(seeds: np.ndarray, axis: int) -> np.ndarray:  # seeds: [..., resampled seeds]
+        return _crossing_of_mean(curves[np.moveaxis(seeds, axis, -1).astype(int)], level)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # every resample crossing at one episode: degenerate
+        result = stats.bootstrap((np.arange(curves.shape[0]),), crossing, vectorized=True,
+                                 method="percentile", confidence_level=CONFIDENCE,
+                                 n_resamples=N_RESAMPLES, rng=np.random.default_rng(RNG_SEED))
+    low, high = result.confidence_interval
+    return Interval(estimate, *(float(b) if np.isfinite(b) else estimate for b in (low, high)))
+
+
+def compare_crossings(x: np.ndarray, y: np.ndarray, level: float, *,
+                      direction: int) -> Comparison:
+    """The row of a crossing: where the seed-mean curves of two [seeds, episodes] groups (same
+    episodes) first reach `level`, their intervals, and the permutation test of the gap."""
+    mean_x, mean_y = crossing_ci(x, level), crossing_ci(y, level)
+    p_perm = crossing_difference_p(x, y, level)
+    return Comparison(mean_x=mean_x, mean_y=mean_y, iqm_x=None, iqm_y=None, improvement=None,
+                      permutation_p=p_perm, welch_p=np.nan, direction=direction,
+                      verdict=verdict(direction, mean_x.estimate - mean_y.estimate, p_perm))
+
+
+def crossing_difference_p(x: np.ndarray, y: np.ndarray, level: float) -> float:
+    """Two-sided permutation-test p of crossing(mean of x) − crossing(mean of y): the seeds of
+    two [seeds, episodes] groups (same episodes) are shuffled between the groups (SciPy
+    permutes the seeds' indices into the pooled curves)."""
+    pooled = np.concatenate([np.asarray(x, float), np.asarray(y, float)])
+    if np.ptp(pooled) == 0:
+        return 1.0  # every permutation gives the same difference, 0
+
+    def difference(a: np.ndarray, b: np.ndarray, axis: int) -> np.ndarray:
+        picks = (np.moveaxis(i, axis, -1).astype(int) for i in (a, b))
+        return np.subtract(*(_crossing_of_mean(pooled[i], level) for i in picks))
+
+    indices = (np.arange(len(x)), len(x) + np.arange(len(y)))
+    result = stats.permutation_test(indices, difference, vectorized=True,
+                                    n_resamples=N_RESAMPLES, alternative="two-sided",
+                                    rng=np.random.default_rng(RNG_SEED))
+    return float(result.pvalue)
 
 
 def episodes_to_threshold(returns_sequence: Sequence[float], threshold: float) -> int | None:
@@ -189,6 +292,20 @@ def censor(values: Sequence[int | None], num_episodes: Sequence[int]) -> tuple[n
     return np.asarray(filled, dtype=float), sum(v is None for v in values)
 
 
+def rolling_episodes_to_threshold(returns_sequence: Sequence[float], threshold: float,
+                                  window: int) -> int | None:
+    """The first episode e (1-based, >= window) from which the mean of every later window of
+    `window` consecutive returns (episodes e−window+1..e, and on) is >= threshold; None if never.
+
+    E.g. window 2 over [-10, -1, -3, 0, -1] with threshold -2: window means (episodes 2..5)
+    [-5.5, -2, -1.5, -0.5] are all >= -2 from episode 3 on → 3.
+    """
+    returns = np.asarray(returns_sequence, dtype=float)
+    means = np.convolve(returns, np.ones(window) / window, mode="valid")
+    reached = episodes_to_threshold(means, threshold) if means.size else None
+    return None if reached is None else reached + window - 1
+
+
 def threshold(random_return: float, optimal_return: float, fraction: float) -> float:
     """The return `fraction` of the way from the random policy's to the optimum."""
     return random_return + fraction * (optimal_return - random_return)
@@ -210,3 +327,48 @@ def band(curves: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
                                  rng=np.random.default_rng(RNG_SEED))
     low, high = result.confidence_interval
     return mean, np.where(np.isfinite(low), low, mean), np.where(np.isfinite(high), high, mean)
+
+
+# ---- Propositions 1–2: the TD target's variance under two discounts --------------------------
+
+def td_target_variance(rewards: Sequence[float], next_values: Sequence[float], *,
+                       gamma: float) -> float:
+    """Var[r + γ·Z] over a batch, Z = max_a' Q̂(s', a') (population variance, as logged)."""
+    r, z = np.asarray(rewards, dtype=float), np.asarray(next_values, dtype=float)
+    return float(np.var(r + gamma * z))
+
+
+def variance_grows_with_discount(rewards: Sequence[float], next_values: Sequence[float], *,
+                                 gamma: float, gamma_short: float) -> bool:
+    """Whether Var[r + γ'Z] <= Var[r + γZ] for γ' < γ, by the exact condition on the batch.
+
+    Var[r + γZ] − Var[r + γ'Z] = (γ − γ')·((γ + γ')·Var Z + 2·Cov(r, Z)), so the variance is
+    no smaller under the larger discount iff Cov(r, Z) >= −(γ + γ')/2 · Var Z. Signs of r and Z
+    (Propositions 1–2's hypotheses) do not decide it: a covariance that negative breaks it.
+    """
+    return covariance(rewards, next_values) >= covariance_bound(next_values, gamma=gamma,
+                                                                gamma_short=gamma_short)
+
+
+def covariance(rewards: Sequence[float], next_values: Sequence[float]) -> float:
+    """Cov(r, Z) over a batch (population, like the variances)."""
+    r, z = np.asarray(rewards, dtype=float), np.asarray(next_values, dtype=float)
+    return float(np.mean((r - r.mean()) * (z - z.mean())))
+
+
+def covariance_bound(next_values: Sequence[float], *, gamma: float, gamma_short: float) -> float:
+    """−(γ + γ')/2 · Var Z: the least Cov(r, Z) at which the variance still grows with γ."""
+    return -(gamma + gamma_short) / 2 * float(np.var(np.asarray(next_values, dtype=float)))
+
+
+class Counterexample(NamedTuple):
+    """A minibatch: the rewards r and next values Z = max_a' Q̂(s', a') of its transitions."""
+
+    rewards: tuple[float, ...]
+    next_values: tuple[float, ...]
+
+
+PROPOSITION_COUNTEREXAMPLE = Counterexample(rewards=(1.0, 0.0), next_values=(0.0, 1.0))
+"""Two transitions with r >= 0 and Z >= 0 (Proposition 1's hypotheses; negate both for
+Proposition 2's) whose TD-target variance is larger under the smaller discount: Cov(r, Z) =
+−1/4 < −(γ + γ')/2 · Var Z = −(γ + γ')/8 whenever γ + γ' < 2."""
