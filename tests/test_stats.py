@@ -106,3 +106,97 @@ def test_band_is_mean_with_bounds_around_it():
     assert np.all(low <= mean + 1e-12) and np.all(mean <= high + 1e-12)
     flat = stats.band(np.ones((3, 4)))
     np.testing.assert_allclose(flat, np.ones((3, 4)))
+
+
+def test_verdict_of_a_measure_that_is_only_censoring_is_never_decided():
+    # Every value an episode count: significant either way, it says nothing of the claim.
+    assert stats.verdict(-1, 2.6, 0.03, only_censoring=True) == "not supported"
+    assert stats.verdict(-1, -2.6, 0.001, only_censoring=True) == "not supported"
+    assert stats.verdict(-1, 2.6, 0.03) == "contradicted"
+
+
+def test_holm_by_hand():
+    # sorted 0.01, 0.03, 0.04 times 3, 2, 1 → 0.03, 0.06, 0.04 → non-decreasing: 0.03, 0.06, 0.06
+    np.testing.assert_allclose(stats.holm([0.01, 0.04, 0.03]), [0.03, 0.06, 0.06])
+    # capped at 1: 0.6·2 = 1.2 → 1, then max(1, 0.7) = 1
+    np.testing.assert_allclose(stats.holm([0.6, 0.7]), [1.0, 1.0])
+    # a NaN is out of the family: the other p is alone, times 1
+    np.testing.assert_allclose(stats.holm([np.nan, 0.02]), [np.nan, 0.02])
+    np.testing.assert_allclose(stats.holm([0.2]), [0.2])
+
+
+def test_rolling_episodes_to_threshold_by_hand():
+    # window means of episodes (1,2), (2,3), (3,4), (4,5): -5.5, -2, -1.5, -0.5 at episodes 2..5;
+    # all >= -2 from episode 3 on
+    assert stats.rolling_episodes_to_threshold([-10, -1, -3, 0, -1], -2, 2) == 3
+    # window 1 is the plain reading
+    returns = [-10, -5, -1, -3, -1, -1]
+    assert stats.rolling_episodes_to_threshold(returns, -2, 1) == stats.episodes_to_threshold(
+        returns, -2) == 5
+    # one window, (-1 + -3) / 2 = -2, ending at episode 2 → 2; fewer episodes than the window,
+    # or window means alternating -5, -5, -5 → None
+    assert stats.rolling_episodes_to_threshold([-1, -3], -2, 2) == 2
+    assert stats.rolling_episodes_to_threshold([-1], -2, 2) is None
+    assert stats.rolling_episodes_to_threshold([-1, -9, -1, -9], -2, 2) is None
+
+
+def test_first_crossing_by_hand():
+    assert stats.first_crossing([-10, -3, -1, -4], -2) == 3  # later dips do not matter
+    assert stats.first_crossing([-2, -9], -2) == 1  # equal counts
+    assert stats.first_crossing([-10, -3], -2) is None
+
+
+CURVES = np.array([[-10.0, -1.0, -1.0, -1.0],
+                   [-10.0, -3.0, -1.0, -1.0],
+                   [-10.0, -3.0, -3.0, -1.0]])
+
+
+def test_crossing_of_the_seed_mean_with_its_interval_by_hand():
+    # The mean curve is [-10, -7/3, -5/3, -1]: it first reaches -2 at episode 3. A resample
+    # crosses at 2 when it draws seed 0 at least twice (P = 7/27), at 4 when it draws seed 2 at
+    # least twice (P = 7/27): both far above 2.5%, so the 95% interval is [2, 4].
+    assert stats.crossing_ci(CURVES, -2.0) == (3.0, 2.0, 4.0)
+    # never crossing: episodes + 1; identical seeds: a point
+    assert stats.crossing_ci(CURVES, 0.0) == (5.0, 5.0, 5.0)
+    assert stats.crossing_ci(np.tile(CURVES[:1], (3, 1)), -2.0) == (2.0, 2.0, 2.0)
+
+
+def test_crossing_difference_permutation_p_by_hand():
+    # x: two seeds at 0 (cross at 1), y: two at -5 (never: 3). Of the 6 ways to split the four
+    # seeds in two pairs, the 4 mixed ones give means of -2.5 in both (difference 0); only the
+    # observed split and its mirror reach |difference| = 2: p = 2/6.
+    x, y = np.zeros((2, 2)), np.full((2, 2), -5.0)
+    assert stats.crossing_difference_p(x, y, -2.0) == pytest.approx(1 / 3)
+    assert stats.crossing_difference_p(CURVES, CURVES.copy(), -2.0) == pytest.approx(1.0)
+    row = stats.compare_crossings(x, y, -2.0, direction=-1)
+    assert (row.mean_x.estimate, row.mean_y.estimate, row.difference) == (1.0, 3.0, -2.0)
+    assert row.iqm_x is None and row.improvement is None
+    assert row.verdict == "not supported"  # p = 1/3
+
+
+def test_proposition_counterexample_by_hand():
+    # r = (1, 0), Z = (0, 1), both >= 0. γ = 1: targets (1, 1), variance 0; γ' = 0.5: targets
+    # (1, 0.5), variance 0.25² = 0.0625. Larger under the smaller discount.
+    r, z = stats.PROPOSITION_COUNTEREXAMPLE
+    assert stats.td_target_variance(r, z, gamma=1.0) == pytest.approx(0.0)
+    assert stats.td_target_variance(r, z, gamma=0.5) == pytest.approx(0.0625)
+    # The paper's discounts: targets (1, 0.99) and (1, 0.7): variances 0.005² and 0.15².
+    assert stats.td_target_variance(r, z, gamma=0.99) == pytest.approx(2.5e-5)
+    assert stats.td_target_variance(r, z, gamma=0.7) == pytest.approx(0.0225)
+    # Cov(r, Z) = mean((½, −½)·(−½, ½)) = −¼ < −(0.99 + 0.7)/2 · ¼ = −0.21125
+    assert stats.covariance(r, z) == pytest.approx(-0.25)
+    assert stats.covariance_bound(z, gamma=0.99, gamma_short=0.7) == pytest.approx(-0.21125)
+    assert not stats.variance_grows_with_discount(r, z, gamma=0.99, gamma_short=0.7)
+
+
+def test_covariance_condition_is_exactly_the_variance_comparison():
+    rng = np.random.default_rng(5)
+    for trial in range(200):
+        r = rng.normal(size=3) * rng.choice([0.1, 1.0, 10.0])
+        z = rng.normal(size=3) + (0.0 if trial % 2 else 5.0)
+        grows = (stats.td_target_variance(r, z, gamma=0.7)
+                 <= stats.td_target_variance(r, z, gamma=0.99))
+        assert stats.variance_grows_with_discount(r, z, gamma=0.99, gamma_short=0.7) == grows
+    # Same signs and no covariance: it holds (Var Z scaled by γ² > γ'²).
+    assert stats.variance_grows_with_discount([1.0, 1.0], [0.0, 2.0], gamma=0.99,
+                                              gamma_short=0.7)

@@ -301,8 +301,10 @@ def rolling_episodes_to_threshold(returns_sequence: Sequence[float], threshold: 
     [-5.5, -2, -1.5, -0.5] are all >= -2 from episode 3 on → 3.
     """
     returns = np.asarray(returns_sequence, dtype=float)
+    if returns.size < window:
+        return None
     means = np.convolve(returns, np.ones(window) / window, mode="valid")
-    reached = episodes_to_threshold(means, threshold) if means.size else None
+    reached = episodes_to_threshold(means, threshold)
     return None if reached is None else reached + window - 1
 
 
