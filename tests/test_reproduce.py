@@ -11,7 +11,11 @@ from npvdqn.cli import main
 from npvdqn.presets import EXPERIMENTS, quick, read_experiments
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-CLAIM_ROWS = ("| 1 |", "| 2 |", "| 2 (primary) |", "| 3 |", "| 4 |", "| 5 |")
+CLAIM_ROWS = ("| 1 |", "| 1 (time limit as termination) |", "| 2 (primary) |",
+              "| 2 (90% plateau) |", "| 2 (95% plateau, 5-episode mean) |",
+              "| 2 (95% plateau, seed-mean curve) |",
+              "| 2 (95% optimum, the paper's literal line) |", "| 3 (at 15, claimed: behind) |",
+              "| 3 (before) |", "| 3 (after) |", "| 4 |", "| 5 |")
 
 
 @pytest.fixture(scope="module")
@@ -35,8 +39,8 @@ def test_every_run_folder_is_written_with_the_quick_settings(quick_out):
 def test_figures_are_valid_pngs(quick_out):
     figures = sorted((quick_out / "figures").glob("*.png"))
     names = {p.name for p in figures}
-    assert {"fig4_cartpole_returns.png", "fig5_gridworld_episodes_1-15.png",
-            "fig6_gridworld_episodes_15-50.png"} <= names
+    assert {"fig4_cartpole_returns.png", "fig4_cartpole-literal_returns.png",
+            "fig5_gridworld_episodes_1-15.png", "fig6_gridworld_episodes_15-50.png"} <= names
     for name in EXPERIMENTS:
         assert {f"{name}_greedy_eval.png", f"{name}_target_variance.png",
                 f"{name}_short_selection.png"} <= names
@@ -53,6 +57,9 @@ def test_report_has_quick_banner_every_claim_and_links(quick_out):
     for row in CLAIM_ROWS:
         assert any(line.startswith(row) for line in text.splitlines()), row
     assert "## Selector diagnostic" in text
+    assert "The verdict rules, in full:" in text and "Holm" in text
+    assert "### Propositions: where they fail, and when they hold" in text
+    assert "A minimal counterexample" in text
     assert "(figures/fig4_cartpole_returns.png)" in text
     assert re.search(r"\bnan\b", text, flags=re.IGNORECASE) is None
 
