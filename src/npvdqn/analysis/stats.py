@@ -4,7 +4,10 @@ Everything here is computed by SciPy (`scipy.stats.bootstrap`, `permutation_test
 `ttest_ind`, `mannwhitneyu`, `trim_mean`), never by hand-rolled resampling, and every random
 draw uses a fixed seed so that a report is the same each time it is rebuilt. One seed of a run
 is one sample; with one task per claim, rliable's stratified bootstrap reduces to the
-bootstrap over seeds used here. The functions take plain arrays: they never read or train runs.
+bootstrap over seeds used here. Holm's adjustment, the readings of "the final state" (a
+return that stays above a level, a rolling mean, the crossing of the seed-mean curve) and the
+TD-target variance algebra of Propositions 1–2 are short arithmetic on top. The functions take
+plain arrays: they never read or train runs.
 """
 
 from __future__ import annotations
