@@ -110,9 +110,12 @@ def make_step(config: Config, agent: Agent, obs_shape: tuple[int, ...]) -> Train
     def observe(learner: Learner, episode: EpisodeStats, obs, action: Action, reward,
                 next_obs, terminated, truncated) -> tuple[Learner, EpisodeStats, StepRecord]:
         """Store the transition (`next_obs` the true next observation, also at a time limit)
-        and add it to the episode; the episode totals restart where it ended."""
+        and add it to the episode; the episode totals restart where it ended. The stored
+        `terminated` cuts the bootstrap: the env's own, or with `truncation_is_termination` the
+        paper-literal end of either kind (the record keeps the env's own flag)."""
+        cuts_bootstrap = terminated | (truncated & config.truncation_is_termination)
         buffer = replay.add(learner.buffer, replay.Transition(
-            obs, action.action, reward, next_obs, terminated))
+            obs, action.action, reward, next_obs, cuts_bootstrap))
         ep = EpisodeStats(episode.ret + reward, episode.length + 1,
                           episode.short_steps + action.took_short,
                           episode.differ_steps + action.differed)
