@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from npvdqn.bench import step_flops
+from npvdqn.bench import FAMILY, step_flops
 from npvdqn.cli import main
 from npvdqn.config import Config
 
@@ -24,4 +24,11 @@ def test_quick_json_has_the_keys(capsys):
     for key in ("npv_sps_10seeds", "dqn_sps_10seeds", "flops_fraction"):
         assert isinstance(result[key], float) and result[key] > 0, key
     assert "sb3_sps" in result and result["sb3_sps"] is None  # --quick skips SB3
-    assert {r["variant"] for r in result["rows"]} == {"dqn", "npv"}
+    assert {r["variant"] for r in result["rows"]} == {"dqn", "npv", "H=3 separate"}
+
+
+def test_the_family_rows_have_the_heads_they_name():
+    heads = {name: Config(env="gridworld", **fields).num_horizons
+             for name, fields in FAMILY.items() if name.startswith("H=")}
+    assert heads == {f"H={h} {layout}": h for h in (1, 2, 3, 5)
+                     for layout in ("separate", "shared")}

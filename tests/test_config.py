@@ -25,6 +25,17 @@ from npvdqn import Config, ConfigError
     (dict(hidden=()), "hidden"),
     (dict(eps_end=1.5), "eps_end"),
     (dict(tau=0.0), "tau"),
+    # the DQN family and the N heads: the bad combinations
+    (dict(gamma_short=(0.99, 0.7)), "gamma_short"),  # a short discount >= gamma
+    (dict(gamma_short=(0.7, 0.9)), "gamma_short"),  # not decreasing
+    (dict(gamma_short=()), "gamma_short"),
+    (dict(n_step=0), "n_step"),
+    (dict(mix_p=1.5), "mix_p"),
+    (dict(algo="dqn", acting="hyperbolic"), "acting"),  # hyperbolic with one head
+    (dict(acting="softmax"), "acting"),
+    (dict(per=True, per_alpha=-0.1), "per_alpha"),
+    (dict(per_beta=1.5), "per_beta"),
+    (dict(hyperbolic_k=0.0), "hyperbolic_k"),
 ])
 def test_bad_field_is_named(changes, field):
     with pytest.raises(ConfigError) as caught:
@@ -36,7 +47,8 @@ def test_bad_field_is_named(changes, field):
 def test_defaults_are_the_papers():
     cfg = Config()
     assert (cfg.gamma, cfg.gamma_short, cfg.k, cfg.buffer_size, cfg.batch_size) == (
-        0.99, 0.7, 2.0, 10_000, 32)
+        0.99, (0.7,), 2.0, 10_000, 32)
+    assert (cfg.acting, cfg.n_step, cfg.per, cfg.dueling) == ("npv", 1, False, False)
     assert (cfg.lr, cfg.hidden, cfg.loss, cfg.target_update_every) == (1e-4, (120, 84), "mse", 500)
     assert (cfg.eps_start, cfg.eps_end, cfg.exploration_fraction) == (1.0, 0.05, 0.5)
     assert (cfg.learning_starts, cfg.train_every, cfg.steps, cfg.seeds) == (1_000, 1, 100_000, 10)
@@ -46,6 +58,12 @@ def test_defaults_are_the_papers():
 def test_derived_values():
     assert Config(algo="dqn").gammas == (0.99,)
     assert Config(algo="npv", gamma_short=0.8).gammas == (0.99, 0.8)
+    assert Config(algo="npv", gamma_short=(0.9, 0.7)).gammas == (0.99, 0.9, 0.7)
+    assert Config(algo="npv", gamma_short=(0.9, 0.7)).num_horizons == 3
+    # One short discount is one spelling, whether given as a number, a list or a tuple (a
+    # config.json written before N heads holds a number).
+    assert Config(gamma_short=0.8) == Config(gamma_short=[0.8]) == Config(gamma_short=(0.8,))
+    assert Config.from_dict({"gamma_short": 0.8}).gamma_short == (0.8,)
     assert Config(seed=5, seeds=3).seed_list == [5, 6, 7]
 
 

@@ -7,7 +7,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from npvdqn.core.losses import double_q_learning_target, q_learning_target, td_loss
+from npvdqn.core.losses import (
+    double_q_learning_target,
+    n_step_target,
+    q_learning_target,
+    td_loss,
+    window_end,
+)
 
 # ---------------------------------------------------------------- q_learning_target
 
@@ -195,3 +201,44 @@ def test_td_loss_is_elementwise_and_vmap_equals_loop():
 def test_td_loss_rejects_unknown_loss():
     with pytest.raises(ValueError, match="mse.*huber"):
         td_loss(jnp.array(1.0), jnp.array(2.0), loss="l1")
+
+
+# ---------------------------------------------------------------- n-step targets
+
+V = 10.0  # the bootstrap value at the window's end, in every case below
+
+
+@pytest.mark.parametrize(
+    ("rewards", "terminated", "truncated", "gamma", "expected"),
+    [
+        # no end inside: 1 + 0.5*2 + 0.25*3 + 0.125*V
+        ([1.0, 2.0, 3.0], [0, 0, 0], [0, 0, 0], 0.5, 1 + 1 + 0.75 + 1.25),
+        # terminated at step 1: 1 + 0.5*2, no bootstrap, step 2's reward never counts
+        ([1.0, 2.0, 3.0], [0, 1, 0], [0, 0, 0], 0.5, 2.0),
+        # truncated at step 1: 1 + 0.5*2 + 0.25*V (bootstrap through the time limit)
+        ([1.0, 2.0, 3.0], [0, 0, 0], [0, 1, 0], 0.5, 2.0 + 2.5),
+        # terminated at step 0: the reward only
+        ([4.0, 2.0, 3.0], [1, 0, 0], [0, 0, 0], 0.9, 4.0),
+        # each head its own gamma: 1 + 0.9*2 + 0.81*3 + 0.729*V
+        ([1.0, 2.0, 3.0], [0, 0, 0], [0, 0, 0], 0.9, 1 + 1.8 + 2.43 + 7.29),
+        # a second end after the first changes nothing: ended at 0 by truncation
+        ([1.0, 2.0, 3.0], [0, 1, 0], [1, 0, 0], 0.5, 1.0 + 5.0),
+    ],
+)
+def test_n_step_target_by_hand(rewards, terminated, truncated, gamma, expected):
+    target = n_step_target(jnp.array(rewards), jnp.array(terminated, bool),
+                           jnp.array(truncated, bool), jnp.float32(V), gamma=gamma)
+    np.testing.assert_allclose(target, expected, rtol=1e-6)
+
+
+def test_window_end_is_the_first_end_or_the_last_step():
+    assert int(window_end(jnp.array([0, 0, 0], bool), jnp.array([0, 0, 0], bool))) == 2
+    assert int(window_end(jnp.array([0, 0, 1], bool), jnp.array([0, 1, 0], bool))) == 1
+
+
+def test_one_step_target_is_q_learning_target():
+    q_next = jnp.array([2.0, 5.0])
+    for terminated in (False, True):
+        one = n_step_target(jnp.array([1.0]), jnp.array([terminated]), jnp.array([False]),
+                            q_next.max(), gamma=0.99)
+        assert float(one) == float(q_learning_target(1.0, terminated, q_next, gamma=0.99))

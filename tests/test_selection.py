@@ -11,7 +11,11 @@ from hypothesis import strategies as st
 
 from npvdqn.core.selection import (
     ambiguity,
+    candidate_head,
     gap_ambiguity,
+    hyperbolic_weights,
+    make_head_selector,
+    make_short_probability,
     ratio,
     select_action,
     short_probability,
@@ -397,3 +401,82 @@ def test_select_action_rejects_batched_or_mismatched_input():
         select_action(jax.random.key(0), jnp.zeros((2, 3)), None, 0.1)
     with pytest.raises(ValueError, match="shape"):
         select_action(jax.random.key(0), jnp.zeros(3), jnp.zeros(4), 0.1)
+
+
+# ---------------------------------------------------------------- N heads
+
+def test_candidate_is_the_least_ambiguous_short_head():
+    q_short = jnp.array([[1.0, 2.0, 3.0],    # ratio (2-1)/(3-1) = 0.5
+                         [0.0, 1.0, 4.0],    # ratio 1/4 = 0.25: the candidate
+                         [4.0, 4.0, 1.0]])   # a tie at the top: 1
+    assert int(candidate_head(q_short, (0.9, 0.8, 0.7), measure="range")) == 1
+    # Ties go to the longer horizon (the first).
+    assert int(candidate_head(q_short[jnp.array([1, 1])], (0.9, 0.7), measure="range")) == 0
+
+
+def test_hyperbolic_weights_by_hand():
+    """k = 0.1: b = γ^(1/k) = 0.99^10 = 0.904382 and 0.7^10 = 0.0282475; the lower Riemann
+    sum gives the head at b its width to the next point: 0.7 gets 0.904382 - 0.0282475 =
+    0.876135, 0.99 gets 1 - 0.904382 = 0.095618 (in the heads' order: 0.99 first)."""
+    np.testing.assert_allclose(hyperbolic_weights((0.99, 0.7), k=0.1), [0.095618, 0.876135],
+                               rtol=1e-5)
+    # k = 1: b = γ, so the widths are 1 - 0.9 and 0.9 - 0.5 and 0.5 - 0.2.
+    np.testing.assert_allclose(hyperbolic_weights((0.9, 0.5, 0.2), k=1.0), [0.1, 0.4, 0.3])
+
+
+Q3 = jnp.array([[1.0, 3.0, 0.0],   # Q: argmax 1, ratio (1-0)/(3-0) = 1/3
+                [5.0, 0.0, 1.0],   # short 1: argmax 0, ratio 1/5 = 0.2
+                [0.0, 0.0, 9.0]])  # short 2: argmax 2, ratio 0: the candidate
+
+
+def _select(acting, q, epsilon=0.0, **options):
+    select = make_head_selector(acting=acting, gammas=(0.99, 0.9, 0.7),
+                                probability=make_short_probability(rule="intent", k=1.0),
+                                **options)
+    keys = jax.random.split(jax.random.key(0), 400)
+    return jax.vmap(select, in_axes=(0, None, None))(keys, q, epsilon)
+
+
+def test_npv_on_three_heads_takes_the_candidate_with_eq_10s_probability():
+    """intent rule, k = 1: P = r / (r + r') = (1/3) / (1/3 + 0) = 1: the candidate always acts."""
+    action, head, differed = _select("npv", Q3)
+    assert (np.asarray(action) == 2).all() and (np.asarray(head) == 2).all()
+    assert np.asarray(differed).all()
+
+
+def test_largest_never_lets_a_short_head_act():
+    action, head, differed = _select("largest", Q3)
+    assert (np.asarray(action) == 1).all() and (np.asarray(head) == 0).all()
+    assert not np.asarray(differed).any()
+
+
+def test_mix_takes_the_candidate_at_the_fixed_rate():
+    _, head, _ = _select("mix", Q3, mix_p=0.25)
+    rate = float((np.asarray(head) == 2).mean())
+    assert 0.19 < rate < 0.31 and set(np.asarray(head).tolist()) <= {0, 2}
+
+
+def test_hyperbolic_acts_on_the_weighted_sum():
+    """k = 1: weights 0.99 -> 0.01, 0.9 -> 0.09, 0.7 -> 0.2; the sum over actions is
+    (0.46, 0.03, 1.89): action 2, no single head."""
+    action, head, _ = _select("hyperbolic", Q3, hyperbolic_k=1.0)
+    assert (np.asarray(action) == 2).all() and (np.asarray(head) == -1).all()
+
+
+def test_exploring_steps_are_credited_to_no_short_head():
+    _, head, differed = _select("npv", Q3, epsilon=1.0)
+    assert (np.asarray(head) == 0).all() and not np.asarray(differed).any()
+
+
+def test_two_heads_is_select_action():
+    q = jnp.array([[1.0, 1.1, 0.5], [0.0, 1.0, 4.0]])
+    select = make_head_selector(acting="npv", gammas=(0.99, 0.7),
+                                probability=make_short_probability(rule="intent", k=0.5,
+                                                                   ambiguity="gap"),
+                                measure="gap")
+    for seed in range(20):
+        key = jax.random.key(seed)
+        action, head, differed = select(key, q, 0.3)
+        expected = select_action(key, q[0], q[1], 0.3, rule="intent", k=0.5, ambiguity="gap")
+        assert (int(action), bool(head > 0), bool(differed)) == tuple(
+            x.item() for x in expected)

@@ -29,6 +29,16 @@ from npvdqn.runners.parallel import WORKER_XLA_FLAGS, available_cores, resolve_w
 BEDS = {"cartpole": (4, 2), "gridworld": (4, 4)}  # observation size, number of actions
 VARIANTS = {"dqn": dict(algo="dqn"), "npv": dict(algo="npv", layout="separate"),
             "npv-shared": dict(algo="npv", layout="shared")}
+# The DQN family's cost (gridworld, 10 seeds): heads H = 1, 2, 3, 5 in both layouts, and
+# each DQN variant on NPV-DQN's two heads.
+FAMILY = {
+    **{f"H={h} {layout}": dict(algo="dqn" if h == 1 else "npv", layout=layout,
+                               gamma_short=(0.9, 0.8, 0.7, 0.6)[: h - 1] or (0.7,))
+       for h in (1, 2, 3, 5) for layout in ("separate", "shared")},
+    "npv per": dict(algo="npv", per=True),
+    "npv n-step 3": dict(algo="npv", n_step=3),
+    "npv dueling": dict(algo="npv", dueling=True),
+}
 
 
 def product_shapes(obs_size: int, hidden: tuple[int, ...], outputs: int) -> list[tuple]:
@@ -158,7 +168,7 @@ def _load() -> list[float]:
 
 
 def bench(json: bool = False, quick: bool = False, steps: int = 20_000, repeats: int = 3,
-          workers: int = 0, sb3_repeats: int = 1) -> dict:
+          workers: int = 0, sb3_repeats: int = 1, family: bool = True) -> dict:
     """Benchmark DQN and NPV-DQN against the machine's matmul rate and Stable-Baselines3.
 
     Args:
@@ -168,15 +178,19 @@ def bench(json: bool = False, quick: bool = False, steps: int = 20_000, repeats:
         repeats: Timed runs of each case; the median is reported.
         workers: Processes for the 10-seed runs (0: one per CPU core); 1-seed runs use one.
         sb3_repeats: Timed runs of Stable-Baselines3 (about 40 s each at 20,000 steps).
+        family: Also time the DQN family on the gridworld, 10 seeds: H = 1, 2, 3, 5 heads in
+            both layouts, prioritized replay, 3-step returns, dueling heads.
     """
     enable_compilation_cache()
     learning_starts = 1_000
     beds, variants, seed_counts = tuple(BEDS), tuple(VARIANTS), (1, 10)
     iterations = 20_000
+    family_cases = tuple(FAMILY) if family else ()
     if quick:
         steps, repeats, learning_starts, iterations = 2_000, 1, 500, 2_000
         beds, variants, seed_counts = ("cartpole",), ("dqn", "npv"), (10,)
         workers, sb3_repeats = 1, 0
+        family_cases = ("H=3 separate",) if family else ()
     hidden = (120, 84)
     load_before = _load()
     processes = resolve_workers(workers, 10)
@@ -188,11 +202,12 @@ def bench(json: bool = False, quick: bool = False, steps: int = 20_000, repeats:
              for bed in beds for variant in variants for seeds in seed_counts]
     if processes > 1:  # the same batch of seeds in one process, for comparison
         cases.append(("cartpole", "npv", 10, 1))
+    cases += [("gridworld", name, 10, workers) for name in family_cases]
     for bed, variant, seeds, case_workers in cases:
         obs_size, num_actions = BEDS[bed]
         config = Config(env=bed, seeds=seeds, steps=steps, learning_starts=learning_starts,
                         eval_every=steps // 4 if quick else min(5_000, steps),
-                        **VARIANTS[variant])
+                        **(VARIANTS.get(variant) or FAMILY[variant]))
         timing = time_project(config, repeats=repeats, workers=case_workers)
         peak = peak_all if timing["workers"] > 1 else peak_one
         flops = useful_flops(config, obs_size, num_actions) / config.steps

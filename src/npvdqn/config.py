@@ -21,8 +21,10 @@ Rule = Literal["paper", "intent"]
 Ambiguity = Literal["range", "gap"]
 Layout = Literal["separate", "shared"]
 Loss = Literal["mse", "huber"]
-ALGOS, RULES, AMBIGUITIES, LAYOUTS, LOSSES = (get_args(t) for t in (Algo, Rule, Ambiguity,
-                                                                    Layout, Loss))
+Acting = Literal["npv", "largest", "mix", "hyperbolic"]
+Priority = Literal["long", "max", "mean"]
+ALGOS, RULES, AMBIGUITIES, LAYOUTS, LOSSES, ACTINGS, PRIORITIES = (
+    get_args(t) for t in (Algo, Rule, Ambiguity, Layout, Loss, Acting, Priority))
 
 __all__ = ["Config", "ConfigError", "validate"]
 
@@ -36,7 +38,8 @@ class Config:
     (any Gymnasium env with Discrete actions and Box observations, run on the host) or
     `gymnax:ID` (a gymnax env, compiled like the built-in beds)."""
     algo: Algo = "npv"
-    """`dqn`: one Q-function; `npv`: adds the short-horizon Q' and the NPV action selector."""
+    """`dqn`: one Q-function; `npv`: adds the short-horizon heads (`gamma_short`) and an acting
+    rule (`acting`) over all heads."""
     seeds: int = 10
     """Number of independent runs (restarts), batched in one compiled program. >= 1."""
     seed: int = 0
@@ -50,8 +53,9 @@ class Config:
 
     gamma: float = 0.99
     """Discount of the long-horizon Q-function, in (0, 1]."""
-    gamma_short: float = 0.7
-    """Discount γ' of the short-horizon Q-function (npv only), in (0, gamma)."""
+    gamma_short: tuple[float, ...] = (0.7,)
+    """Discounts γ'₁ > γ'₂ > … of the short-horizon heads (npv only), each in (0, gamma): one
+    (the paper's NPV-DQN) or more (`--gamma-short 0.9 0.7`); a single number is read as one."""
     k: float = 2.0
     """Exponent k of eq. 10 in the probability of taking Q''s action. > 0."""
     rule: Rule = "paper"
@@ -61,7 +65,30 @@ class Config:
     tau: float = 1.0
     """Scale of the `gap` ambiguity, in reward units. > 0."""
     layout: Layout = "separate"
-    """`separate`: Q and Q' are two networks of the DQN's size; `shared`: one trunk, two heads."""
+    """`separate`: one network of the DQN's size per head; `shared`: one trunk, a head each."""
+    acting: Acting = "npv"
+    """Who acts (npv only): `npv` the paper's selector over N heads (the short head with the
+    least ambiguous maximum against Q, by `rule` and `ambiguity`); `largest` always Q (the short
+    heads only learn: the auxiliary-task control); `mix` the candidate head with probability
+    `mix_p` whatever the ambiguity; `hyperbolic` the argmax of Fedus et al.'s hyperbolic Q."""
+    mix_p: float = 0.1
+    """`acting=mix`: probability that the candidate short head acts, in [0, 1]."""
+    hyperbolic_k: float = 0.1
+    """`acting=hyperbolic`: the k of the hyperbolic discount 1/(1 + k t), > 0 (Fedus et al.'s
+    0.1)."""
+    dueling: bool = False
+    """Dueling heads: a value and a mean-subtracted advantage stream per head."""
+    n_step: int = 1
+    """n-step returns, each head with its own discount (γᵢⁿ bootstrap). >= 1."""
+    per: bool = False
+    """Proportional prioritized replay (Schaul et al. 2016), new transitions at the max priority."""
+    per_alpha: float = 0.6
+    """`per`: priority exponent α (0: uniform). >= 0."""
+    per_beta: float = 0.4
+    """`per`: importance-weight exponent β at the start, annealed linearly to 1, in [0, 1]."""
+    per_priority: Priority = "long"
+    """`per`: whose |TD error| sets a transition's priority: `long` (Q's), `max` or `mean` over
+    the heads."""
 
     hidden: tuple[int, ...] = (120, 84)
     """Hidden layer sizes of the ReLU MLP. Each >= 1."""
@@ -116,13 +143,13 @@ class Config:
     # ---- derived values ----
     @property
     def num_horizons(self) -> int:
-        """1 for DQN (Q only), 2 for NPV-DQN (Q and Q')."""
-        return 2 if self.algo == "npv" else 1
+        """1 for DQN (Q only), 1 + the short discounts' number for NPV-DQN (2 in the paper)."""
+        return 1 + len(self.gamma_short) if self.algo == "npv" else 1
 
     @property
     def gammas(self) -> tuple[float, ...]:
         """The discount of each Q-function, long horizon first."""
-        return (self.gamma, self.gamma_short)[: self.num_horizons]
+        return (self.gamma, *self.gamma_short)[: self.num_horizons]
 
     @property
     def on_host(self) -> bool:
@@ -144,6 +171,12 @@ class Config:
 
     # ---- validation and serialisation ----
     def __post_init__(self) -> None:
+        # One spelling of the short discounts: a single number (the paper's one head, and
+        # every config.json written before N heads) is the tuple of that one number.
+        if isinstance(self.gamma_short, int | float) and not isinstance(self.gamma_short, bool):
+            object.__setattr__(self, "gamma_short", (self.gamma_short,))
+        elif isinstance(self.gamma_short, list):
+            object.__setattr__(self, "gamma_short", tuple(self.gamma_short))
         validate(self)
 
     def to_dict(self) -> dict:
@@ -189,6 +222,21 @@ def _in_range(cfg: Config, field: str, low: float, high: float, *, low_open: boo
         raise ConfigError(field, value, f"must be in {lo}{low}, {high}{hi}")
 
 
+def _short_discounts(cfg: Config) -> None:
+    """One or more, each in (0, gamma), strictly decreasing."""
+    values = cfg.gamma_short
+    ok = isinstance(values, tuple) and len(values) >= 1 and all(
+        isinstance(g, int | float) and not isinstance(g, bool) and 0.0 < g < cfg.gamma
+        for g in values)
+    if not ok:
+        shown = values[0] if isinstance(values, tuple) and len(values) == 1 else values
+        raise ConfigError("gamma_short", shown,
+                          f"must be one or more numbers, each in (0.0, {cfg.gamma})")
+    if any(a <= b for a, b in zip(values, values[1:], strict=False)):
+        raise ConfigError("gamma_short", values, "must be strictly decreasing (0.9 0.7, not "
+                          "0.7 0.9)")
+
+
 def validate(cfg: Config) -> None:
     """Raise ConfigError on the first field that is out of range."""
     check_env_name(cfg.env)
@@ -200,7 +248,18 @@ def validate(cfg: Config) -> None:
     _at_least(cfg, "seeds", 1)
     _at_least(cfg, "seed", 0)
     _in_range(cfg, "gamma", 0.0, 1.0, low_open=True, high_open=False)
-    _in_range(cfg, "gamma_short", 0.0, cfg.gamma, low_open=True, high_open=True)
+    _short_discounts(cfg)
+    _choice(cfg, "acting", ACTINGS)
+    if cfg.acting != "npv" and cfg.algo != "npv":
+        raise ConfigError("acting", cfg.acting, "needs algo=npv (short-horizon heads)")
+    if cfg.acting == "hyperbolic" and cfg.num_horizons < 2:
+        raise ConfigError("acting", cfg.acting, "needs at least two heads (algo=npv)")
+    _in_range(cfg, "mix_p", 0.0, 1.0, low_open=False, high_open=False)
+    _in_range(cfg, "hyperbolic_k", 0.0, float("inf"), low_open=True, high_open=True)
+    _at_least(cfg, "n_step", 1)
+    _in_range(cfg, "per_alpha", 0.0, float("inf"), low_open=False, high_open=True)
+    _in_range(cfg, "per_beta", 0.0, 1.0, low_open=False, high_open=False)
+    _choice(cfg, "per_priority", PRIORITIES)
     _in_range(cfg, "k", 0.0, float("inf"), low_open=True, high_open=True)
     _in_range(cfg, "tau", 0.0, float("inf"), low_open=True, high_open=True)
     _in_range(cfg, "lr", 0.0, float("inf"), low_open=True, high_open=True)

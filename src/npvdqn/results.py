@@ -90,6 +90,13 @@ def evals_table(config: Config, output) -> pd.DataFrame:
     })
 
 
+def head_names(config: Config) -> tuple[str, ...]:
+    """Column suffixes of the heads, long first: `long`, then `short` (one short head, the
+    paper's) or `short1`, `short2`, … in the order of `gamma_short`."""
+    short = len(config.gammas) - 1
+    return ("long", *(("short",) if short == 1 else (f"short{i}" for i in range(1, short + 1))))
+
+
 def train_log_table(config: Config, output) -> pd.DataFrame:
     """Training metrics averaged over bins of `log_every` steps (over the steps that updated)."""
     m = output.metrics
@@ -97,8 +104,8 @@ def train_log_table(config: Config, output) -> pd.DataFrame:
     num_seeds, num_steps = updated.shape
     bin_index = np.arange(num_steps) // config.log_every
     num_bins = bin_index[-1] + 1
-    names = ("long", "short")[: config.num_horizons]
     columns = {}
+    names = head_names(config)
     for h, name in enumerate(names):
         columns[f"loss_{name}"] = np.asarray(m.loss)[..., h]
         columns[f"target_var_{name}"] = np.asarray(m.target_var)[..., h]
@@ -127,6 +134,7 @@ def summarize(config: Config, episodes: pd.DataFrame, evals: pd.DataFrame,
     last_episodes = episodes.groupby("seed").tail(10).groupby("seed")["return"].mean()
     took_short = np.asarray(steps.took_short)
     differed = np.asarray(steps.differed)
+    acting_head = np.asarray(steps.acting_head)
     total_steps = config.steps * config.seeds
     return {
         "env": config.env,
@@ -137,8 +145,12 @@ def summarize(config: Config, episodes: pd.DataFrame, evals: pd.DataFrame,
         "final_eval_return_per_seed": [float(x) for x in final_eval.to_numpy()],
         "last10_train_return_mean": float(last_episodes.mean()),
         "episodes_per_seed": [int(x) for x in episodes.groupby("seed").size().to_numpy()],
+        "acting": config.acting,
         "short_frac": float(took_short.mean()),
         "short_differ_frac": float(differed.mean()),
+        # The share of steps each short head acted on (gamma_short's order).
+        "short_frac_per_head": [float((acting_head == h).mean())
+                                for h in range(1, config.num_horizons)],
         "compile_seconds": timings.get("compile_seconds"),
         "run_seconds": timings.get("run_seconds"),
         "steps_per_second": (total_steps / timings["run_seconds"]

@@ -29,6 +29,11 @@ EPISODE_COLUMNS = ("seed", "episode", "step", "return", "length", "terminated")
 
 # ---- per-seed values -----------------------------------------------------------------------------
 
+def short_discounts(config: Config) -> str:
+    """The short heads' discounts as a label: `0.7`, or `0.9, 0.7` for several heads."""
+    return ", ".join(f"{g:g}" for g in config.gamma_short)
+
+
 def per_seed(episodes: pd.DataFrame, pick: Callable[[pd.DataFrame], float]) -> np.ndarray:
     """One value per seed, in seed order: `pick` applied to that seed's episodes."""
     return np.asarray([pick(group) for _, group in episodes.groupby("seed")], dtype=float)

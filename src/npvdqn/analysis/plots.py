@@ -44,7 +44,7 @@ def label(run: str, result: RunResult) -> str:
     c = result.config
     if c.algo == "dqn":
         return f"{run}: DQN"
-    return f"{run}: NPV-DQN γ'={c.gamma_short:g} ({c.rule}, {c.ambiguity})"
+    return f"{run}: NPV-DQN γ'={measures.short_discounts(c)} ({c.rule}, {c.ambiguity})"
 
 
 def episode_matrix(episodes: pd.DataFrame, column: str = "return") -> np.ndarray:

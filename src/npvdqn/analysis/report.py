@@ -173,7 +173,7 @@ ONLY_CENSORING_NOTE = "; neither reached it, so the test compares episode counts
 def _final_state_row(tag: str, measure: str, name: str, runs: dict[str, RunResult],
                      comparison: Comparison, notes: str, only_censoring: bool) -> ClaimRow:
     return ClaimRow("2", tag, FINAL_STATE_WORDS, measure,
-                    f"NPV-DQN γ'={runs[name].config.gamma_short:g}", "DQN", comparison,
+                    f"NPV-DQN γ'={measures.short_discounts(runs[name].config)}", "DQN", comparison,
                     notes + (ONLY_CENSORING_NOTE if only_censoring else ""), only_censoring)
 
 
@@ -344,7 +344,7 @@ def counterexample_line(gamma: float, gamma_short: float) -> str:
 def proposition_section(rows: list[PropositionRow], experiments: Experiments) -> list[str]:
     configs = [r.config for runs in experiments.values() for r in runs.values()]
     gamma = configs[0].gamma
-    gamma_short = min(c.gamma_short for c in configs if c.algo == "npv")
+    gamma_short = min(min(c.gamma_short) for c in configs if c.algo == "npv")
     lines = ["### Propositions: where they fail, and when they hold", "",
              "Every logged point where the variance under γ' exceeds the one under γ, each "
              "distinct point once (a logged point is the mean over a bin of the minibatch "
@@ -468,7 +468,7 @@ def selector_table(experiments: Experiments) -> list[str]:
                 continue
             episode_mean = r.episodes.groupby("seed")["short_frac"].mean().mean()
             lines.append([f"{exp_name}/{run}", r.config.env, r.config.rule, r.config.ambiguity,
-                          f"{r.config.gamma_short:g}", _fmt(r.summary["short_frac"]),
+                          measures.short_discounts(r.config), _fmt(r.summary["short_frac"]),
                           _fmt(r.summary["short_differ_frac"]), _fmt(episode_mean)])
     return _table(["run", "bed", "rule", "ambiguity", "γ'", "share of steps Q' acted",
                    "share of steps Q' acted and differed from argmax Q",
@@ -533,7 +533,8 @@ def reference_section(experiments: Experiments) -> list[str]:
         return []
     params = measures.grid_params(grid[0])
     best, rand = optimal_return(params), random_policy_return(params)
-    discounts = sorted({c.gamma for c in grid} | {c.gamma_short for c in grid if c.algo == "npv"})
+    discounts = sorted({c.gamma for c in grid}
+                       | {g for c in grid if c.algo == "npv" for g in c.gamma_short})
     lines = ["### Gridworld reference returns (dynamic programming, not learnt)", "",
              "| policy | undiscounted return |", "|---|---|",
              f"| optimal (the patrol, every goal by a shortest path) | {_fmt(best)} |",

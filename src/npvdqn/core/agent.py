@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import optax
 
 from npvdqn.config import Config
-from npvdqn.core import losses, selection
+from npvdqn.core import losses, replay, selection
 from npvdqn.core.networks import QNetwork, make_q_network
 from npvdqn.core.replay import Transition
 
@@ -42,22 +42,29 @@ class Agent(NamedTuple):
     network: QNetwork
     init: Callable[[jax.Array, jax.Array], AgentState]  # (key, example obs [D])
     act: Callable[..., tuple[jax.Array, jax.Array, jax.Array]]  # (key, params, obs, ε)
-    learn: Callable[[AgentState, Transition], tuple[AgentState, UpdateMetrics]]
+    # (state, batch, importance weights [B] or None) -> (state, metrics, |TD error| [H, B])
+    learn: Callable[..., tuple[AgentState, UpdateMetrics, jax.Array]]
     skip_learn: Callable[[AgentState], tuple[AgentState, UpdateMetrics]]
     copy_targets: Callable[[AgentState], AgentState]
 
 
 def make_agent(config: Config, num_actions: int) -> Agent:
-    """NPV-DQN (two horizons) or DQN (one), as the config says; all functions unbatched."""
+    """DQN (one head) or NPV-DQN (1 + len(gamma_short) heads, long first), with the acting rule,
+    network, targets and loss the config names, each chosen here once; all functions
+    unbatched. `learn` takes a `Transition` batch for 1-step targets, a `replay.Window` batch
+    for n-step ones (config.n_step > 1)."""
     network = make_q_network(num_actions, config.hidden, num_horizons=config.num_horizons,
-                             layout=config.layout)
+                             layout=config.layout, dueling=config.dueling)
     optimizer = optax.adam(config.lr)
     gammas = jnp.asarray(config.gammas, jnp.float32)  # [H]
     # Every variant is chosen here, once: the functions below never look at a name.
     short_probability = selection.make_short_probability(
         k=config.k, rule=config.rule, ambiguity=config.ambiguity, gamma=config.gamma,
-        gamma_short=config.gamma_short, tau=config.tau) if config.num_horizons == 2 else None
-    select = selection.make_selector(short_probability)
+        gamma_short=config.gamma_short[0], tau=config.tau)
+    select = selection.make_head_selector(
+        acting=config.acting, gammas=config.gammas, probability=short_probability,
+        measure=config.ambiguity, tau=config.tau, mix_p=config.mix_p,
+        hyperbolic_k=config.hyperbolic_k)
     td_loss = losses.loss_function(config.loss, huber_delta=config.huber_delta)
 
     def init(key, obs) -> AgentState:
@@ -65,9 +72,16 @@ def make_agent(config: Config, num_actions: int) -> Agent:
         return AgentState(params, params, optimizer.init(params))
 
     def act(key, params, obs, epsilon):
-        """(action, took_short, differed) for one observation [D]."""
-        q = network.apply(params, obs)  # [H, A]
-        return select(key, q[0], q[1] if config.num_horizons == 2 else None, epsilon)
+        """(action, head that acted, differed from argmax Q) for one observation [D]."""
+        return select(key, network.apply(params, obs), epsilon)  # q: [H, A]
+
+    def next_values(q_next, q_next_online):
+        """Each head's bootstrap value [H, B]: max_a Q̂(s', a), or Double DQN's
+        Q̂(s', argmax_a Q(s', a))."""
+        if q_next_online is None:
+            return q_next.max(axis=-1)
+        chosen = jnp.argmax(q_next_online, axis=-1)[..., None]
+        return jnp.take_along_axis(q_next, chosen, axis=-1)[..., 0]
 
     def q_targets(batch: Transition, target_params, params):
         """Each head's target r + γᵢ max Q̂ᵢ(s'), [H, B], and the target values [H, B, A]."""
@@ -88,28 +102,59 @@ def make_agent(config: Config, num_actions: int) -> Agent:
         per_head = jax.vmap(per_transition, in_axes=(None, None, 0, 0, 0))
         return per_head(batch.reward, batch.terminated, q_next, q_next_online, gammas), q_next
 
-    td_targets = double_q_targets if config.double_q else q_targets
+    def n_step_targets(batch: replay.Window, target_params, params):
+        """Each head's n-step target with its own γᵢ (`losses.n_step_target`), [H, B],
+        bootstrapped at the window's last counted step."""
+        last = jax.vmap(losses.window_end)(batch.terminated, batch.truncated)  # [B]
+        boot_obs = jnp.take_along_axis(batch.next_obs, last[:, None, None], axis=1)[:, 0]
+        q_next = network.apply(target_params, boot_obs)  # [H, B, A]
+        online = network.apply(params, boot_obs) if config.double_q else None
+        values = next_values(q_next, online)  # [H, B]
+        per_transition = jax.vmap(
+            lambda r, d, c, v, g: losses.n_step_target(r, d, c, v, gamma=g),
+            in_axes=(0, 0, 0, 0, None))
+        per_head = jax.vmap(per_transition, in_axes=(None, None, None, 0, 0))
+        return per_head(batch.reward, batch.terminated, batch.truncated, values, gammas), q_next
 
-    def learn(agent: AgentState, batch: Transition) -> tuple[AgentState, UpdateMetrics]:
-        """One gradient step of every horizon on the same minibatch, each towards its own γ."""
+    if config.n_step > 1:
+        td_targets = n_step_targets
+    else:
+        td_targets = double_q_targets if config.double_q else q_targets
+
+    def learn(agent: AgentState, batch, weights=None
+              ) -> tuple[AgentState, UpdateMetrics, jax.Array]:
+        """One gradient step of every horizon on the same minibatch, each towards its own γ;
+        with importance `weights` [B] (prioritized replay) each transition's loss is weighed."""
         targets, q_next = td_targets(batch, agent.target_params, agent.params)
 
         def loss_fn(params):
             q = network.apply(params, batch.obs)  # [H, B, A]
             q_taken = jnp.take_along_axis(q, batch.action[None, :, None], axis=-1)[..., 0]
-            per_head = td_loss(q_taken, targets).mean(axis=1)  # [H]
+            elementwise = td_loss(q_taken, targets)  # [H, B]
+            if weights is not None:
+                elementwise = elementwise * weights
+            per_head = elementwise.mean(axis=1)  # [H]
             # Separate networks share no parameter, so the summed loss trains each on its own
-            # loss; Adam is elementwise, so one Adam over both is two independent Adams.
-            return per_head.sum(), (per_head, q_taken.mean(axis=1))
+            # loss; Adam is elementwise, so one Adam over all is independent Adams.
+            return per_head.sum(), (per_head, q_taken.mean(axis=1), targets - q_taken)
 
-        grads, (per_head, q_mean) = jax.grad(loss_fn, has_aux=True)(agent.params)
+        grads, (per_head, q_mean, td_error) = jax.grad(loss_fn, has_aux=True)(agent.params)
         updates, opt_state = optimizer.update(grads, agent.opt_state, agent.params)
         params = optax.apply_updates(agent.params, updates)
-        not_done = 1.0 - batch.terminated.astype(jnp.float32)
-        same_q_short = batch.reward + config.gamma_short * not_done * q_next[0].max(axis=-1)
         metrics = UpdateMetrics(jnp.bool_(True), per_head, targets.var(axis=1),
-                                same_q_short.var(), q_mean)
-        return agent.replace(params=params, opt_state=opt_state), metrics
+                                same_q_short_variance(batch, q_next), q_mean)
+        return (agent.replace(params=params, opt_state=opt_state), metrics,
+                jnp.abs(jax.lax.stop_gradient(td_error)))
+
+    def same_q_short_variance(batch, q_next) -> jax.Array:
+        """Var[r + γ'₁ max Q̂(s')] with the long head's target values (Propositions 1-2); with
+        n-step windows, of the first reward plus γ'₁ times the bootstrap at the window's end
+        (a proxy, not the propositions' 1-step quantity)."""
+        reward, terminated = ((batch.reward, batch.terminated) if config.n_step == 1 else
+                              (batch.reward[:, 0], batch.terminated[:, 0]))
+        not_done = 1.0 - terminated.astype(jnp.float32)
+        same_q_short = reward + config.gamma_short[0] * not_done * q_next[0].max(axis=-1)
+        return same_q_short.var()
 
     def skip_learn(agent: AgentState) -> tuple[AgentState, UpdateMetrics]:
         zeros = jnp.zeros((config.num_horizons,), jnp.float32)

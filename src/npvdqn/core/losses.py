@@ -96,6 +96,39 @@ def double_q_learning_target(
     return _bootstrapped(r_t, terminated_t, q_next_target[next_action], gamma)
 
 
+def window_end(terminated: jax.Array, truncated: jax.Array) -> jax.Array:
+    """The last step of an n-step window [n] that counts: the first where the episode ended
+    (terminated or truncated), else n − 1. The target bootstraps from its next observation."""
+    ends = jnp.asarray(terminated, bool) | jnp.asarray(truncated, bool)
+    return jnp.where(ends.any(), jnp.argmax(ends), ends.shape[0] - 1).astype(jnp.int32)
+
+
+def n_step_target(rewards: jax.Array, terminated: jax.Array, truncated: jax.Array,
+                  next_value: jax.Array, *, gamma: float) -> jax.Array:
+    """The n-step target of one window, for one head with discount `gamma`:
+
+        y = Σ_{j<=m} γ^j r_j + γ^(m+1) V,   m = window_end(terminated, truncated),
+
+    with V the bootstrap value at the next observation of step m, and no bootstrap if step m
+    is a true termination. A truncation inside the window ends the sum there too, but the
+    target bootstraps through it (V at the true final observation); rewards after an episode's
+    end never enter. With n = 1 this is `q_learning_target`'s y.
+
+    Args:
+      rewards, terminated, truncated: the window's steps, shape `[n]`.
+      next_value: V, scalar (e.g. max_a Q̂(s_{m+1}, a)).
+      gamma: the head's discount.
+    """
+    rewards = jnp.asarray(rewards)
+    n = rewards.shape[0]
+    last = window_end(terminated, truncated)
+    steps = jnp.arange(n)
+    discounted = jnp.where(steps <= last, gamma ** steps * rewards, 0.0).sum()
+    ends_for_real = jnp.asarray(terminated, bool)[last]
+    target = jnp.where(ends_for_real, discounted, discounted + gamma ** (last + 1) * next_value)
+    return jax.lax.stop_gradient(target)
+
+
 def mse(q_pred: jax.Array, target: jax.Array) -> jax.Array:
     """The paper's squared TD error `(y - Q(s, a))²` (no factor 1/2), elementwise."""
     return jnp.square(target - q_pred)

@@ -34,30 +34,43 @@ class QNetwork(NamedTuple):
     num_horizons: int
 
 
+def dueling_q(streams: jax.Array) -> jax.Array:
+    """Q from a dueling head's outputs [..., 1 + A]: value V (first) and advantages A_a,
+    Q_a = V + A_a − mean_b A_b (Wang et al. 2016, the mean-subtracted aggregation)."""
+    value, advantage = streams[..., :1], streams[..., 1:]
+    return value + advantage - advantage.mean(axis=-1, keepdims=True)
+
+
 def make_q_network(num_actions: int, hidden: Sequence[int], *, num_horizons: int,
-                   layout: str = "separate") -> QNetwork:
-    """Build the Q-function(s) of every horizon in the given layout."""
+                   layout: str = "separate", dueling: bool = False) -> QNetwork:
+    """Build the Q-function(s) of every horizon in the given layout.
+
+    With `dueling`, each head's last layer has two linear streams on the last hidden layer, a
+    value and one advantage per action, aggregated by `dueling_q`.
+    """
+    outputs = num_actions + 1 if dueling else num_actions
+    to_q = dueling_q if dueling else (lambda x: x)
     if layout == "separate":
         # One independent MLP per horizon, parameters stacked on a leading axis so that all
         # horizons are evaluated as one batched computation.
-        mlp = MLP(tuple(hidden), num_actions)
+        mlp = MLP(tuple(hidden), outputs)
 
         def init(key, obs):
             return jax.vmap(mlp.init, in_axes=(0, None))(jax.random.split(key, num_horizons), obs)
 
         def apply(params, obs):
-            return jax.vmap(mlp.apply, in_axes=(0, None))(params, obs)
+            return to_q(jax.vmap(mlp.apply, in_axes=(0, None))(params, obs))
 
     elif layout == "shared":
-        mlp = MLP(tuple(hidden), num_actions * num_horizons)
+        mlp = MLP(tuple(hidden), outputs * num_horizons)
 
         def init(key, obs):
             return mlp.init(key, obs)
 
         def apply(params, obs):
-            q = mlp.apply(params, obs)  # [..., H*A]
-            q = q.reshape(*q.shape[:-1], num_horizons, num_actions)  # [..., H, A]
-            return jnp.moveaxis(q, -2, 0)  # [H, ..., A]
+            q = mlp.apply(params, obs)  # [..., H*O]
+            q = q.reshape(*q.shape[:-1], num_horizons, outputs)  # [..., H, O]
+            return to_q(jnp.moveaxis(q, -2, 0))  # [H, ..., A]
 
     else:
         raise ValueError(f"invalid layout={layout!r}: allowed: separate, shared")

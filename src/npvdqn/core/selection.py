@@ -17,10 +17,11 @@ Functions reduce the last (action) axis and accept any leading batch shape, exce
 `select_action`, which acts in one state and is meant to be `jax.vmap`-ed.
 """
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from npvdqn.config import AMBIGUITIES, RULES
 
@@ -134,17 +135,19 @@ def ambiguity(q: jax.Array, *, gamma: float, measure: str = "range", tau: float 
 def make_short_probability(*, k: float = 2.0, rule: str = "paper", ambiguity: str = "range",
                            gamma: float = 0.99, gamma_short: float = 0.7, tau: float = 1.0
                            ) -> Callable[[jax.Array, jax.Array], jax.Array]:
-    """`probability(q_long, q_short)` of `short_probability` with the rule and the measure
-    chosen once (the agent builds it in `make_agent`); `k` and the discounts may be traced."""
+    """`probability(q_long, q_short[, short_gamma])` of `short_probability` with the rule and
+    the measure chosen once (the agent builds it in `make_agent`); `k` and the discounts may
+    be traced; `short_gamma` (default `gamma_short`) is the discount of the short head asked."""
     if rule not in SELECTION_RULES:
         raise ValueError(f"rule must be one of {SELECTION_RULES}, got {rule!r}.")
     measure = ambiguity_function(ambiguity)
     # eq. 10 as printed puts r' over (r + r'); the text's intent puts r there.
     takes_own = rule == "paper"
 
-    def probability(q_long: jax.Array, q_short: jax.Array) -> jax.Array:
+    def probability(q_long: jax.Array, q_short: jax.Array, short_gamma=gamma_short
+                    ) -> jax.Array:
         r_long = measure(q_long, gamma=gamma, tau=tau)
-        r_short = measure(q_short, gamma=gamma_short, tau=tau)
+        r_short = measure(q_short, gamma=short_gamma, tau=tau)
         short_is_clearer = r_short < r_long
         safe_total = jnp.where(short_is_clearer, r_long + r_short, 1.0)
         numerator = r_short if takes_own else r_long
@@ -224,39 +227,112 @@ def select_action(
       Q' (whether or not the two argmaxes coincide); and whether it did so with an action
       different from `argmax q_long`. Both flags are False on exploring steps and for DQN.
     """
-    probability = make_short_probability(k=k, rule=rule, ambiguity=ambiguity, gamma=gamma,
-                                         gamma_short=gamma_short, tau=tau)
-    return make_selector(probability)(key, q_long, q_short, epsilon)
-
-
-def make_selector(probability: Callable[[jax.Array, jax.Array], jax.Array] | None):
-    """`select(key, q_long, q_short, epsilon) -> (action, took_short, differed)` of
-    `select_action`, for a `probability(q_long, q_short)` of taking Q''s action
-    (`make_short_probability`), or plain ε-greedy DQN on `q_long` when it is None."""
-
-    def select(key, q_long, q_short, epsilon):
-        q_long = _as_float(q_long)
-        if q_long.ndim != 1:
-            raise ValueError(f"q_long must have shape [A] (one state), got {q_long.shape}.")
-        explore_key, action_key, choice_key = jax.random.split(key, 3)
-        num_actions = q_long.shape[0]
-        explores = jax.random.uniform(explore_key) < epsilon
-        random_action = jax.random.randint(action_key, (), 0, num_actions, dtype=jnp.int32)
-        long_action = jnp.argmax(q_long).astype(jnp.int32)
-        if q_short is None or probability is None:
-            action = jnp.where(explores, random_action, long_action)
-            return action, jnp.bool_(False), jnp.bool_(False)
+    q_long = _as_float(q_long)
+    if q_long.ndim != 1:
+        raise ValueError(f"q_long must have shape [A] (one state), got {q_long.shape}.")
+    if q_short is None:
+        q, gammas = q_long[None], (gamma,)
+    else:
         q_short = _as_float(q_short)
         if q_short.shape != q_long.shape:
             raise ValueError(
                 f"q_short must have the shape of q_long {q_long.shape}, got {q_short.shape}."
             )
-        p_short = probability(q_long, q_short)
-        short_action = jnp.argmax(q_short).astype(jnp.int32)
-        took_short = jnp.logical_and(~explores, jax.random.bernoulli(choice_key, p_short))
-        greedy_action = jnp.where(took_short, short_action, long_action)
+        q, gammas = jnp.stack([q_long, q_short]), (gamma, gamma_short)
+    probability = make_short_probability(k=k, rule=rule, ambiguity=ambiguity, gamma=gamma,
+                                         gamma_short=gamma_short, tau=tau)
+    select = make_head_selector(acting="npv", gammas=gammas, probability=probability,
+                                measure=ambiguity, tau=tau)
+    action, head, differed = select(key, q, epsilon)
+    return action, head > 0, differed
+
+
+# ---------------------------------------------------------------- N heads
+
+def candidate_head(q_short: jax.Array, short_gammas: Sequence[float], *, measure: str,
+                   tau: float = 1.0) -> jax.Array:
+    """Among the short heads `q_short` [K, A] (discounts `short_gammas`, longest first), the
+    one whose maximum is least ambiguous (SPEC §5): the argmin of each head's ambiguity, ties to
+    the longer horizon. An int32 index into the K short heads."""
+    ambiguity_of = ambiguity_function(measure)
+    values = jnp.stack([ambiguity_of(q_short[i], gamma=g, tau=tau)
+                        for i, g in enumerate(short_gammas)])
+    return jnp.argmin(values).astype(jnp.int32)
+
+
+def hyperbolic_weights(gammas: Sequence[float], *, k: float) -> np.ndarray:
+    """Fedus et al. (2019)'s weights of the heads in their hyperbolic Q-value, one per head.
+
+    Their identity 1/(1 + k t) = ∫₀¹ b^(k t) db makes the hyperbolically discounted value the
+    integral over b of the value learnt with discount γ = b^k. Their code
+    (google-research/hyperbolic_discount, `integrate_q_values`, integral_estimate='lower', the
+    default) estimates it by a lower Riemann sum over the heads' points b_i = γ_i^(1/k): the head
+    at b_i weighs b_(i+1) − b_i, the largest weighs 1 − b_max. Their heads sit on a grid
+    chosen for this (b from 0 up, `compute_eval_gamma_interval`); here the heads are the
+    config's discounts, so the points are wherever those put them and the strip [0, b_min),
+    where no head was learnt, is left out. Returned in the heads' own order.
+    """
+    gammas = np.asarray(gammas, dtype=np.float64)
+    points = gammas ** (1.0 / k)
+    order = np.argsort(points)
+    right = np.append(points[order][1:], 1.0)
+    weights = np.empty_like(points)
+    weights[order] = right - points[order]
+    return weights
+
+
+def make_head_selector(*, acting: str, gammas: Sequence[float],
+                       probability: Callable[..., jax.Array] | None = None,
+                       measure: str = "range", tau: float = 1.0, mix_p: float = 0.0,
+                       hyperbolic_k: float = 0.1):
+    """`select(key, q [H, A], epsilon) -> (action, head, differed)` over H heads (long first,
+    discounts `gammas`), for the acting rule `acting`, chosen once:
+
+    - `npv`: the candidate short head (`candidate_head`) acts with eq. 10's probability
+      `probability(q_long, q_candidate, its gamma)` against Q; with one short head exactly
+      the paper's rule (`select_action`);
+    - `largest`: Q always acts (the short heads learn but never act);
+    - `mix`: the candidate acts with the fixed probability `mix_p`, whatever the ambiguity;
+    - `hyperbolic`: the argmax of Σᵢ wᵢ Qᵢ (`hyperbolic_weights`).
+
+    `head` is the index of the head whose argmax was taken (0: Q, also on exploring steps;
+    -1: `hyperbolic`, where the weighted sum acts, no head alone); `differed`: a greedy action
+    that is not argmax Q. The key is split (explore, random action, choice) as in
+    `select_action`, which is this function for one or two heads.
+    """
+    num_short = len(gammas) - 1
+    if acting == "hyperbolic":
+        weights = jnp.asarray(hyperbolic_weights(gammas, k=hyperbolic_k), jnp.float32)
+
+    def candidate(q):
+        if num_short == 1:  # the paper's case, with the discount as a Python number
+            return jnp.int32(0), q[1], gammas[1]
+        index = candidate_head(q[1:], gammas[1:], measure=measure, tau=tau)
+        return index, q[1:][index], jnp.asarray(gammas[1:], jnp.float32)[index]
+
+    def greedy(choice_key, q):
+        long_action = jnp.argmax(q[0]).astype(jnp.int32)
+        if acting == "largest" or num_short == 0:
+            return long_action, jnp.int32(0)
+        if acting == "hyperbolic":
+            return jnp.argmax(jnp.tensordot(weights, q, axes=1)).astype(jnp.int32), jnp.int32(-1)
+        index, q_candidate, candidate_gamma = candidate(q)
+        p = probability(q[0], q_candidate, candidate_gamma) if acting == "npv" else mix_p
+        takes = jax.random.bernoulli(choice_key, p)
+        action = jnp.where(takes, jnp.argmax(q_candidate).astype(jnp.int32), long_action)
+        return action, jnp.where(takes, index + 1, 0).astype(jnp.int32)
+
+    def select(key, q, epsilon):
+        q = _as_float(q)
+        if q.ndim != 2:
+            raise ValueError(f"q must have shape [H, A] (one state), got {q.shape}.")
+        explore_key, action_key, choice_key = jax.random.split(key, 3)
+        explores = jax.random.uniform(explore_key) < epsilon
+        random_action = jax.random.randint(action_key, (), 0, q.shape[1], dtype=jnp.int32)
+        greedy_action, head = greedy(choice_key, q)
         action = jnp.where(explores, random_action, greedy_action)
-        differed = jnp.logical_and(took_short, short_action != long_action)
-        return action, took_short, differed
+        head = jnp.where(explores, 0, head).astype(jnp.int32)
+        differed = ~explores & (greedy_action != jnp.argmax(q[0]))
+        return action, head, differed
 
     return select

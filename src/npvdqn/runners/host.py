@@ -248,7 +248,7 @@ class HostRunner:
         shape = (self.config.seeds, self.config.envs_per_seed)
         obs = np.zeros((*shape, self.spaces.obs_shape[0]), np.float32)
         zeros = np.zeros(shape, np.float32)
-        action = Action(np.zeros(shape, np.int32), np.zeros(shape, bool), np.zeros(shape, bool))
+        action = Action(np.zeros(shape, np.int32), np.zeros(shape, np.int32), np.zeros(shape, bool))
         episodes = _zero_episodes(shape)
         return (learners, episodes, obs, action, zeros, obs, np.zeros(shape, bool),
                 np.zeros(shape, bool), np.int32(0))

@@ -54,8 +54,13 @@ class Action(NamedTuple):
     """The agent's choice in one state."""
 
     action: jax.Array  # int32
-    took_short: jax.Array  # bool: the selector took Q''s action
-    differed: jax.Array  # bool: ...and it differed from argmax Q
+    head: jax.Array  # int32: whose argmax acted (0: Q or exploration; -1: hyperbolic sum)
+    differed: jax.Array  # bool: a greedy action other than argmax Q
+
+    @property
+    def took_short(self) -> jax.Array:
+        """A short-horizon head acted (the selector took its action)."""
+        return self.head > 0
 
 
 class EnvKeys(NamedTuple):
@@ -74,8 +79,9 @@ class StepRecord(NamedTuple):
     episode_length: jax.Array  # int32
     episode_short_frac: jax.Array  # float32
     episode_differ_frac: jax.Array  # float32
-    took_short: jax.Array  # bool: this step took Q''s action
+    took_short: jax.Array  # bool: this step took a short head's action
     differed: jax.Array  # bool: ...and it differed from argmax Q
+    acting_head: jax.Array  # int32: the head that acted (Action.head)
 
 
 class TrainStep(NamedTuple):
@@ -99,7 +105,8 @@ def make_step(config: Config, agent: Agent, obs_shape: tuple[int, ...]) -> Train
         networks' initial values depend on the observation's shape only)."""
         net_key, env_key, run_key = jax.random.split(key, 3)
         learner = Learner(agent.init(net_key, jnp.zeros(obs_shape, jnp.float32)),
-                          replay.init_buffer(config.buffer_size, obs_shape), run_key)
+                          replay.init_buffer(config.buffer_size, obs_shape,
+                                             prioritized=config.per), run_key)
         return learner, env_key
 
     def act(learner: Learner, obs, epsilon) -> tuple[Learner, Action, EnvKeys]:
@@ -115,23 +122,53 @@ def make_step(config: Config, agent: Agent, obs_shape: tuple[int, ...]) -> Train
         paper-literal end of either kind (the record keeps the env's own flag)."""
         cuts_bootstrap = terminated | (truncated & config.truncation_is_termination)
         buffer = replay.add(learner.buffer, replay.Transition(
-            obs, action.action, reward, next_obs, cuts_bootstrap))
+            obs, action.action, reward, next_obs, cuts_bootstrap, truncated))
         ep = EpisodeStats(episode.ret + reward, episode.length + 1,
                           episode.short_steps + action.took_short,
                           episode.differ_steps + action.differed)
         done = terminated | truncated
         record = StepRecord(done, terminated, ep.ret, ep.length, ep.short_steps / ep.length,
-                            ep.differ_steps / ep.length, action.took_short, action.differed)
+                            ep.differ_steps / ep.length, action.took_short, action.differed,
+                            action.head)
         ep = jax.tree.map(lambda x: jnp.where(done, jnp.zeros_like(x), x), ep)
         return learner.replace(buffer=buffer), ep, record
 
-    def learn(learner: Learner) -> tuple[Learner, UpdateMetrics]:
-        key, sample_key = jax.random.split(learner.key)
-        batch = replay.sample(learner.buffer, sample_key, config.batch_size)
-        state, metrics = agent.learn(learner.agent, batch)
-        return learner.replace(agent=state, key=key), metrics
+    def uniform_batch(buffer, key, step):
+        """DQN's minibatch: uniform 1-step transitions (no weights)."""
+        return replay.sample(buffer, key, config.batch_size), None, None
 
-    def skip_learn(learner: Learner) -> tuple[Learner, UpdateMetrics]:
+    def window_batch(buffer, key, step):
+        """Uniform n-step windows."""
+        starts = replay.sample_uniform_starts(buffer, key, config.batch_size, config.n_step)
+        return replay.gather_windows(buffer, starts, config.n_step), None, starts
+
+    def prioritized_batch(buffer, key, step):
+        """Windows (1-step ones as transitions) drawn by priority, with importance weights;
+        β rises linearly from per_beta to 1 over the run."""
+        beta = config.per_beta + (1.0 - config.per_beta) * jnp.minimum(1.0, step / config.steps)
+        starts, weights = replay.sample_prioritized(buffer, key, config.batch_size,
+                                                    config.n_step, beta)
+        if config.n_step == 1:
+            return jax.tree.map(lambda x: x[starts], buffer.data), weights, starts
+        return replay.gather_windows(buffer, starts, config.n_step), weights, starts
+
+    draw = (prioritized_batch if config.per else
+            window_batch if config.n_step > 1 else uniform_batch)
+    # Whose |TD error| [H, B] sets a transition's priority (config.per_priority).
+    priority_of = {"long": lambda td: td[0], "max": lambda td: td.max(axis=0),
+                   "mean": lambda td: td.mean(axis=0)}[config.per_priority]
+
+    def learn(learner: Learner, step) -> tuple[Learner, UpdateMetrics]:
+        key, sample_key = jax.random.split(learner.key)
+        batch, weights, starts = draw(learner.buffer, sample_key, step)
+        state, metrics, td_abs = agent.learn(learner.agent, batch, weights)
+        buffer = learner.buffer
+        if config.per:
+            buffer = replay.update_priorities(buffer, starts, priority_of(td_abs),
+                                              alpha=config.per_alpha)
+        return learner.replace(agent=state, buffer=buffer, key=key), metrics
+
+    def skip_learn(learner: Learner, step) -> tuple[Learner, UpdateMetrics]:
         state, metrics = agent.skip_learn(learner.agent)
         return learner.replace(agent=state), metrics
 
@@ -140,8 +177,9 @@ def make_step(config: Config, agent: Agent, obs_shape: tuple[int, ...]) -> Train
 
     def update(learners: Learner, step) -> tuple[Learner, UpdateMetrics]:
         """After 0-based step `step`, for every seed [S]: maybe learn, maybe copy targets."""
-        learners, metrics = jax.lax.cond(learns_at(config, step), jax.vmap(learn),
-                                         jax.vmap(skip_learn), learners)
+        learners, metrics = jax.lax.cond(learns_at(config, step),
+                                         jax.vmap(learn, in_axes=(0, None)),
+                                         jax.vmap(skip_learn, in_axes=(0, None)), learners, step)
         learners = jax.lax.cond(copies_targets_at(config, step), jax.vmap(copy_targets),
                                 lambda same: same, learners)
         return learners, metrics
