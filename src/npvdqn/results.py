@@ -181,6 +181,17 @@ def git_commit() -> str | None:
     return commit + ("+dirty" if dirty.strip() else "")
 
 
+def cpu_model() -> str:
+    """The processor's name (floating-point results are bit-identical on the same one)."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def provenance() -> dict:
     versions = {}
     for name in PACKAGES:
@@ -192,6 +203,7 @@ def provenance() -> dict:
         "versions": versions,
         "python": sys.version.split()[0],
         "platform": platform.platform(),
+        "cpu": cpu_model(),
         "git_commit": git_commit(),
         "created": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "command": sys.argv,
