@@ -23,6 +23,9 @@ Layout = Literal["separate", "shared"]
 Loss = Literal["mse", "huber"]
 ALGOS, RULES, AMBIGUITIES, LAYOUTS, LOSSES = (get_args(t) for t in (Algo, Rule, Ambiguity,
                                                                     Layout, Loss))
+OnDivergence = Literal["stop", "warn"]
+ON_DIVERGENCE = get_args(OnDivergence)
+INT32_MAX = 2**31 - 1  # the compiled program counts steps and replay slots in int32
 
 __all__ = ["Config", "ConfigError", "validate"]
 
@@ -102,6 +105,9 @@ class Config:
     """Greedy evaluation episodes per seed at each evaluation. >= 1."""
     log_every: int = 1_000
     """Training metrics (losses, TD-target variances) are averaged over bins of this many steps."""
+    on_divergence: OnDivergence = "stop"
+    """A non-finite loss, Q-mean or TD-target variance: `stop` the run with an error naming
+    the seed, step and metric, or `warn` (one line), finish it and record it in summary.json."""
     checkpoint_every: int = 0
     """`npvdqn train` saves the whole training state in OUT/checkpoint every this many steps
     and always at the end; 0: only at the end. 0 or a multiple of `eval_every`."""
@@ -177,6 +183,12 @@ def _at_least(cfg: Config, field: str, low: int, why: str = "") -> None:
         raise ConfigError(field, value, f"must be an integer >= {low}{why}")
 
 
+def _at_most(cfg: Config, field: str, high: int, why: str) -> None:
+    value = getattr(cfg, field)
+    if value > high:
+        raise ConfigError(field, value, f"must be <= {high:,}{why}")
+
+
 def _in_range(cfg: Config, field: str, low: float, high: float, *, low_open: bool,
               high_open: bool) -> None:
     value = getattr(cfg, field)
@@ -227,6 +239,7 @@ def validate(cfg: Config) -> None:
                           f"must be a multiple of envs_per_seed={cfg.envs_per_seed}")
     _at_least(cfg, "eval_episodes", 1)
     _at_least(cfg, "log_every", 1)
+    _choice(cfg, "on_divergence", ON_DIVERGENCE)
     _at_least(cfg, "checkpoint_every", 0)
     if cfg.checkpoint_every % cfg.eval_every:
         raise ConfigError("checkpoint_every", cfg.checkpoint_every,
@@ -237,3 +250,7 @@ def validate(cfg: Config) -> None:
     _at_least(cfg, "grid_half_width", 1)
     _at_least(cfg, "grid_goals", 1)
     _at_least(cfg, "grid_max_steps", 1)
+    for field in ("steps", "buffer_size", "batch_size", "learning_starts", "train_every",
+                  "target_update_every", "eval_every", "eval_episodes", "log_every",
+                  "checkpoint_every", "grid_max_steps", "seed", "seeds"):
+        _at_most(cfg, field, INT32_MAX, " (the compiled program's int32 counters)")
