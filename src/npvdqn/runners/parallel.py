@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import secrets
+import signal
 import subprocess
 import sys
 import tempfile
@@ -87,6 +88,8 @@ def _to_host(tree):
 def _worker(index: int, address: str, authkey: bytes) -> None:
     """One worker: receive its share, compile, report ready, wait for `go`, run, send periods."""
 
+    # Ctrl-C reaches the whole process group; the parent alone answers it (and ends us).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     conn = Client(address, authkey=authkey)
     try:
         conn.send(("hello", index))
@@ -214,6 +217,10 @@ def run_parallel(config: Config, *, workers: int, observers: Sequence[PeriodObse
                 for observe in observers:
                     observe(index + 1, outputs[-1], state)
             run_seconds = time.perf_counter() - start
+        except BaseException:  # Ctrl-C or a failed observer: the workers' results are moot
+            for process in processes:
+                process.kill()
+            raise
         finally:
             for process in processes:
                 try:
