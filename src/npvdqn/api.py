@@ -8,16 +8,28 @@
 from __future__ import annotations
 
 import contextlib
+import shutil
 import time
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from npvdqn.checkpoint import Checkpoint, Checkpointer, load_for_resume
+from npvdqn.checkpoint import Checkpoint, Checkpointer, load_for_resume, resume_folders
 from npvdqn.config import Config
-from npvdqn.results import RunResult, check_output_dir, from_output, write_run
+from npvdqn.errors import DivergenceError, DivergenceWarning, Interrupted
+from npvdqn.results import (
+    RunResult,
+    check_output_dir,
+    describe_bad_value,
+    first_bad_value,
+    from_output,
+    holds_files,
+    staging_folder,
+    write_run,
+)
 from npvdqn.runners import PeriodObserver, PeriodOutput, make_runner
 
 
@@ -53,41 +65,117 @@ class _ProgressBar:
                              rate=done * self.config.seeds / max(elapsed, 1e-9))
 
 
+class _DivergenceWatch:
+    """A PeriodObserver, run before the others: stops the run (on_divergence="stop") at the
+    first non-finite loss, Q-mean or TD-target variance of a period, or warns once ("warn").
+
+    It reads the numpy metrics of each period, outside the compiled program, so it works
+    the same for every runner; `periods_done` counts the periods seen (for Ctrl-C's message).
+    """
+
+    def __init__(self, config: Config, periods_done: int = 0):
+        self.config = config
+        self.periods_done = periods_done
+        self.warned = False
+
+    def __call__(self, periods_done: int, output: PeriodOutput, runners: Any) -> None:
+        self.periods_done = periods_done
+        if self.warned:
+            return
+        first_step = (periods_done - 1) * self.config.eval_every
+        bad = first_bad_value(self.config, output.metrics, first_step=first_step)
+        if bad is None:
+            return
+        if self.config.on_divergence == "stop":
+            raise DivergenceError(f"training diverged, {describe_bad_value(bad)}; stopped "
+                                  "(nothing more written; pass --on-divergence warn to finish "
+                                  "the run and record it in summary.json)")
+        self.warned = True
+        warnings.warn(f"training diverged, {describe_bad_value(bad)}; going on "
+                      "(on_divergence='warn'), recorded in summary.json", DivergenceWarning,
+                      stacklevel=2)
+
+
 def train(config: Config, *, out: str | Path | None = None, overwrite: bool = False,
           progress: bool = False, observers: Sequence[PeriodObserver] = (),
-          workers: int = 1, start_from: Checkpoint | None = None) -> RunResult:
+          workers: int = 1, checkpoints: bool = False) -> RunResult:
     """Train every seed of `config` in one compiled program; optionally write the run folder.
 
     The folder is checked before training starts (an existing non-empty one is refused
-    unless `overwrite`), so a refused run costs nothing and writes nothing. `observers` are
-    called after each evaluation period (see PeriodObserver); they never change a result.
-    `workers`: processes to split the seeds over (0: one per CPU core); never changes a result.
-    `start_from` (a checkpoint.Checkpoint) continues a stopped run after its finished periods,
-    so that the joined run is still the uninterrupted one (one process; see `resume`).
+    unless `overwrite`; so are the working folder, a folder above it and one this process
+    cannot write), so a refused run costs nothing and writes nothing. A run that replaces
+    another trains in a staging folder beside it (`results.staging_folder`) and is swapped in
+    only when it has finished: a kill at any moment leaves the old run whole. `checkpoints`:
+    save the training state (in OUT/checkpoint, or the staging folder) every
+    `config.checkpoint_every` steps and at the end, so that `resume` can continue a killed
+    run. `observers` are called after each evaluation period (see PeriodObserver); they never
+    change a result. `workers`: processes to split the seeds over (0: one per CPU core);
+    never changes a result. A non-finite metric stops the run with DivergenceError (see
+    `config.on_divergence`); Ctrl-C raises Interrupted, which says what was saved.
     """
-    if out is not None:
-        check_output_dir(Path(out), overwrite=overwrite)
-    runner = make_runner(config, workers=workers)  # an unsupported env: ConfigError here
-    bar = _ProgressBar(config) if progress else None
-    observers = [*observers, *([bar.update] if bar else [])]
-    with bar or contextlib.nullcontext():
-        output, timings = runner.run(observers=observers, start_from=start_from)
-    result = from_output(config, output, timings)
-    if out is not None:
-        # Observers that write into `out` while training (checkpoints) name what they wrote.
-        keep = tuple(entry for observe in observers for entry in getattr(observe, "writes", ()))
-        write_run(result, Path(out), overwrite=overwrite, keep=keep)
-    return result
+    if out is None:
+        return _train(config, None, None, progress=progress, observers=observers,
+                      workers=workers)
+    out = Path(out)
+    check_output_dir(out, overwrite=overwrite)
+    work = staging_folder(out) if holds_files(out) else out
+    if work != out:
+        shutil.rmtree(work, ignore_errors=True)  # a replacing run stopped before: start afresh
+    return _train(config, out, work, progress=progress, observers=observers, workers=workers,
+                  checkpoints=checkpoints)
 
 
 def resume(run: str | Path, *, progress: bool = False,
            observers: Sequence[PeriodObserver] = ()) -> RunResult:
     """Continue the stopped run in folder `run` from its last checkpoint, with its stored config.
 
-    The run folder is written as if the run had never stopped (the timings in summary.json are
-    those of the resumed part), and checkpoints go on at the stored `checkpoint_every`.
+    `run` may also be its checkpoint folder; the results always go to the run folder. An
+    `--overwrite` run of that folder that was stopped is the one continued (see
+    `checkpoint.resume_folders`), and it replaces the old run when it finishes. The run folder
+    is written as if the run had never stopped (the timings in summary.json are those of the
+    resumed part), and checkpoints go on at the stored `checkpoint_every`.
     """
-    checkpoint = load_for_resume(run)
-    saver = Checkpointer(checkpoint.config, run, resumed=checkpoint)
-    return train(checkpoint.config, out=run, overwrite=True, progress=progress,
-                 observers=[saver, *observers], start_from=checkpoint)
+    out, work = resume_folders(run)
+    checkpoint = load_for_resume(work)
+    return _train(checkpoint.config, out, work, progress=progress, observers=observers,
+                  workers=1, checkpoints=True, start_from=checkpoint)
+
+
+def _train(config: Config, out: Path | None, work: Path | None, *, progress: bool,
+           observers: Sequence[PeriodObserver], workers: int, checkpoints: bool = False,
+           start_from: Checkpoint | None = None) -> RunResult:
+    """Train into `work` (checkpoints), then write the run folder `out` from it.
+
+    `start_from` (a checkpoint.Checkpoint) continues a stopped run after its finished periods,
+    so that the joined run is still the uninterrupted one (one process).
+    """
+    runner = make_runner(config, workers=workers)  # an unsupported env: ConfigError here
+    watch = _DivergenceWatch(config, start_from.periods_done if start_from else 0)
+    saver = Checkpointer(config, work, resumed=start_from) if checkpoints else None
+    bar = _ProgressBar(config) if progress else None
+    observers = [watch, *([saver] if saver else []), *observers, *([bar.update] if bar else [])]
+    try:
+        with bar or contextlib.nullcontext():
+            output, timings = runner.run(observers=observers, start_from=start_from)
+    except KeyboardInterrupt:
+        if work != out and (saver is None or saver.saved == 0):
+            shutil.rmtree(work, ignore_errors=True)  # a replacing run that saved nothing
+        raise Interrupted(_interrupted(config, out, watch.periods_done, saver)) from None
+    result = from_output(config, output, timings)
+    if out is not None:
+        # Observers that write into `work` while training (checkpoints) name what they wrote.
+        keep = tuple(entry for observe in observers for entry in getattr(observe, "writes", ()))
+        write_run(result, out, overwrite=True, keep=keep, kept_in=work)
+    return result
+
+
+def _interrupted(config: Config, out: Path | None, periods_done: int,
+                 saver: Checkpointer | None) -> str:
+    reached = f"interrupted at step {periods_done * config.eval_every:,} of {config.steps:,}"
+    if out is None:
+        return reached
+    if saver is None or saver.saved == 0:
+        return (f"{reached}, before the first checkpoint: nothing saved, {out} is as it was "
+                "(--checkpoint-every saves more often)")
+    return (f"{reached}; checkpoint at step {saver.saved * config.eval_every:,}: resume with "
+            f"`npvdqn train --resume {out}`")

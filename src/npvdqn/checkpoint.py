@@ -29,6 +29,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import tempfile
 import uuid
 from pathlib import Path
@@ -41,7 +42,7 @@ import numpy as np
 
 from npvdqn.config import Config
 from npvdqn.errors import CheckpointError
-from npvdqn.results import CHECKPOINT_DIR
+from npvdqn.results import CHECKPOINT_DIR, staging_folder
 from npvdqn.runners import PeriodOutput, Runner, make_runner
 from npvdqn.runners.base import seed_keys
 
@@ -260,6 +261,34 @@ class Checkpointer:
                                      extra or b"", self.run_id, resumable=extra is not None),
              periods_from=self.saved)
         self.saved = periods_done
+
+
+def resume_folders(path: str | Path) -> tuple[Path, Path]:
+    """`(out, work)` for `npvdqn train --resume PATH`: the run folder the resumed run is
+    written to, and the folder whose checkpoint it continues.
+
+    PATH may be the run folder, its checkpoint folder or the state file (`out` is the run
+    folder in each case, so results never land inside `checkpoint/`). `work` is `out`, or
+    the staging folder beside it (`results.staging_folder`) where an `--overwrite` run that
+    was stopped before it finished left its checkpoint: that run is the one continued, and it
+    replaces `out` when it finishes. A staging folder whose run had finished is left-over
+    debris of the final swap and is removed.
+    """
+    path = Path(path)
+    out = path
+    if (path / STATE_FILE).is_file() or path.name == STATE_FILE:
+        folder = path if path.is_dir() else path.parent
+        if folder.name != CHECKPOINT_DIR:
+            raise CheckpointError(f"invalid resume={str(path)!r}: a checkpoint outside a run "
+                                  f"folder; give the folder that holds {CHECKPOINT_DIR}/")
+        out = folder.parent
+    staging = staging_folder(out)
+    if (staging / CHECKPOINT_DIR / STATE_FILE).is_file():
+        pending = load(staging, with_outputs=False)
+        if pending.periods_done < pending.config.num_evals:
+            return out, staging
+        shutil.rmtree(staging)
+    return out, out
 
 
 def load_for_resume(run: str | Path) -> Checkpoint:

@@ -8,17 +8,26 @@ from __future__ import annotations
 
 import dataclasses
 import sys
+import warnings
 from pathlib import Path
 from typing import Annotated
 
 import tyro
 
+from npvdqn.api import resume as resume_run
 from npvdqn.api import train as run_training
 from npvdqn.bench import bench
 from npvdqn.cache import enable_compilation_cache
-from npvdqn.checkpoint import Checkpointer, load_for_resume
+from npvdqn.checkpoint import load, resume_folders
 from npvdqn.config import Config
-from npvdqn.errors import CheckpointError, ConfigError
+from npvdqn.errors import (
+    CheckpointError,
+    ConfigError,
+    DivergenceError,
+    DivergenceWarning,
+    Interrupted,
+    RunFolderError,
+)
 from npvdqn.policy import greedy_episodes, greedy_rollout, load_agent
 from npvdqn.reproduce import ReproduceError, plot, report, reproduce
 from npvdqn.results import OutputDirError
@@ -38,29 +47,36 @@ def train(config: Annotated[Config, tyro.conf.OmitArgPrefixes], out: Path = Path
         tensorboard: Also log to TensorBoard in this folder, one run per seed (off by default).
         resume: Continue the stopped run in this folder from its last checkpoint (saved in
             DIR/checkpoint every --checkpoint-every steps and at the end), with the config
-            stored there; config flags and --out are refused with it.
+            stored there; config flags and --out are refused with it. DIR/checkpoint is
+            taken as DIR; a stopped --overwrite run of DIR is the one continued.
         workers: Processes to split the seeds over, one per CPU core (0: one per available
             core for runs of >= 100,000 steps in all, at most one per seed; a resumed run uses
             one; a gymnasium: env runs in this process, so 0 or 1). Results are the same for
             any number.
     """
-    start_from = None
     if resume is not None:
         _refuse_flags_with_resume(config, out)
-        start_from = load_for_resume(resume)
-        config, out, overwrite = start_from.config, resume, True
-    observers = [Checkpointer(config, out, resumed=start_from)]
-    if tensorboard is not None:
-        from npvdqn.tensorboard import TensorBoardLogger
-
-        observers.append(TensorBoardLogger(tensorboard, config))
-    result = run_training(config, out=out, overwrite=overwrite, progress=not quiet,
-                          observers=observers, start_from=start_from,
-                          workers=1 if start_from is not None else workers)
+        out, work = resume_folders(resume)  # a checkpoint folder given: its run folder
+        stored = load(work, with_outputs=False).config if tensorboard is not None else None
+        result = resume_run(out, progress=not quiet, observers=_loggers(tensorboard, stored))
+        config = result.config
+    else:
+        result = run_training(config, out=out, overwrite=overwrite, progress=not quiet,
+                              observers=_loggers(tensorboard, config), workers=workers,
+                              checkpoints=True)
     s = result.summary
     print(f"{config.algo} on {config.env}, {config.seeds} seeds x {config.steps:,} steps: "
           f"final greedy return {s['final_eval_return_mean']:.2f}, "
           f"{s['steps_per_second']:,.0f} steps/s (compile {s['compile_seconds']:.1f} s) -> {out}")
+
+
+def _loggers(tensorboard: Path | None, config: Config | None) -> list:
+    """The TensorBoard logger of `config`, if asked for."""
+    if tensorboard is None:
+        return []
+    from npvdqn.tensorboard import TensorBoardLogger
+
+    return [TensorBoardLogger(tensorboard, config)]
 
 
 def _refuse_flags_with_resume(config: Config, out: Path) -> None:
@@ -107,8 +123,9 @@ def render(run: Annotated[Path, tyro.conf.Positional], out: Path, seed_index: in
         seed_index: Which of the run's seeds plays (0-based).
         seed: Seed of the episode's reset and selector draws.
     """
-    if out.suffix.lower() != ".gif":
-        raise CheckpointError(f"invalid out={str(out)!r}: give a file name ending in .gif")
+    if out.suffix.lower() != ".gif" or out.is_dir():
+        raise CheckpointError(f"invalid out={str(out)!r}: give a file name ending in .gif"
+                              f"{' (this is a folder)' if out.is_dir() else ''}")
     policy = load_agent(run, seed_index=seed_index)
     if policy.config.env not in ("gridworld", "cartpole"):
         raise CheckpointError(f"invalid run={str(run)!r}: render draws gridworld and cartpole "
@@ -126,13 +143,35 @@ COMMANDS = {"train": train, "reproduce": reproduce, "plot": plot, "report": repo
             "eval": evaluate, "render": render, "bench": bench}
 
 
+def _one_line_warning(message, category, filename, lineno, line=None) -> str:
+    if issubclass(category, DivergenceWarning):
+        return f"npvdqn: warning: {message}\n"
+    return _default_formatwarning(message, category, filename, lineno, line)
+
+
+_default_formatwarning = warnings.formatwarning
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one subcommand: 0 when it succeeds, 2 for bad input (one line, no traceback), 1 for
+    a run that diverged, 130 for Ctrl-C (one line saying how to resume)."""
     enable_compilation_cache()
+    warnings.formatwarning = _one_line_warning
     try:
         tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="npvdqn", args=argv)
-    except (ConfigError, OutputDirError, ReproduceError, CheckpointError) as error:
+    except (ConfigError, OutputDirError, ReproduceError, CheckpointError,
+            RunFolderError) as error:
         print(f"npvdqn: error: {error}", file=sys.stderr)
         return 2
+    except DivergenceError as error:
+        print(f"npvdqn: error: {error}", file=sys.stderr)
+        return 1
+    except Interrupted as error:
+        print(f"npvdqn: {error}", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:
+        print("npvdqn: interrupted", file=sys.stderr)
+        return 130
     return 0
 
 

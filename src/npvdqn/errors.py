@@ -19,3 +19,19 @@ class ConfigError(Exception):
 
 class CheckpointError(Exception):
     """A saved agent cannot be loaded, resumed or used as asked; the message says why."""
+
+
+class RunFolderError(Exception):
+    """A run folder is missing, damaged or incomplete; the message names the folder and file."""
+
+
+class DivergenceError(Exception):
+    """Training produced a non-finite loss or Q value; the message names seed, step, metric."""
+
+
+class Interrupted(Exception):
+    """Training was stopped by Ctrl-C; the message says what was saved and how to resume."""
+
+
+class DivergenceWarning(UserWarning):
+    """Training produced a non-finite value and goes on (on_divergence="warn")."""

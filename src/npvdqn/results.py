@@ -3,14 +3,20 @@
 A run folder holds `config.json` (the full config, package versions, git commit, command),
 `episodes.csv` (one row per finished training episode), `evals.csv` (one row per greedy
 evaluation episode), `train_log.csv` (losses and TD-target variances, averaged per
-`log_every` steps) and `summary.json`. Folders are written to a temporary sibling and renamed
-into place, so a crash never leaves half a run behind.
+`log_every` steps) and `summary.json`, which also holds the row count and SHA-256 of each
+CSV. Folders are written to a temporary sibling and swapped into place in one rename, so a
+crash never leaves half a run behind; `read_run` checks every file against `config.json` and
+`summary.json` and refuses a damaged or incomplete folder, naming the file.
 """
 
 from __future__ import annotations
 
+import ctypes
 import datetime
+import errno
+import hashlib
 import importlib.metadata
+import io
 import json
 import os
 import platform
@@ -24,11 +30,16 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from npvdqn.config import Config
+from npvdqn.config import Config, ConfigError
 from npvdqn.core.schedules import epsilon_at
+from npvdqn.errors import RunFolderError
 
 RUN_FILES = ("config.json", "episodes.csv", "evals.csv", "train_log.csv", "summary.json")
 CHECKPOINT_DIR = "checkpoint"  # written into the run folder during training (npvdqn.checkpoint)
+CSV_FILES = ("episodes.csv", "evals.csv", "train_log.csv")
+EPISODE_COLUMNS = ("seed", "episode", "step", "return", "length", "terminated", "short_frac",
+                   "differ_frac")
+EVAL_COLUMNS = ("seed", "step", "episode", "return", "length", "train_episodes")
 PACKAGES = ("npvdqn", "jax", "jaxlib", "flax", "optax", "numpy", "gymnasium", "pandas", "scipy")
 
 
@@ -120,8 +131,44 @@ def train_log_table(config: Config, output) -> pd.DataFrame:
     return table
 
 
+LARGE_Q = 1e6
+"""|Q-mean| above which summary.json flags a run (`large_values`) although it stays finite:
+the built-in beds' returns stay within ±1,000 (CartPole: at most 500; the gridworld: at most
+about 6·√2 per step for 1,000 steps), so a Q of 10⁶ is far outside any value they can earn."""
+LARGE_LOSS = LARGE_Q**2
+"""The same bound for the TD loss and the TD-target variance (squared units)."""
+WATCHED = ("loss", "q_mean", "target_var")  # the metrics checked for divergence, [S, T, H]
+
+
+def first_bad_value(config: Config, metrics, *, first_step: int = 0,
+                    large: bool = False) -> dict | None:
+    """The earliest step (then seed) that updated with a non-finite metric of WATCHED (or,
+    with `large`, one beyond LARGE_Q or LARGE_LOSS), as {seed, step, metric, value}; None if
+    there is none. `metrics` holds steps `first_step + 1 …` of every seed."""
+    updated = np.asarray(metrics.updated, bool)[..., None]  # [S, T, 1]
+    found = None
+    for name in WATCHED:
+        values = np.asarray(getattr(metrics, name), np.float64)  # [S, T, H]
+        limit = LARGE_Q if name == "q_mean" else LARGE_LOSS
+        with np.errstate(invalid="ignore"):
+            bad = np.abs(values) > limit if large else ~np.isfinite(values)
+        hits = np.argwhere(bad & updated)  # rows (seed, step, head)
+        if not len(hits):
+            continue
+        s, t, h = hits[np.lexsort((hits[:, 2], hits[:, 0], hits[:, 1]))[0]]
+        if found is None or (t, s) < found[0]:
+            found = (t, s), {"seed": config.seed_list[s], "step": first_step + int(t) + 1,
+                             "metric": f"{name}_{('long', 'short')[h]}",
+                             "value": float(values[s, t, h])}
+    return found[1] if found else None
+
+
+def describe_bad_value(bad: dict) -> str:
+    return f"seed {bad['seed']} at step {bad['step']:,}: {bad['metric']} = {bad['value']:.3g}"
+
+
 def summarize(config: Config, episodes: pd.DataFrame, evals: pd.DataFrame,
-              steps, timings: dict) -> dict:
+              steps, metrics, timings: dict) -> dict:
     final_step = evals["step"].max()
     final_eval = evals[evals["step"] == final_step].groupby("seed")["return"].mean()
     last_episodes = episodes.groupby("seed").tail(10).groupby("seed")["return"].mean()
@@ -139,6 +186,11 @@ def summarize(config: Config, episodes: pd.DataFrame, evals: pd.DataFrame,
         "episodes_per_seed": [int(x) for x in episodes.groupby("seed").size().to_numpy()],
         "short_frac": float(took_short.mean()),
         "short_differ_frac": float(differed.mean()),
+        # The first non-finite loss, Q or TD-target variance (a run kept going with
+        # on_divergence="warn"), and the first finite one beyond LARGE_Q or LARGE_LOSS.
+        "divergence": first_bad_value(config, metrics),
+        "large_values": first_bad_value(config, metrics, large=True),
+        "large_value_limits": {"q_mean": LARGE_Q, "loss": LARGE_LOSS, "target_var": LARGE_LOSS},
         "compile_seconds": timings.get("compile_seconds"),
         "run_seconds": timings.get("run_seconds"),
         "steps_per_second": (total_steps / timings["run_seconds"]
@@ -152,7 +204,7 @@ def from_output(config: Config, output, timings: dict | None = None) -> RunResul
     episodes = episodes_table(config, output.steps)
     evals = evals_table(config, output)
     train_log = train_log_table(config, output)
-    summary = summarize(config, episodes, evals, output.steps, timings)
+    summary = summarize(config, episodes, evals, output.steps, output.metrics, timings)
     return RunResult(config, episodes, evals, train_log, summary, provenance())
 
 
@@ -186,49 +238,110 @@ def provenance() -> dict:
     }
 
 
-def check_output_dir(out: Path, *, overwrite: bool, ignore: tuple[str, ...] = ()) -> None:
-    """Refuse a non-empty folder unless `overwrite`; called before any training starts.
+def staging_folder(out: Path) -> Path:
+    """Where a run that replaces the run in `out` (`overwrite`) trains, checkpoints included,
+    until it has finished and is swapped into `out`."""
+    out = Path(out)
+    return out.parent / f".{out.name}.incoming"
 
-    Entries named in `ignore` do not count (write_run ignores what the run itself wrote).
+
+def holds_files(out: Path) -> bool:
+    return Path(out).is_dir() and any(Path(out).iterdir())
+
+
+def check_output_dir(out: Path, *, overwrite: bool, ignore: tuple[str, ...] = ()) -> None:
+    """Refuse a folder that cannot hold a run as asked; called before any training starts.
+
+    Refused: the working folder, a folder above it (the file system's root included), a file,
+    a non-empty folder unless `overwrite`, and a place this process cannot write. Entries
+    named in `ignore` do not count (write_run ignores what the run itself wrote).
     """
     out = Path(out)
+    where, here = out.resolve(), Path.cwd().resolve()
+    if where == here or where in here.parents:
+        raise OutputDirError(f"invalid out={str(out)!r}: it is the working folder or a folder "
+                             "above it, which a run folder would replace; give a folder of "
+                             "its own, such as runs/train")
     if out.exists() and not out.is_dir():
         raise OutputDirError(f"invalid out={str(out)!r}: it is a file; give a folder path")
     if (out.is_dir() and any(p.name not in ignore for p in out.iterdir())
             and not overwrite):
         raise OutputDirError(f"invalid out={str(out)!r}: the folder exists and is not empty; "
                              "give another folder or pass --overwrite to replace it")
+    # The run is written beside `out` and renamed into place; checkpoints may go into `out`.
+    parent = next(p for p in (where.parent, *where.parents) if p.exists())
+    for folder in (parent, *([where] if where.is_dir() else [])):
+        try:
+            with tempfile.NamedTemporaryFile(dir=folder, prefix=".npvdqn-write-check."):
+                pass
+        except OSError as error:
+            raise OutputDirError(f"invalid out={str(out)!r}: cannot write in {folder} "
+                                 f"({error.strerror}); give a folder you can write") from None
 
 
 def write_run(result: RunResult, out: Path, *, overwrite: bool = False,
-              keep: tuple[str, ...] = ()) -> Path:
-    """Write the run folder atomically: into a temporary sibling, then renamed into place.
+              keep: tuple[str, ...] = (), kept_in: Path | None = None) -> Path:
+    """Write the run folder atomically: into a temporary sibling, then swapped into place.
 
-    `keep` names entries that the run wrote into `out` while training (its `checkpoint`
-    folder): they are kept, hard-linked (or copied) into the new folder before the rename, so
-    they are never absent from both; anything else already in `out` is replaced.
+    `keep` names entries that the run wrote while training (its `checkpoint` folder) into
+    `kept_in` (default `out`; a staging folder when the run replaces another): they are
+    hard-linked (or copied) into the new folder before the swap, so they are never absent
+    from both; anything else already in `out` is replaced, and `kept_in` is removed after.
+    summary.json records each CSV's row count and SHA-256, which `read_run` checks.
     """
     out = Path(out)
+    kept_in = Path(kept_in) if kept_in is not None else out
     check_output_dir(out, overwrite=overwrite, ignore=keep)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
         meta = {"config": result.config.to_dict(), **result.meta}
         (tmp / "config.json").write_text(json.dumps(meta, indent=2) + "\n")
-        result.episodes.to_csv(tmp / "episodes.csv", index=False)
-        result.evals.to_csv(tmp / "evals.csv", index=False)
-        result.train_log.to_csv(tmp / "train_log.csv", index=False)
-        (tmp / "summary.json").write_text(json.dumps(result.summary, indent=2) + "\n")
+        files = {}
+        for name, table in zip(CSV_FILES, (result.episodes, result.evals, result.train_log),
+                               strict=True):
+            data = table.to_csv(index=False).encode()
+            (tmp / name).write_bytes(data)
+            files[name] = {"rows": len(table), "sha256": hashlib.sha256(data).hexdigest()}
+        summary = {**result.summary, "files": files}
+        (tmp / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
         for name in keep:
-            if (out / name).is_dir():
-                shutil.copytree(out / name, tmp / name, copy_function=_link)
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
+            if (kept_in / name).is_dir():
+                shutil.copytree(kept_in / name, tmp / name, copy_function=_link)
+        swap_in(tmp, out)  # the old folder, if any, is now at tmp
     finally:
         if tmp.exists():
             shutil.rmtree(tmp)
+    if kept_in != out:
+        shutil.rmtree(kept_in, ignore_errors=True)
     return out
+
+
+_AT_FDCWD, _RENAME_EXCHANGE = -100, 2
+
+
+def swap_in(new: Path, out: Path) -> None:
+    """Put folder `new` at `out` in one rename; the old `out`, if any, ends up at `new`.
+
+    Linux exchanges the two in one step (renameat2 RENAME_EXCHANGE), so a kill at any moment
+    finds either the old folder or the new one at `out`. Where that is not available, two
+    renames, with the old folder set aside under `new`'s name plus `.old` in between.
+    """
+    if not out.exists():
+        os.replace(new, out)
+        return
+    renameat2 = getattr(ctypes.CDLL(None, use_errno=True), "renameat2", None)
+    if renameat2 is not None:
+        if renameat2(_AT_FDCWD, os.fsencode(new), _AT_FDCWD, os.fsencode(out),
+                     _RENAME_EXCHANGE) == 0:
+            return
+        code = ctypes.get_errno()
+        if code not in (errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP):
+            raise OSError(code, os.strerror(code), str(out))
+    aside = new.with_name(new.name + ".old")
+    os.rename(out, aside)
+    os.rename(new, out)
+    os.rename(aside, new)
 
 
 def _link(src: str, dst: str) -> None:
@@ -239,18 +352,86 @@ def _link(src: str, dst: str) -> None:
 
 
 def read_run(path: Path) -> RunResult:
-    """Load a run folder written by `write_run` (or `npvdqn train`)."""
+    """Load a run folder written by `write_run` (or `npvdqn train`), every file checked.
+
+    Each CSV must match the row count and SHA-256 that summary.json records (folders written
+    before those were recorded are checked without them), hold its columns, and cover the
+    config's seeds with the episodes and evaluations that config.json and summary.json
+    imply; anything else raises RunFolderError naming the file.
+    """
     path = Path(path)
     missing = [name for name in RUN_FILES if not (path / name).is_file()]
     if missing:
-        raise FileNotFoundError(f"{path} is not a run folder: missing {', '.join(missing)}")
-    meta = json.loads((path / "config.json").read_text())
-    config = Config.from_dict(meta.pop("config"))
+        raise RunFolderError(f"invalid run={str(path)!r}: not a run folder (missing "
+                             f"{', '.join(missing)}); give a folder written by npvdqn train")
+    meta = _read_json(path, "config.json")
+    try:
+        config = Config.from_dict(meta.pop("config"))
+    except (KeyError, TypeError, ConfigError) as error:
+        raise _damaged(path, "config.json", f"no valid config: {error}") from None
+    summary = _read_json(path, "summary.json")
+    num_bins = -(-config.steps // config.log_every)
+    per_seed = config.num_evals * config.eval_episodes
+    episodes = _read_csv(path, "episodes.csv", summary, EPISODE_COLUMNS, config)
+    counts = episodes.groupby("seed").size().to_list()
+    if "episodes_per_seed" in summary and counts != summary["episodes_per_seed"]:
+        raise _damaged(path, "episodes.csv", f"episodes per seed {counts}, summary.json says "
+                       f"{summary['episodes_per_seed']}")
     return RunResult(
         config=config,
-        episodes=pd.read_csv(path / "episodes.csv"),
-        evals=pd.read_csv(path / "evals.csv"),
-        train_log=pd.read_csv(path / "train_log.csv"),
-        summary=json.loads((path / "summary.json").read_text()),
+        episodes=episodes,
+        evals=_read_csv(path, "evals.csv", summary, EVAL_COLUMNS, config, rows=per_seed),
+        train_log=_read_csv(path, "train_log.csv", summary, train_log_columns(config), config,
+                            rows=num_bins),
+        summary=summary,
         meta=meta,
     )
+
+
+def train_log_columns(config: Config) -> tuple[str, ...]:
+    names = ("long", "short")[: config.num_horizons]
+    metrics = [f"{metric}_{name}" for name in names
+               for metric in ("loss", "target_var", "q_mean")]
+    return ("seed", "step", "updates", *metrics, "target_var_short_sameq", "epsilon")
+
+
+def _damaged(path: Path, name: str, why: str) -> RunFolderError:
+    return RunFolderError(f"invalid run={str(path)!r}: {name} is damaged or incomplete ({why}); "
+                          "train the run again (npvdqn train --overwrite)")
+
+
+def _read_json(path: Path, name: str) -> dict:
+    try:
+        data = json.loads((path / name).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise _damaged(path, name, str(error)) from None
+    if not isinstance(data, dict):
+        raise _damaged(path, name, "not a JSON object")
+    return data
+
+
+def _read_csv(path: Path, name: str, summary: dict, columns: tuple[str, ...], config: Config,
+              rows: int | None = None) -> pd.DataFrame:
+    """One CSV of the run, checked against summary.json's record, its columns, the seeds and
+    `rows` rows per seed."""
+    data = (path / name).read_bytes()
+    record = summary.get("files", {}).get(name)
+    if record is not None and hashlib.sha256(data).hexdigest() != record.get("sha256"):
+        raise _damaged(path, name, "its SHA-256 differs from the one in summary.json")
+    try:
+        table = pd.read_csv(io.BytesIO(data))
+    except (ValueError, pd.errors.ParserError, pd.errors.EmptyDataError) as error:
+        raise _damaged(path, name, str(error).strip().splitlines()[0]) from None
+    lacking = [c for c in columns if c not in table.columns
+               or not pd.api.types.is_numeric_dtype(table[c]) and table[c].dtype != bool]
+    if lacking:
+        raise _damaged(path, name, f"no numeric column {lacking[0]!r}")
+    if record is not None and len(table) != record.get("rows"):
+        raise _damaged(path, name, f"{len(table)} rows, summary.json says {record.get('rows')}")
+    seeds = sorted(set(table["seed"].tolist()))
+    # A seed may finish no training episode, so episodes.csv may lack one; no other file may.
+    if not set(seeds) <= set(config.seed_list) or rows is not None and seeds != config.seed_list:
+        raise _damaged(path, name, f"seeds {seeds}, config.json says {config.seed_list}")
+    if rows is not None and len(table) != rows * config.seeds:
+        raise _damaged(path, name, f"{len(table)} rows, the config implies {rows * config.seeds}")
+    return table
