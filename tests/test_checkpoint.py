@@ -70,11 +70,12 @@ def finish(proc: subprocess.Popen) -> None:
     assert proc.returncode == 0, err.decode()[-2000:]
 
 
-def train_and_kill_after_the_first_checkpoint(flags: list[str], out, env
+def train_and_kill_after_the_first_checkpoint(flags: list[str], out, env, *, saved_in=None
                                               ) -> checkpoint.Checkpoint:
     """`npvdqn train FLAGS --out OUT` in a real process, SIGKILLed as soon as its first
-    checkpoint is on disk; that checkpoint, without outputs."""
-    state = out / "checkpoint" / checkpoint.STATE_FILE
+    checkpoint is on disk (in `saved_in`, default OUT); that checkpoint, without outputs."""
+    saved_in = out if saved_in is None else saved_in
+    state = saved_in / "checkpoint" / checkpoint.STATE_FILE
     proc = npvdqn_cli(["train", *flags, "--out", str(out)], env)
     deadline = time.monotonic() + 120
     while not state.exists() and proc.poll() is None and time.monotonic() < deadline:
@@ -82,7 +83,7 @@ def train_and_kill_after_the_first_checkpoint(flags: list[str], out, env
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
     assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()[-2000:]
-    return checkpoint.load(out, with_outputs=False)
+    return checkpoint.load(saved_in, with_outputs=False)
 
 
 @pytest.fixture(scope="module")
@@ -155,6 +156,144 @@ def test_killed_and_resumed_run_equals_the_uninterrupted_one(finished_run, cache
     assert checkpoint.load(out, with_outputs=False).periods_done == saved.config.num_evals
 
 
+# A real `npvdqn train` that SIGKILLs itself at one exact moment of its run (module functions
+# are looked up when called, so replacing them here reaches the Checkpointer and write_run).
+KILL_ITSELF_AT = """
+import os, signal, sys
+from npvdqn import checkpoint, results
+from npvdqn.cli import main
+
+def die(*args, **kwargs):
+    os.kill(os.getpid(), signal.SIGKILL)
+
+point, saves = sys.argv[1], []
+if point == "the first checkpoint":
+    checkpoint.save = die
+elif point == "the second state file":
+    write = checkpoint.write_atomic
+    def write_or_die(path, data):
+        saves.append(path.name)
+        if saves.count(checkpoint.STATE_FILE) == 2:
+            die()
+        return write(path, data)
+    checkpoint.write_atomic = write_or_die
+elif point == "the swap":
+    swap = results.swap_in
+    def swap_then_die(new, out):
+        swap(new, out)
+        die()
+    results.swap_in = swap_then_die
+sys.exit(main(sys.argv[2:]))
+"""
+
+
+def train_and_kill_itself(point: str, args: list[str], env: dict) -> None:
+    proc = subprocess.run([sys.executable, "-c", KILL_ITSELF_AT, point, "train", *args],
+                          env=env, capture_output=True, timeout=300)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.decode()[-2000:]
+
+
+def files_of(run) -> dict[str, bytes]:
+    """Every file of a run folder, by path relative to it."""
+    return {str(p.relative_to(run)): p.read_bytes() for p in sorted(run.rglob("*"))
+            if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def finished_seed_7(tmp_path_factory, cache_env):
+    """The uninterrupted seed-7 run that the killed --overwrite runs are resumed into."""
+    out = tmp_path_factory.mktemp("runs") / "seed7"
+    finish(npvdqn_cli(["train", *RUN, "--seed", "7", "--out", str(out)], cache_env))
+    return out
+
+
+@pytest.mark.parametrize("point", ["the first checkpoint", "the second state file", "the swap",
+                                   "a polled moment after the first checkpoint"])
+def test_a_killed_overwrite_leaves_the_old_run_whole_or_the_new_one_resumable(
+        finished_run, finished_seed_7, cache_env, tmp_path, point):
+    """Killed at any moment, `--seed 7 --overwrite` leaves the old run whole in OUT (and
+    perhaps a resumable new one beside it, finished by `--resume OUT`), or the new run whole:
+    never the old files with the new checkpoint."""
+    out = tmp_path / "run"
+    shutil.copytree(finished_run, out)
+    old = files_of(out)
+    args = [*RUN, "--seed", "7", "--overwrite", "--out", str(out)]
+    if point.startswith("a polled moment"):
+        train_and_kill_after_the_first_checkpoint(args[:-2], out, cache_env,
+                                                  saved_in=npvdqn.results.staging_folder(out))
+    else:
+        train_and_kill_itself(point, args, cache_env)
+    if point == "the swap":  # killed after the new run was swapped in
+        for name in COMPARED:
+            assert (out / name).read_bytes() == (finished_seed_7 / name).read_bytes(), name
+        assert npvdqn.read_run(out).config.seed == 7
+        assert checkpoint.load(out, with_outputs=False).config.seed == 7
+        assert main(["train", "--resume", str(out)]) == 2  # finished; the debris is removed
+        assert not npvdqn.results.staging_folder(out).exists()
+        return
+    assert files_of(out) == old  # the old run, whole, checkpoint included
+    resumable = point != "the first checkpoint"
+    assert npvdqn.results.staging_folder(out).exists() == resumable
+    proc = npvdqn_cli(["train", "--resume", str(out)], cache_env)
+    _, err = proc.communicate(timeout=300)
+    if not resumable:
+        assert proc.returncode == 2 and b"the run is finished" in err  # the old one is
+        assert files_of(out) == old
+        return
+    assert proc.returncode == 0, err.decode()[-2000:]
+    for name in COMPARED:
+        assert (out / name).read_bytes() == (finished_seed_7 / name).read_bytes(), name
+    assert checkpoint.load(out, with_outputs=False).config.seed == 7
+    assert not npvdqn.results.staging_folder(out).exists()
+
+
+def test_resume_given_the_checkpoint_folder_writes_the_run_folder(finished_run, cache_env,
+                                                                  tmp_path):
+    out = tmp_path / "killed"
+    train_and_kill_after_the_first_checkpoint(RUN, out, cache_env)
+    finish(npvdqn_cli(["train", "--resume", str(out / "checkpoint")], cache_env))
+    for name in COMPARED:
+        assert (out / name).read_bytes() == (finished_run / name).read_bytes(), name
+    assert sorted(p.name for p in (out / "checkpoint").iterdir()) == [
+        checkpoint.PERIODS_DIR, checkpoint.STATE_FILE]
+    assert len(list((out / "checkpoint" / checkpoint.PERIODS_DIR).iterdir())) == 10
+
+
+def test_ctrl_c_says_how_to_resume_in_one_line_and_exits_130(finished_run, cache_env, tmp_path):
+    out = tmp_path / "interrupted"
+    proc = npvdqn_cli(["train", *RUN, "--out", str(out)], cache_env)
+    state = out / "checkpoint" / checkpoint.STATE_FILE
+    deadline = time.monotonic() + 120
+    while not state.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err.decode()[-2000:]
+    lines = err.decode().strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("npvdqn: interrupted at step "), lines
+    assert f"resume with `npvdqn train --resume {out}`" in lines[0]
+    finish(npvdqn_cli(["train", "--resume", str(out)], cache_env))
+    for name in COMPARED:
+        assert (out / name).read_bytes() == (finished_run / name).read_bytes(), name
+
+
+def test_ctrl_c_with_two_workers_prints_one_line_and_no_traceback(cache_env, tmp_path):
+    """Ctrl-C in a terminal reaches the whole process group: the parent and its workers."""
+    out = tmp_path / "interrupted"
+    flags = [f for f in RUN if f not in ("--workers", "1")] + ["--workers", "2"]
+    proc = npvdqn_cli(["train", *flags, "--out", str(out)], cache_env, start_new_session=True)
+    state = out / "checkpoint" / checkpoint.STATE_FILE
+    deadline = time.monotonic() + 120
+    while not state.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err.decode()[-2000:]
+    assert "Traceback" not in err.decode()
+    lines = err.decode().strip().splitlines()
+    assert len(lines) == 1 and "resume with `npvdqn train --resume" in lines[0], lines
+
+
 def test_eval_prints_one_return_per_episode_and_the_mean(finished_run, capsys):
     assert main(["eval", str(finished_run), "--episodes", "3", "--seed", "4"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
@@ -200,6 +339,8 @@ def test_bad_input_exits_2_with_one_line(finished_run, tmp_path, capsys):
     damaged = tmp_path / "damaged" / "checkpoint"
     damaged.mkdir(parents=True)
     (damaged / checkpoint.STATE_FILE).write_bytes(b"not msgpack at all")
+    folder_gif = tmp_path / "frames.gif"
+    folder_gif.mkdir()
     cases = [
         ["eval", str(tmp_path / "missing")],
         ["eval", str(tmp_path)],  # a folder without a checkpoint
@@ -207,6 +348,7 @@ def test_bad_input_exits_2_with_one_line(finished_run, tmp_path, capsys):
         ["eval", str(finished_run), "--seed-index", "2"],
         ["eval", str(finished_run), "--episodes", "0"],
         ["render", str(finished_run), "--out", str(tmp_path / "x.png")],
+        ["render", str(finished_run), "--out", str(folder_gif)],  # an existing folder
         ["train", "--resume", str(finished_run)],  # finished: nothing to resume
         ["train", "--resume", str(finished_run), "--steps", "9000"],
         ["train", "--resume", str(tmp_path / "missing")],

@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 
+import numpy as np
 import pandas as pd
 import pytest
 from conftest import requires
 
+from npvdqn import api
 from npvdqn.cli import main
 
 TINY = ["--steps", "1200", "--learning-starts", "600", "--eval-every", "600",
@@ -54,6 +57,8 @@ def test_train_a_gymnasium_env_with_several_envs_per_seed_then_eval_it(tmp_path,
     ["--batch-size", "20000"],
     ["--env", "mountaincar"],
     ["--rule", "both"],
+    ["--buffer-size", "1000000000000"],  # beyond the compiled program's int32
+    ["--on-divergence", "ignore"],
 ])
 def test_bad_input_exits_2_without_traceback_or_files(tmp_path, args):
     out = tmp_path / "never"
@@ -73,3 +78,72 @@ def test_an_unsupported_space_exits_2_with_one_line(env, tmp_path, capsys):
     message = capsys.readouterr().err.strip()
     assert message.count("\n") == 0 and "Discrete actions and Box observations" in message
     assert not out.exists()
+
+
+@pytest.mark.parametrize(("cwd", "out"), [("work", "."), ("work/inner", ".."),
+                                          ("work", "/")])
+def test_the_working_folder_or_one_above_it_is_refused_and_untouched(tmp_path, monkeypatch,
+                                                                      capsys, cwd, out):
+    here = tmp_path / cwd
+    here.mkdir(parents=True)
+    (here / "keep.txt").write_text("mine")
+    monkeypatch.chdir(here)
+    # Never with --overwrite for "/": before this was refused, that would have emptied it.
+    overwrite = ["--overwrite"] if out != "/" else []
+    assert main(["train", "--out", out, *overwrite, *TINY]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "the working folder or a folder above it" in err
+    assert (here / "keep.txt").read_text() == "mine"
+
+
+def test_an_unwritable_out_is_refused_before_compiling(monkeypatch, capsys):
+    """/sys refuses new files even to root (sysfs), as a read-only file system does."""
+    def never(*args, **kwargs):
+        raise AssertionError("the run was built before its folder was checked")
+
+    monkeypatch.setattr(api, "make_runner", never)
+    assert main(["train", "--out", "/sys/npvdqn-run", *TINY]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "cannot write in /sys" in err
+
+
+DIVERGING = ["--env", "cartpole", "--seeds", "2", "--seed", "3", "--steps", "2000",
+             "--eval-every", "1000", "--learning-starts", "200", "--eval-episodes", "1",
+             "--loss", "mse", "--quiet"]
+
+
+def test_a_non_finite_loss_stops_the_run_naming_seed_step_and_metric(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["train", *DIVERGING, "--lr", "1e8", "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("npvdqn: error: training diverged, seed ")
+    seed, step, metric = re.search(r"seed (\d+) at step ([\d,]+): (\w+) = ", err).groups()
+    assert int(seed) in (3, 4) and 200 < int(step.replace(",", "")) <= 2000
+    assert metric.split("_")[0] in ("loss", "q", "target")
+    assert not (out / "summary.json").exists()
+
+
+def test_on_divergence_warn_finishes_the_run_and_records_it(tmp_path):
+    out = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "npvdqn.cli", "train", *DIVERGING, "--lr",
+                           "1e8", "--on-divergence", "warn", "--out", str(out)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    warning = [line for line in proc.stderr.splitlines() if "diverged" in line]
+    assert len(warning) == 1 and warning[0].startswith("npvdqn: warning: training diverged")
+    divergence = json.loads((out / "summary.json").read_text())["divergence"]
+    assert divergence["seed"] in (3, 4) and 200 < divergence["step"] <= 2000
+    assert divergence["metric"] in warning[0] and f"{divergence['step']:,}" in warning[0]
+    log = pd.read_csv(out / "train_log.csv")
+    column = divergence["metric"]
+    assert not np.isfinite(log.loc[log["seed"] == divergence["seed"], column]).all()
+
+
+def test_very_large_finite_values_are_flagged_in_the_summary(tmp_path):
+    out = tmp_path / "run"
+    assert main(["train", *DIVERGING, "--lr", "1e3", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    large = summary["large_values"]
+    assert summary["divergence"] is None and large is not None
+    limit = summary["large_value_limits"][large["metric"].rsplit("_", 1)[0]]
+    assert abs(large["value"]) > limit == 1e6 or abs(large["value"]) > limit == 1e12

@@ -25,6 +25,9 @@ from npvdqn import Config, ConfigError
     (dict(hidden=()), "hidden"),
     (dict(eps_end=1.5), "eps_end"),
     (dict(tau=0.0), "tau"),
+    (dict(steps=4_000_000_000), "steps"),  # the step counter is int32
+    (dict(buffer_size=10**12), "buffer_size"),
+    (dict(on_divergence="ignore"), "on_divergence"),
 ])
 def test_bad_field_is_named(changes, field):
     with pytest.raises(ConfigError) as caught:

@@ -1,0 +1,84 @@
+"""Damaged run folders: every reader (read_run, report, plot) refuses them in one line naming
+the file, instead of reading half of it."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+
+import npvdqn
+from npvdqn.cli import main
+from npvdqn.errors import RunFolderError
+
+
+@pytest.fixture(scope="module")
+def reproduction(tmp_path_factory):
+    """A quick reproduction of the CartPole experiment (2 runs of 2 seeds)."""
+    out = tmp_path_factory.mktemp("paper")
+    assert main(["reproduce", "--out", str(out), "--quick", "--only", "cartpole"]) == 0
+    return out
+
+
+def cut_in_half(path) -> None:
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+
+
+@pytest.mark.parametrize("command", ["report", "plot"])
+def test_a_cut_episodes_csv_stops_report_and_plot_in_one_line(reproduction, tmp_path, capsys,
+                                                              command):
+    copy = tmp_path / "paper"
+    shutil.copytree(reproduction, copy)
+    report = (copy / "report.md").read_bytes()
+    cut_in_half(copy / "cartpole" / "npv" / "episodes.csv")
+    capsys.readouterr()
+    assert main([command, "--out", str(copy)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "episodes.csv is damaged or incomplete" in err
+    assert str(copy / "cartpole" / "npv") in err
+    assert (copy / "report.md").read_bytes() == report
+
+
+def damage_a_cell(path) -> None:
+    """One digit changed: the same rows and columns, another number."""
+    text = path.read_text()
+    at = next(i for i in range(len(text) - 1, 0, -1) if text[i].isdigit())
+    path.write_text(text[:at] + str((int(text[at]) + 1) % 10) + text[at + 1:])
+
+
+@pytest.mark.parametrize(("name", "damage"), [
+    ("episodes.csv", cut_in_half), ("evals.csv", cut_in_half), ("train_log.csv", cut_in_half),
+    ("evals.csv", damage_a_cell), ("config.json", cut_in_half), ("summary.json", cut_in_half),
+])
+def test_read_run_refuses_a_damaged_file_naming_it(reproduction, tmp_path, name, damage):
+    run = tmp_path / "run"
+    shutil.copytree(reproduction / "cartpole" / "dqn", run)
+    assert len(npvdqn.read_run(run).evals) == 2 * 2 * 2  # seeds x evaluations x episodes
+    damage(run / name)
+    with pytest.raises(RunFolderError, match=f"{name} is damaged or incomplete"):
+        npvdqn.read_run(run)
+
+
+@pytest.mark.parametrize("name", ["episodes.csv", "evals.csv", "train_log.csv"])
+def test_a_folder_written_before_checksums_is_checked_against_its_config(reproduction,
+                                                                        tmp_path, name):
+    """Without the row counts and checksums in summary.json (older run folders), the rows are
+    checked against the seeds, evaluations and episodes that config.json and summary.json
+    imply."""
+    run = tmp_path / "run"
+    shutil.copytree(reproduction / "cartpole" / "npv", run)
+    summary = json.loads((run / "summary.json").read_text())
+    del summary["files"]
+    (run / "summary.json").write_text(json.dumps(summary))
+    npvdqn.read_run(run)
+    lines = (run / name).read_text().splitlines(keepends=True)
+    (run / name).write_text("".join(lines[:-1]))  # the last row lost, the file still parses
+    with pytest.raises(RunFolderError, match=f"{name} is damaged or incomplete"):
+        npvdqn.read_run(run)
+
+
+def test_not_a_run_folder_says_so(tmp_path):
+    with pytest.raises(RunFolderError, match="not a run folder"):
+        npvdqn.read_run(tmp_path)
