@@ -147,3 +147,15 @@ def test_very_large_finite_values_are_flagged_in_the_summary(tmp_path):
     assert summary["divergence"] is None and large is not None
     limit = summary["large_value_limits"][large["metric"].rsplit("_", 1)[0]]
     assert abs(large["value"]) > limit == 1e6 or abs(large["value"]) > limit == 1e12
+
+
+def test_a_first_short_run_evaluates_once_at_the_end(tmp_path, capsys):
+    """--steps below the default eval_every (5,000), without --eval-every: not refused."""
+    out = tmp_path / "run"
+    assert main(["train", "--env", "gridworld", "--steps", "1500", "--learning-starts", "600",
+                 "--eval-episodes", "1", "--seeds", "1", "--grid-max-steps", "100", "--quiet",
+                 "--out", str(out)]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["npvdqn: --steps 1,500 is below the default --eval-every 5,000: one "
+                   "evaluation, at the end (give --eval-every for more)"]
+    assert pd.read_csv(out / "evals.csv")["step"].unique().tolist() == [1500]

@@ -152,11 +152,35 @@ def _one_line_warning(message, category, filename, lineno, line=None) -> str:
 _default_formatwarning = warnings.formatwarning
 
 
+def _flag(argv: list[str], name: str) -> str | None:
+    """The value given to `--name` in argv (as `--name V` or `--name=V`), or None."""
+    for i, arg in enumerate(argv):
+        if arg == name and i + 1 < len(argv):
+            return argv[i + 1]
+        if arg.startswith(name + "="):
+            return arg.split("=", 1)[1]
+    return None
+
+
+def _short_runs_evaluate_at_the_end(argv: list[str]) -> list[str]:
+    """`npvdqn train --steps N`, N below the default eval_every and no --eval-every given:
+    one evaluation, at the end (said in one line), instead of refusing a first short run."""
+    steps = _flag(argv, "--steps") if argv[:1] == ["train"] else None
+    if (steps is None or not steps.isdigit() or int(steps) >= Config.eval_every
+            or _flag(argv, "--eval-every") is not None):
+        return argv
+    print(f"npvdqn: --steps {int(steps):,} is below the default --eval-every "
+          f"{Config.eval_every:,}: one evaluation, at the end (give --eval-every for more)",
+          file=sys.stderr)
+    return [*argv, "--eval-every", steps]
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand: 0 when it succeeds, 2 for bad input (one line, no traceback), 1 for
     a run that diverged, 130 for Ctrl-C (one line saying how to resume)."""
     enable_compilation_cache()
     warnings.formatwarning = _one_line_warning
+    argv = _short_runs_evaluate_at_the_end(sys.argv[1:] if argv is None else list(argv))
     try:
         tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="npvdqn", args=argv)
     except (ConfigError, OutputDirError, ReproduceError, CheckpointError,
