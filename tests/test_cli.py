@@ -131,7 +131,9 @@ def test_on_divergence_warn_finishes_the_run_and_records_it(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     warning = [line for line in proc.stderr.splitlines() if "diverged" in line]
     assert len(warning) == 1 and warning[0].startswith("npvdqn: warning: training diverged")
-    divergence = json.loads((out / "summary.json").read_text())["divergence"]
+    summary = json.loads((out / "summary.json").read_text())
+    divergence = summary["divergence"]
+    assert summary["large_values"] is None or np.isfinite(summary["large_values"]["value"])
     assert divergence["seed"] in (3, 4) and 200 < divergence["step"] <= 2000
     assert divergence["metric"] in warning[0] and f"{divergence['step']:,}" in warning[0]
     log = pd.read_csv(out / "train_log.csv")
@@ -146,7 +148,7 @@ def test_very_large_finite_values_are_flagged_in_the_summary(tmp_path):
     large = summary["large_values"]
     assert summary["divergence"] is None and large is not None
     limit = summary["large_value_limits"][large["metric"].rsplit("_", 1)[0]]
-    assert abs(large["value"]) > limit == 1e6 or abs(large["value"]) > limit == 1e12
+    assert np.isfinite(large["value"]) and abs(large["value"]) > limit in (1e6, 1e12)
 
 
 def test_a_first_short_run_evaluates_once_at_the_end(tmp_path, capsys):

@@ -143,15 +143,15 @@ WATCHED = ("loss", "q_mean", "target_var")  # the metrics checked for divergence
 def first_bad_value(config: Config, metrics, *, first_step: int = 0,
                     large: bool = False) -> dict | None:
     """The earliest step (then seed) that updated with a non-finite metric of WATCHED (or,
-    with `large`, one beyond LARGE_Q or LARGE_LOSS), as {seed, step, metric, value}; None if
-    there is none. `metrics` holds steps `first_step + 1 …` of every seed."""
+    with `large`, a finite one beyond LARGE_Q or LARGE_LOSS), as {seed, step, metric,
+    value}; None if there is none. `metrics` holds steps `first_step + 1 …` of every seed."""
     updated = np.asarray(metrics.updated, bool)[..., None]  # [S, T, 1]
     found = None
     for name in WATCHED:
         values = np.asarray(getattr(metrics, name), np.float64)  # [S, T, H]
         limit = LARGE_Q if name == "q_mean" else LARGE_LOSS
         with np.errstate(invalid="ignore"):
-            bad = np.abs(values) > limit if large else ~np.isfinite(values)
+            bad = (np.abs(values) > limit) & np.isfinite(values) if large else ~np.isfinite(values)
         hits = np.argwhere(bad & updated)  # rows (seed, step, head)
         if not len(hits):
             continue
