@@ -11,6 +11,7 @@ import pytest
 import npvdqn
 from npvdqn.cli import main
 from npvdqn.errors import RunFolderError
+from npvdqn.sweep import Trial, ranking
 
 
 @pytest.fixture(scope="module")
@@ -82,3 +83,13 @@ def test_a_folder_written_before_checksums_is_checked_against_its_config(reprodu
 def test_not_a_run_folder_says_so(tmp_path):
     with pytest.raises(RunFolderError, match="not a run folder"):
         npvdqn.read_run(tmp_path)
+
+
+def test_the_sweep_ranking_refuses_a_damaged_trial(reproduction, tmp_path):
+    trial = tmp_path / "trials" / "t0"
+    shutil.copytree(reproduction / "cartpole" / "dqn", trial)
+    point = Trial("t0", {"lr": 1e-4}, 0, npvdqn.read_run(trial).config)
+    assert ranking([point], tmp_path)["seeds"].tolist() == [2]
+    cut_in_half(trial / "train_log.csv")
+    with pytest.raises(RunFolderError, match="train_log.csv is damaged or incomplete"):
+        ranking([point], tmp_path)

@@ -55,7 +55,7 @@ import tyro
 
 from npvdqn.analysis.stats import mean_ci
 from npvdqn.config import Config, ConfigError
-from npvdqn.results import RUN_FILES, check_output_dir
+from npvdqn.results import RUN_FILES, check_output_dir, read_run
 
 SECTIONS = ("base", "grid", "random", "sweep")
 SWEEP_KEYS = ("num_samples", "seed")
@@ -307,7 +307,7 @@ def ranking(trials: list[Trial], out: Path) -> pd.DataFrame:
         group = groups.setdefault(key, {"setting": trial.setting, "trials": [], "returns": []})
         group["trials"].append(trial.name)
         if is_complete(path):
-            summary = json.loads((path / "summary.json").read_text())
+            summary = read_run(path).summary  # a damaged trial folder: RunFolderError
             group["returns"].extend(summary["final_eval_return_per_seed"])
     rows = []
     for group in groups.values():
