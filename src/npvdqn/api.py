@@ -161,6 +161,10 @@ def _train(config: Config, out: Path | None, work: Path | None, *, progress: boo
         if work != out and (saver is None or saver.saved == 0):
             shutil.rmtree(work, ignore_errors=True)  # a replacing run that saved nothing
         raise Interrupted(_interrupted(config, out, watch.periods_done, saver)) from None
+    except DivergenceError:
+        if work != out:
+            shutil.rmtree(work, ignore_errors=True)  # the old run stays the folder's one run
+        raise
     result = from_output(config, output, timings)
     if out is not None:
         # Observers that write into `work` while training (checkpoints) name what they wrote.

@@ -1,6 +1,8 @@
 """Checkpoints of a whole training run, written atomically, and resuming a killed run from one.
 
-A checkpoint is a folder, `OUT/checkpoint/`, of Flax msgpack files:
+A checkpoint is a folder, `OUT/checkpoint/` (`.OUT.incoming/checkpoint/` while an
+`--overwrite` run trains beside the run it replaces; see `resume_folders`), of Flax msgpack
+files:
 
 - `state.msgpack`: the config, the number of finished evaluation periods, the batched training
   state after them (online and target networks, Adam state, replay memory, environment state,

@@ -133,8 +133,8 @@ def train_log_table(config: Config, output) -> pd.DataFrame:
 
 LARGE_Q = 1e6
 """|Q-mean| above which summary.json flags a run (`large_values`) although it stays finite:
-the built-in beds' returns stay within ±1,000 (CartPole: at most 500; the gridworld: at most
-about 6·√2 per step for 1,000 steps), so a Q of 10⁶ is far outside any value they can earn."""
+no built-in bed can earn a value that large, even undiscounted (CartPole: at most 500; the
+gridworld: at least -6·√2 per step for at most 1,000 steps, about -8,500)."""
 LARGE_LOSS = LARGE_Q**2
 """The same bound for the TD loss and the TD-target variance (squared units)."""
 WATCHED = ("loss", "q_mean", "target_var")  # the metrics checked for divergence, [S, T, H]
