@@ -42,6 +42,18 @@ def test_a_cut_episodes_csv_stops_report_and_plot_in_one_line(reproduction, tmp_
     assert (copy / "report.md").read_bytes() == report
 
 
+def test_reproduce_trains_a_damaged_run_again(reproduction, tmp_path, capsys):
+    copy = tmp_path / "paper"
+    shutil.copytree(reproduction, copy)
+    cut_in_half(copy / "cartpole" / "npv" / "episodes.csv")
+    capsys.readouterr()
+    assert main(["reproduce", "--out", str(copy), "--quick", "--only", "cartpole"]) == 0
+    out = capsys.readouterr().out
+    assert "skipping cartpole/dqn" in out and "training again: invalid run=" in out
+    assert (npvdqn.read_run(copy / "cartpole" / "npv").episodes
+            .equals(npvdqn.read_run(reproduction / "cartpole" / "npv").episodes))
+
+
 def damage_a_cell(path) -> None:
     """One digit changed: the same rows and columns, another number."""
     text = path.read_text()

@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 from npvdqn.config import Config
+from npvdqn.errors import RunFolderError
 from npvdqn.presets import (
     EXPERIMENTS,
     MANIFEST,
@@ -67,10 +68,16 @@ def _check_mode(out: Path, manifest: dict | None, *, quick: bool, overwrite: boo
 
 
 def _finished_matches(path: Path, config: Config, *, overwrite: bool) -> bool:
-    """True if `path` holds this very run already; refuses a finished run of other settings."""
+    """True if `path` holds this very run already; refuses a finished run of other settings.
+    A damaged run folder is trained again, as an unfinished one is."""
     if overwrite or not is_complete(path):
         return False
-    if read_run(path).config == config:
+    try:
+        found = read_run(path)
+    except RunFolderError as error:
+        print(f"training again: {error}")
+        return False
+    if found.config == config:
         return True
     raise ReproduceError(f"invalid out: {path} holds a run with other settings than the preset; "
                          "give another folder or pass --overwrite to replace it")

@@ -397,7 +397,7 @@ def train_log_columns(config: Config) -> tuple[str, ...]:
 
 def _damaged(path: Path, name: str, why: str) -> RunFolderError:
     return RunFolderError(f"invalid run={str(path)!r}: {name} is damaged or incomplete ({why}); "
-                          "train the run again (npvdqn train --overwrite)")
+                          "train the run again")
 
 
 def _read_json(path: Path, name: str) -> dict:
