@@ -349,6 +349,7 @@ def test_bad_input_exits_2_with_one_line(finished_run, tmp_path, capsys):
         ["eval", str(finished_run), "--episodes", "0"],
         ["render", str(finished_run), "--out", str(tmp_path / "x.png")],
         ["render", str(finished_run), "--out", str(folder_gif)],  # an existing folder
+        ["render", str(finished_run), "--out", "/sys/npvdqn.gif"],  # sysfs: even root cannot
         ["train", "--resume", str(finished_run)],  # finished: nothing to resume
         ["train", "--resume", str(finished_run), "--steps", "9000"],
         ["train", "--resume", str(tmp_path / "missing")],

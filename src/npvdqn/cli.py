@@ -133,7 +133,11 @@ def render(run: Annotated[Path, tyro.conf.Positional], out: Path, seed_index: in
     from npvdqn.render import render_gif
 
     rollout = greedy_rollout(policy, seed=seed)
-    frames = render_gif(policy.config, rollout, out)
+    try:
+        frames = render_gif(policy.config, rollout, out)
+    except OSError as error:
+        raise CheckpointError(f"invalid out={str(out)!r}: cannot write it ({error.strerror}); "
+                              "give a file in a folder you can write") from None
     print(f"{policy.config.env} episode of seed {policy.seed}: return "
           f"{float(rollout.episode_return):.2f}, {int(rollout.length)} steps, "
           f"{frames} frames -> {out}")
