@@ -1,4 +1,4 @@
-"""The errors a user's input can raise, in one leaf module every layer may import.
+"""The errors a user's input or a run can raise, in one leaf module every layer may import.
 
 None is a ValueError on purpose: the CLI parser (tyro) swallows ValueErrors into a panel, and
 the CLI reports these in one line itself (field, value, what is allowed), with exit code 2.
@@ -29,8 +29,9 @@ class DivergenceError(Exception):
     """Training produced a non-finite loss or Q value; the message names seed, step, metric."""
 
 
-class Interrupted(Exception):
-    """Training was stopped by Ctrl-C; the message says what was saved and how to resume."""
+class Interrupted(KeyboardInterrupt):
+    """Training was stopped by Ctrl-C; the message says what was saved and how to resume (a
+    KeyboardInterrupt still, so that `except Exception` does not swallow it)."""
 
 
 class DivergenceWarning(UserWarning):
