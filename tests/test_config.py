@@ -36,6 +36,9 @@ from npvdqn import Config, ConfigError
     (dict(per=True, per_alpha=-0.1), "per_alpha"),
     (dict(per_beta=1.5), "per_beta"),
     (dict(hyperbolic_k=0.0), "hyperbolic_k"),
+    (dict(steps=4_000_000_000), "steps"),  # the step counter is int32
+    (dict(buffer_size=10**12), "buffer_size"),
+    (dict(on_divergence="ignore"), "on_divergence"),
 ])
 def test_bad_field_is_named(changes, field):
     with pytest.raises(ConfigError) as caught:

@@ -31,9 +31,8 @@ import numpy as np
 
 from npvdqn.config import Config, ConfigError
 from npvdqn.core.schedules import epsilon_at
+from npvdqn.results import head_names
 from npvdqn.runners import PeriodOutput
-
-HORIZON_NAMES = ("long", "short")
 
 
 class TensorBoardLogger:
@@ -88,8 +87,7 @@ class TensorBoardLogger:
             step = start + high
             updated = np.asarray(m.updated[s, low:high], dtype=bool)  # [B]
             if updated.any():
-                for h in range(self.config.num_horizons):
-                    name = HORIZON_NAMES[h]
+                for h, name in enumerate(head_names(self.config)):
                     writer.add_scalar(f"loss/{name}", float(m.loss[s, low:high, h][updated].mean()),
                                       step)
                     writer.add_scalar(f"q_mean/{name}",
