@@ -67,18 +67,23 @@ def test_prioritized_sampling_frequencies_follow_the_priorities():
 
 
 def test_importance_weights_by_hand():
-    """Priorities 1, 2, 1 (total 4, N = 3): P = 1/4, 1/2, 1/4; with β = 1, w = (N P)^-1 / max
-    = (4/3, 2/3, 4/3) / (4/3) = 1, 0.5, 1; with β = 0.5, w = (N P)^-0.5 / (3/4)^-0.5:
-    slot 1 gets (3/2)^-0.5 / (3/4)^-0.5 = 0.5^0.5."""
+    """Priorities 1, 2, 1 (total 4, N = 3): P = 1/4, 1/2, 1/4, so (N P)^-β = (4/3)^β for slots
+    0 and 2 and (2/3)^β for slot 1; divided by the batch's largest (a slot 0 or 2 is drawn):
+    1 for slots 0 and 2 and (1/2)^β for slot 1 — 0.5 with β = 1, 0.5^0.5 with β = 0.5."""
     buffer = filled(3, 3, prioritized=True).replace(priority=jnp.array([1.0, 2.0, 1.0]))
-    index, weights = replay.sample_prioritized(buffer, jax.random.key(2), 500, 1,
-                                               jnp.float32(1.0))
-    expected = np.where(np.asarray(index) == 1, 0.5, 1.0)
-    np.testing.assert_allclose(weights, expected, rtol=1e-6)
-    index, weights = replay.sample_prioritized(buffer, jax.random.key(2), 500, 1,
-                                               jnp.float32(0.5))
-    expected = np.where(np.asarray(index) == 1, 0.5 ** 0.5, 1.0)
-    np.testing.assert_allclose(weights, expected, rtol=1e-6)
+    for beta, slot_1 in ((1.0, 0.5), (0.5, 0.5 ** 0.5)):
+        index, weights = replay.sample_prioritized(buffer, jax.random.key(2), 500, 1,
+                                                   jnp.float32(beta))
+        assert set(np.asarray(index).tolist()) == {0, 1, 2}
+        expected = np.where(np.asarray(index) == 1, slot_1, 1.0)
+        np.testing.assert_allclose(weights, expected, rtol=1e-6)
+
+
+def test_importance_weights_are_relative_to_the_batch():
+    """A batch drawn only from slot 1 (P = 1/2): its largest weight is its own, so all are 1."""
+    buffer = filled(3, 3, prioritized=True).replace(priority=jnp.array([0.0, 1.0, 0.0]))
+    _, weights = replay.sample_prioritized(buffer, jax.random.key(4), 50, 1, jnp.float32(1.0))
+    np.testing.assert_array_equal(weights, np.ones(50, np.float32))
 
 
 def test_prioritized_windows_never_start_at_the_newest():

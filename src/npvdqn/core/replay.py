@@ -8,7 +8,12 @@ truncated episode is kept (the environment's reset observation never leaks into 
 Prioritized replay is Schaul et al. (2016)'s proportional variant, inside the compiled program:
 P(i) = pᵢ / Σ p with pᵢ = (|δᵢ| + PRIORITY_EPS)^α, new transitions at the largest priority seen
 so far, importance weights wᵢ = (N P(i))^(−β) / maxⱼ wⱼ (N the transitions that can be drawn,
-the maximum over all of them, as in OpenAI Baselines). It is written here rather than taken
+the maximum over the sampled minibatch, as Dopamine does, so that weights only scale an update
+down and the largest in each batch is 1). Chosen after a first measurement with the maximum
+over the whole memory (OpenAI Baselines' reading): there one transition with a near-zero TD
+error made every other weight tiny, in effect dividing the learning rate (gridworld, 10 seeds
+x 100k steps: −1205.6, one seed stuck at −3001; both numbers are in the closing note of the
+session that made the choice). It is written here rather than taken
 from a library: flashbax's prioritised buffer (the JAX one that runs inside a compiled loop)
 would replace this buffer's layout with its own trajectory layout and sum tree, made for
 memories of millions; at this memory's size (10,000 by default) a cumulative sum over the
@@ -122,10 +127,8 @@ def sample_prioritized(buffer: ReplayBuffer, key: jax.Array, batch_size: int, n:
     index = jnp.searchsorted(cumulative, draws, side="right")
     index = jnp.minimum(index, capacity_of(buffer) - 1)
     count = jnp.maximum(startable(buffer, n).sum(), 1)
-    probability = mass[index] / total
-    smallest = jnp.min(jnp.where(mass > 0, mass, jnp.inf)) / total
-    weights = (count * probability) ** (-beta) / (count * smallest) ** (-beta)
-    return index, weights
+    weights = (count * mass[index] / total) ** (-beta)
+    return index, weights / weights.max()
 
 
 def gather_windows(buffer: ReplayBuffer, starts: jax.Array, n: int) -> Window:
