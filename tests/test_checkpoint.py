@@ -259,15 +259,33 @@ def test_resume_given_the_checkpoint_folder_writes_the_run_folder(finished_run, 
     assert len(list((out / "checkpoint" / checkpoint.PERIODS_DIR).iterdir())) == 10
 
 
+# A real `npvdqn train` that presses Ctrl-C on itself (SIGINT to its whole process group, as a
+# terminal does: the parent and its workers) as soon as its first checkpoint has been saved, so
+# the moment does not depend on how fast the machine is.
+INTERRUPT_ITSELF = """
+import os, signal, sys
+from npvdqn import checkpoint
+from npvdqn.cli import main
+
+observe = checkpoint.Checkpointer.__call__
+def observe_then_interrupt(self, periods_done, output, runners):
+    observe(self, periods_done, output, runners)
+    if self.saved:
+        os.killpg(os.getpgid(0), signal.SIGINT)
+checkpoint.Checkpointer.__call__ = observe_then_interrupt
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def train_and_interrupt_itself(args: list[str], env: dict) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", INTERRUPT_ITSELF, "train", *args], env=env,
+                          capture_output=True, timeout=300, start_new_session=True)
+
+
 def test_ctrl_c_says_how_to_resume_in_one_line_and_exits_130(finished_run, cache_env, tmp_path):
     out = tmp_path / "interrupted"
-    proc = npvdqn_cli(["train", *RUN, "--out", str(out)], cache_env)
-    state = out / "checkpoint" / checkpoint.STATE_FILE
-    deadline = time.monotonic() + 120
-    while not state.exists() and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.01)
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
+    proc = train_and_interrupt_itself([*RUN, "--out", str(out)], cache_env)
+    err = proc.stderr
     assert proc.returncode == 130, err.decode()[-2000:]
     lines = err.decode().strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("npvdqn: interrupted at step "), lines
@@ -281,13 +299,8 @@ def test_ctrl_c_with_two_workers_prints_one_line_and_no_traceback(cache_env, tmp
     """Ctrl-C in a terminal reaches the whole process group: the parent and its workers."""
     out = tmp_path / "interrupted"
     flags = [f for f in RUN if f not in ("--workers", "1")] + ["--workers", "2"]
-    proc = npvdqn_cli(["train", *flags, "--out", str(out)], cache_env, start_new_session=True)
-    state = out / "checkpoint" / checkpoint.STATE_FILE
-    deadline = time.monotonic() + 120
-    while not state.exists() and proc.poll() is None and time.monotonic() < deadline:
-        time.sleep(0.01)
-    os.killpg(proc.pid, signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
+    proc = train_and_interrupt_itself([*flags, "--out", str(out)], cache_env)
+    err = proc.stderr
     assert proc.returncode == 130, err.decode()[-2000:]
     assert "Traceback" not in err.decode()
     lines = err.decode().strip().splitlines()

@@ -26,7 +26,7 @@ def test_train_writes_the_run_folder(tmp_path):
     assert {p.name for p in out.iterdir()} == {"config.json", "episodes.csv", "evals.csv",
                                                "train_log.csv", "summary.json", "checkpoint"}
     meta = json.loads((out / "config.json").read_text())
-    assert meta["config"]["gamma_short"] == 0.8 and meta["config"]["env"] == "gridworld"
+    assert meta["config"]["gamma_short"] == [0.8] and meta["config"]["env"] == "gridworld"
     assert meta["versions"]["jax"] and "git_commit" in meta
     episodes = pd.read_csv(out / "episodes.csv")
     assert set(episodes["seed"]) == {0, 1}

@@ -45,12 +45,12 @@ def test_grid_times_repeats_with_fresh_seeds(tmp_path):
     assert len(trials) == 2 * 2 * 2
     assert len({t.name for t in trials}) == 8
     assert [(t.config.gamma_short, t.config.rule) for t in trials[:4]] == [
-        (0.7, "paper"), (0.7, "intent"), (0.8, "paper"), (0.8, "intent")]
+        ((0.7,), "paper"), ((0.7,), "intent"), ((0.8,), "paper"), ((0.8,), "intent")]
     assert all(t.config.hidden == (64, 64) and t.config.env == "gridworld" for t in trials)
     # Repeat 1 of the grid trains seeds 2, 3 (repeat 0: seeds 0, 1); its setting is the same.
     assert [t.config.seed for t in trials] == [0, 0, 0, 0, 2, 2, 2, 2]
     assert trials[0].setting == trials[4].setting == {
-        "gamma_short": 0.7, "rule": "paper", "hidden": (64, 64)}
+        "gamma_short": (0.7,), "rule": "paper", "hidden": (64, 64)}
 
 
 def test_random_draws_are_in_range_and_fixed_by_the_seed(tmp_path):
@@ -132,7 +132,7 @@ def test_real_sweep_on_local_ray(tmp_path):
     for trial, gamma_short in zip(trials, (0.7, 0.8), strict=True):
         assert {p.name for p in trial.iterdir()} == set(RUN_FILES)
         meta = json.loads((trial / "config.json").read_text())
-        assert meta["config"]["gamma_short"] == gamma_short and meta["config"]["seeds"] == 2
+        assert meta["config"]["gamma_short"] == [gamma_short] and meta["config"]["seeds"] == 2
         summary = json.loads((trial / "summary.json").read_text())
         assert len(summary["final_eval_return_per_seed"]) == 2
         assert set(pd.read_csv(trial / "episodes.csv")["seed"]) == {0, 1}

@@ -94,6 +94,12 @@ def _check_type(entry: str, name: str, value: Any) -> Any:
     elif isinstance(default, float):
         ok = isinstance(value, int | float) and not isinstance(value, bool)
         value = float(value) if ok else value
+    elif isinstance(default, tuple) and any(isinstance(v, float) for v in default):
+        # A tuple of numbers (gamma_short): a list of them, or one number, read as one.
+        items = value if isinstance(value, list) else [value]
+        ok = bool(items) and all(isinstance(v, int | float) and not isinstance(v, bool)
+                                 for v in items)
+        value = tuple(float(v) for v in items) if ok else value
     elif isinstance(default, tuple):
         ok = isinstance(value, list) and all(isinstance(v, int) for v in value)
         value = tuple(value) if ok else value
