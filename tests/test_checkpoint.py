@@ -264,6 +264,9 @@ def test_resume_given_the_checkpoint_folder_writes_the_run_folder(finished_run, 
 # the moment does not depend on how fast the machine is.
 INTERRUPT_ITSELF = """
 import os, signal, sys
+# As in a terminal: Ctrl-C raises KeyboardInterrupt. (A shell that starts pytest in the
+# background without job control makes its children ignore SIGINT; undo that here.)
+signal.signal(signal.SIGINT, signal.default_int_handler)
 from npvdqn import checkpoint
 from npvdqn.cli import main
 
