@@ -120,13 +120,14 @@ def sample_prioritized(buffer: ReplayBuffer, key: jax.Array, batch_size: int, n:
                        beta: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Start slots [B] drawn with probability P(i) ∝ pᵢ over the startable slots, and their
     importance weights [B] (see the module docstring)."""
-    mass = jnp.where(startable(buffer, n), buffer.priority, 0.0)
+    can_start = startable(buffer, n)
+    mass = jnp.where(can_start, buffer.priority, 0.0)
     total = mass.sum()
     cumulative = jnp.cumsum(mass)
     draws = jax.random.uniform(key, (batch_size,)) * total
     index = jnp.searchsorted(cumulative, draws, side="right")
     index = jnp.minimum(index, capacity_of(buffer) - 1)
-    count = jnp.maximum(startable(buffer, n).sum(), 1)
+    count = jnp.maximum(can_start.sum(), 1)
     weights = (count * mass[index] / total) ** (-beta)
     return index, weights / weights.max()
 

@@ -217,13 +217,16 @@ class _Compiled:
         self.observe_tree = observe
         self.observe = jax.jit(observe_packed, donate_argnums=(0, 1))
         self.greedy = jax.jit(greedy)
+        self._unravel_rows = None  # packed rows [V, F] -> the step outputs' tree (unpack)
 
     def unpack(self, packed: list[jax.Array], example_args) -> tuple:
         """A period's packed step outputs [V] as (records, metrics) [S, V * N, ...] numpy."""
-        template = jax.eval_shape(self.observe_tree, *example_args)[2]
-        unravel = ravel_pytree(jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), template))[1]
+        if self._unravel_rows is None:  # the shapes are the config's: build it once
+            template = jax.eval_shape(self.observe_tree, *example_args)[2]
+            zeros = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), template)
+            self._unravel_rows = jax.jit(jax.vmap(ravel_pytree(zeros)[1]))
         rows = np.stack(jax.device_get(packed))  # [V, F]
-        stacked = jax.device_get(jax.jit(jax.vmap(unravel))(rows))  # [V, S, N, ...]
+        stacked = jax.device_get(self._unravel_rows(rows))  # [V, S, N, ...]
 
         def per_transition(x):  # [V, S, N, ...] -> [S, V * N, ...]
             x = np.moveaxis(x, 0, 1)
