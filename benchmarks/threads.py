@@ -16,7 +16,9 @@ import subprocess
 import sys
 import time
 
-CASES = {"dqn 1 seed": dict(algo="dqn"), "npv 1 seed": dict(algo="npv"),
+# Config's default is 10 seeds: the 1-seed cases say so (before 2026-12-14 they did not, and
+# what this benchmark printed as "1 seed" was 10 seeds).
+CASES = {"dqn 1 seed": dict(algo="dqn", seeds=1), "npv 1 seed": dict(algo="npv", seeds=1),
          "dqn 10 seeds": dict(algo="dqn", seeds=10), "npv 10 seeds": dict(algo="npv", seeds=10)}
 
 

@@ -40,6 +40,7 @@ from npvdqn.runners.base import (
 )
 from npvdqn.runners.greedy import GreedyCarry, play_greedy
 from npvdqn.runners.step import EpisodeStats, Learner, StepRecord, make_step, zero_episode
+from npvdqn.runners.threefry import unrolled_threefry
 
 
 @flax.struct.dataclass
@@ -156,8 +157,11 @@ def env_for(config: Config) -> tuple[Any, Any]:
 
 
 def compile_period(trainer: Trainer, runners: RunnerState, keys: jax.Array):
-    """The period program compiled for these shapes (its first argument donated)."""
-    return jax.jit(trainer.period, donate_argnums=0).lower(runners, keys, jnp.int32(0)).compile()
+    """The period program compiled for these shapes (its first argument donated), its Threefry
+    hashes straight-line code (`threefry.py`: the same numbers, fewer thunks)."""
+    with unrolled_threefry():
+        lowered = jax.jit(trainer.period, donate_argnums=0).lower(runners, keys, jnp.int32(0))
+    return lowered.compile()
 
 
 class CompiledRunner:
