@@ -156,6 +156,13 @@ def env_for(config: Config) -> tuple[Any, Any]:
     return env, env_params
 
 
+def init_runners(trainer: Trainer, keys: jax.Array) -> RunnerState:
+    """Every seed's starting state, from a program compiled with straight-line Threefry
+    hashes (`threefry.py`: the same numbers; it compiles in about half the time)."""
+    with unrolled_threefry():
+        return jax.jit(trainer.init)(keys)
+
+
 def compile_period(trainer: Trainer, runners: RunnerState, keys: jax.Array):
     """The period program compiled for these shapes (its first argument donated), its Threefry
     hashes straight-line code (`threefry.py`: the same numbers, fewer thunks)."""
@@ -181,7 +188,7 @@ class CompiledRunner:
         keys = seed_keys(config)
         trainer = make_trainer(config)
         start = time.perf_counter()
-        runners = jax.jit(trainer.init)(keys) if start_from is None else start_from.runners
+        runners = init_runners(trainer, keys) if start_from is None else start_from.runners
         period = compile_period(trainer, runners, keys)
         compile_seconds = time.perf_counter() - start
         start = time.perf_counter()

@@ -35,7 +35,7 @@ from npvdqn.cache import enable_compilation_cache
 from npvdqn.config import Config
 from npvdqn.errors import ConfigError
 from npvdqn.runners.base import PeriodObserver, TrainOutput, loop_periods, seed_keys, stack_periods
-from npvdqn.runners.compiled import CompiledRunner, compile_period, make_trainer
+from npvdqn.runners.compiled import CompiledRunner, compile_period, init_runners, make_trainer
 from npvdqn.runners.threads import ONE_THREAD_XLA_FLAGS
 
 # One XLA thread per worker: the worker owns one core (its pool has one thread); more
@@ -103,7 +103,7 @@ def _worker(index: int, address: str, authkey: bytes) -> None:
         start = time.perf_counter()
         keys = seed_keys(config)
         trainer = make_trainer(config)
-        runners = jax.jit(trainer.init)(keys)
+        runners = init_runners(trainer, keys)
         period = compile_period(trainer, runners, keys)
         conn.send(("ready", time.perf_counter() - start))
         conn.recv()  # go
