@@ -10,7 +10,7 @@ import pytest
 
 import npvdqn
 from npvdqn.config import ConfigError
-from npvdqn.runners.parallel import resolve_workers, split_seeds
+from npvdqn.runners.parallel import compile_waves, resolve_workers, split_seeds
 
 SMALL = dict(steps=2_000, learning_starts=500, eval_every=1_000, eval_episodes=2, log_every=500)
 
@@ -20,6 +20,17 @@ def test_split_seeds_is_contiguous_and_complete():
     shares = split_seeds(cfg, 2)
     assert [(s.seed, s.seeds) for s in shares] == [(3, 3), (6, 2)]
     assert [s for share in shares for s in share.seed_list] == cfg.seed_list
+
+
+def test_each_share_size_is_compiled_by_its_first_worker_the_rest_load_it():
+    def waves(seeds, workers):
+        return compile_waves(split_seeds(npvdqn.Config(seeds=seeds, **SMALL), workers))
+
+    assert waves(10, 2) == [[0], [1]]  # 5 + 5
+    assert waves(10, 3) == [[0, 1], [2]]  # 4 + 3 + 3
+    assert waves(3, 3) == [[0], [1, 2]]
+    assert waves(3, 2) == [[0, 1]]  # 2 + 1: nothing to share
+    assert waves(1, 1) == [[0]]
 
 
 def test_resolve_workers():

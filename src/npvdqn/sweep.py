@@ -53,7 +53,6 @@ import numpy as np
 import pandas as pd
 import tyro
 
-from npvdqn.analysis.stats import mean_ci
 from npvdqn.config import Config, ConfigError
 from npvdqn.results import RUN_FILES, check_output_dir, read_run
 
@@ -319,6 +318,8 @@ def ranking(trials: list[Trial], out: Path) -> pd.DataFrame:
         if is_complete(path):
             summary = read_run(path).summary  # a damaged trial folder: RunFolderError
             group["returns"].extend(summary["final_eval_return_per_seed"])
+    from npvdqn.analysis.stats import mean_ci  # SciPy: here, not on every `npvdqn` command
+
     rows = []
     for group in groups.values():
         returns = group["returns"]

@@ -7,7 +7,11 @@ limits its XLA to one thread; every worker compiles and runs the same period pro
 single process would, for its seeds. A seed's result does not depend on which seeds share its
 batch (`base.seed_keys`), so the joined output equals the one-process run exactly.
 
-The workers compile, then wait until all are ready, so `run_seconds` counts training only.
+Each program is compiled once: the first worker of each share size compiles it into the
+compilation cache (a temporary one when the cache is off, `NPVDQN_JAX_CACHE=off`), and the
+workers with shares of the same size start only then, loading it from there; two workers
+compiling the same program side by side took as long as one process compiling it alone twice
+over. The workers wait until all are ready, so `run_seconds` counts training only.
 After each period every worker sends its period output (and, when the caller observes the
 run, its training state) to the parent, which joins them along the seed axis and calls the
 observers as `CompiledRunner.run` does; `ParallelRunner` is that runner.
@@ -36,7 +40,7 @@ from npvdqn.config import Config
 from npvdqn.errors import ConfigError
 from npvdqn.runners.base import PeriodObserver, TrainOutput, loop_periods, seed_keys, stack_periods
 from npvdqn.runners.compiled import CompiledRunner, compile_period, init_runners, make_trainer
-from npvdqn.runners.threads import ONE_THREAD_XLA_FLAGS
+from npvdqn.runners.threads import ONE_THREAD_XLA_FLAGS, pin_threads
 
 # One XLA thread per worker: the worker owns one core (its pool has one thread); more
 # threads only contend for it.
@@ -96,15 +100,19 @@ def _worker(index: int, address: str, authkey: bytes) -> None:
     try:
         conn.send(("hello", index))
         config_dict, core, cache_dir, send_state = conn.recv()
-        os.sched_setaffinity(0, {core})  # before XLA starts its threads (on first use)
+        start = time.perf_counter()
+        cores = os.sched_getaffinity(0)
+        os.sched_setaffinity(0, {core})  # while XLA starts: its thread pool gets one thread
+        jax.devices()
+        pin_threads(cores)  # compiling uses every core (the other workers are waiting) ...
         if cache_dir:
             enable_compilation_cache(cache_dir)
         config = Config.from_dict(config_dict)
-        start = time.perf_counter()
         keys = seed_keys(config)
         trainer = make_trainer(config)
         runners = init_runners(trainer, keys)
         period = compile_period(trainer, runners, keys)
+        pin_threads({core})  # ... training, this worker's core only
         conn.send(("ready", time.perf_counter() - start))
         conn.recv()  # go
 
@@ -137,6 +145,17 @@ def _receive(conn, expected: str):
 
 def _join_seeds(parts):
     return jax.tree.map(lambda *xs: np.concatenate(xs, axis=0), *parts)
+
+
+def compile_waves(shares: Sequence[Config]) -> list[list[int]]:
+    """The workers in two waves: the first of each seed count (they compile), then the rest
+    (their programs, of the same shapes, are in the cache by then); one wave if none repeats."""
+    first = {}
+    for index, share in enumerate(shares):
+        first.setdefault(share.seeds, index)
+    leaders = sorted(first.values())
+    followers = [index for index in range(len(shares)) if index not in leaders]
+    return [leaders, followers] if followers else [leaders]
 
 
 def _state_from_host(tree, like):
@@ -179,7 +198,6 @@ def run_parallel(config: Config, *, workers: int, observers: Sequence[PeriodObse
     shares = split_seeds(config, workers)
     cores = available_cores()
     cache_dir = jax.config.jax_compilation_cache_dir
-    like = jax.eval_shape(make_trainer(config).init, seed_keys(config))
     authkey = secrets.token_bytes(16)
     start = time.perf_counter()
     processes = []
@@ -191,6 +209,7 @@ def run_parallel(config: Config, *, workers: int, observers: Sequence[PeriodObse
                     f"_worker({index}, {listener.address!r}, {authkey!r})")
             processes.append(subprocess.Popen([sys.executable, "-c", code],
                                               env=_worker_environment()))
+        like = jax.eval_shape(make_trainer(config).init, seed_keys(config))  # while they start
         connected = threading.Event()
         watchdog = threading.Thread(target=_report_early_exits, daemon=True,
                                     args=(processes, listener.address, authkey, connected))
@@ -200,12 +219,17 @@ def run_parallel(config: Config, *, workers: int, observers: Sequence[PeriodObse
             for _ in shares:
                 conn = listener.accept()
                 (index,) = _receive(conn, "hello")
-                conn.send((shares[index].to_dict(), cores[index % len(cores)], cache_dir,
-                           bool(observers)))
                 conns[index] = conn
             connected.set()
-            for conn in conns:
-                _receive(conn, "ready")
+            # Each program is compiled once: the first worker of each share size compiles
+            # into the compilation cache (a temporary one if it is off), the rest load it.
+            cache = cache_dir or os.path.join(folder, "compiled")
+            for wave in compile_waves(shares):
+                for index in wave:
+                    conns[index].send((shares[index].to_dict(), cores[index % len(cores)],
+                                       cache, bool(observers)))
+                for index in wave:
+                    _receive(conns[index], "ready")
             compile_seconds = time.perf_counter() - start
             start = time.perf_counter()
             for conn in conns:

@@ -42,7 +42,13 @@ def one_xla_thread() -> bool:
     try:
         xla_bridge.backends()
     finally:
-        for thread in os.listdir("/proc/self/task"):
-            with contextlib.suppress(OSError):  # a thread that has ended since the listing
-                os.sched_setaffinity(int(thread), cores)
+        pin_threads(cores)
     return True
+
+
+def pin_threads(cores: set[int]) -> None:
+    """Let every thread of this process run on `cores` only (threads made later inherit it
+    from the thread that makes them)."""
+    for thread in os.listdir("/proc/self/task"):
+        with contextlib.suppress(OSError):  # a thread that has ended since the listing
+            os.sched_setaffinity(int(thread), cores)
