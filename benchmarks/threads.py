@@ -22,20 +22,23 @@ CASES = {"dqn 1 seed": dict(algo="dqn", seeds=1), "npv 1 seed": dict(algo="npv",
          "dqn 10 seeds": dict(algo="dqn", seeds=10), "npv 10 seeds": dict(algo="npv", seeds=10)}
 
 
-def time_cases(steps: int, repeats: int) -> dict:
+def time_cases(steps: int, repeats: int) -> tuple[dict, dict]:
+    """Steps/s of each case's timed periods, and the sum of each case's final parameters
+    (to check that two settings computed the same run). Also used by threefry.py."""
     import jax
     import jax.numpy as jnp
+    import numpy as np
 
     from npvdqn.config import Config
     from npvdqn.runners.base import seed_keys
-    from npvdqn.runners.compiled import compile_period, make_trainer
+    from npvdqn.runners.compiled import compile_period, init_runners, make_trainer
 
     programs = {}
     for name, fields in CASES.items():
         config = Config(env="cartpole", steps=steps * (repeats + 1), eval_every=steps,
                         learning_starts=1_000, **fields)
         keys, trainer = seed_keys(config), make_trainer(config)
-        runners = jax.jit(trainer.init)(keys)
+        runners = init_runners(trainer, keys)
         period = compile_period(trainer, runners, keys)
         runners, output = period(runners, keys, jnp.int32(0))  # warm-up
         jax.block_until_ready(output)
@@ -48,7 +51,10 @@ def time_cases(steps: int, repeats: int) -> dict:
             program[1], output = period(runners, keys, jnp.int32(index))
             jax.block_until_ready(output)
             rates[name].append(steps * seeds / (time.perf_counter() - start))
-    return rates
+    sums = {name: float(sum(np.asarray(leaf, np.float64).sum()
+                            for leaf in jax.tree.leaves(program[1].learner.agent.params)))
+            for name, program in programs.items()}
+    return rates, sums
 
 
 def child(setting: str, steps: int, repeats: int) -> None:
@@ -56,7 +62,7 @@ def child(setting: str, steps: int, repeats: int) -> None:
         from npvdqn.runners.threads import one_xla_thread
 
         assert one_xla_thread()
-    print(json.dumps(time_cases(steps, repeats)))
+    print(json.dumps(time_cases(steps, repeats)[0]))
 
 
 def main(steps: int = 2_000, repeats: int = 5, rounds: int = 2) -> None:

@@ -3,9 +3,9 @@
 
     python benchmarks/threefry.py [--steps 4000] [--repeats 5] [--rounds 2]
 
-Each round starts one fresh process per lowering; a process compiles the period program of
-each case (CartPole: DQN and NPV-DQN, 1 and 10 seeds), runs one period to warm up, then times
-`repeats` periods of `steps` environment steps, the cases interleaved. Prints steps/s as
+Each round starts one fresh process per lowering; a process times the cases of
+`threads.py` (CartPole: DQN and NPV-DQN, 1 and 10 seeds; one warm-up period, then `repeats`
+periods of `steps` environment steps, the cases interleaved). Prints steps/s as
 median (min-max) per case, and checks that both lowerings end with the same parameters.
 """
 
@@ -16,43 +16,8 @@ import json
 import statistics
 import subprocess
 import sys
-import time
 
-CASES = {"dqn 1 seed": dict(algo="dqn", seeds=1), "npv 1 seed": dict(algo="npv", seeds=1),
-         "dqn 10 seeds": dict(algo="dqn", seeds=10), "npv 10 seeds": dict(algo="npv", seeds=10)}
-
-
-def time_cases(steps: int, repeats: int) -> tuple[dict, dict]:
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
-
-    from npvdqn.config import Config
-    from npvdqn.runners.base import seed_keys
-    from npvdqn.runners.compiled import compile_period, make_trainer
-
-    programs = {}
-    for name, fields in CASES.items():
-        config = Config(env="cartpole", steps=steps * (repeats + 1), eval_every=steps,
-                        learning_starts=1_000, **fields)
-        keys, trainer = seed_keys(config), make_trainer(config)
-        runners = jax.jit(trainer.init)(keys)
-        period = compile_period(trainer, runners, keys)
-        runners, output = period(runners, keys, jnp.int32(0))  # warm-up
-        jax.block_until_ready(output)
-        programs[name] = [period, runners, keys, config.seeds]
-    rates = {name: [] for name in programs}
-    for index in range(1, repeats + 1):
-        for name, program in programs.items():
-            period, runners, keys, seeds = program
-            start = time.perf_counter()
-            program[1], output = period(runners, keys, jnp.int32(index))
-            jax.block_until_ready(output)
-            rates[name].append(steps * seeds / (time.perf_counter() - start))
-    sums = {name: float(sum(np.asarray(leaf, np.float64).sum()
-                            for leaf in jax.tree.leaves(program[1].learner.agent.params)))
-            for name, program in programs.items()}
-    return rates, sums
+from threads import time_cases  # the same cases and timing as benchmarks/threads.py
 
 
 def child(lowering: str, steps: int, repeats: int) -> None:
