@@ -122,7 +122,10 @@ def _worker(index: int, address: str, authkey: bytes) -> None:
 
         loop_periods(period, runners, keys, first=0, last=config.num_evals, on_period=send)
     except BaseException as error:  # the parent raises it again with the worker's message
-        conn.send(("error", f"{type(error).__name__}: {error}"))
+        try:
+            conn.send(("error", f"{type(error).__name__}: {error}"))
+        except OSError:  # the parent has gone (killed): no one to tell, nothing to print
+            os._exit(1)
         raise
     finally:
         conn.close()
