@@ -24,8 +24,8 @@ def per_step(algo: str) -> float:
     return step_flops(config, *BEDS["cartpole"])[1]
 
 
-def main(peak_1: float, peak_all: float, dqn_1seed: float = 13_886.0,
-         purejaxrl_1seed: float = 12_312.0, purejaxrl_10seeds: float = 15_873.0) -> None:
+def main(peak_1: float, peak_all: float, dqn_1seed: float = 13_908.0,
+         purejaxrl_1seed: float = 12_406.0, purejaxrl_10seeds: float = 15_873.0) -> None:
     """Args:
         peak_1: Matmul rate in one process, GFLOP/s.
         peak_all: Matmul rate in one process per core, GFLOP/s.
