@@ -18,17 +18,15 @@ import time
 from pathlib import Path
 
 from npvdqn.config import Config
-from npvdqn.errors import RunFolderError
 from npvdqn.presets import (
     EXPERIMENTS,
     MANIFEST,
     STUDY_MANIFEST,
     experiment_runs,
-    is_complete,
     read_manifest,
     run_dir,
 )
-from npvdqn.results import provenance, read_run, write_json
+from npvdqn.results import holds_this_run, provenance, write_json
 
 
 class ReproduceError(ValueError):
@@ -64,22 +62,6 @@ def _check_mode(out: Path, manifest: dict | None, *, quick: bool, overwrite: boo
     return {"quick": quick, "experiments": {}}
 
 
-def _finished_matches(path: Path, config: Config, *, overwrite: bool) -> bool:
-    """True if `path` holds this very run already; refuses a finished run of other settings.
-    A damaged run folder is trained again, as an unfinished one is."""
-    if overwrite or not is_complete(path):
-        return False
-    try:
-        found = read_run(path)
-    except RunFolderError as error:
-        print(f"training again: {error}")
-        return False
-    if found.config == config:
-        return True
-    raise ReproduceError(f"invalid out: {path} holds a run with other settings than the preset; "
-                         "give another folder or pass --overwrite to replace it")
-
-
 def _train_run(path: Path, config: Config, workers: int = 0) -> float:
     from npvdqn.api import train
 
@@ -94,7 +76,7 @@ def _run_experiment(out: Path, name: str, quick: bool, overwrite: bool, record: 
     runs = experiment_runs(EXPERIMENTS[name], is_quick=quick)
     for run, config in runs.items():
         path = run_dir(out, name, run)
-        if _finished_matches(path, config, overwrite=overwrite):
+        if holds_this_run(path, config, overwrite=overwrite, whose="the preset"):
             print(f"skipping {name}/{run}: already done ({path})")
             continue
         print(f"training {name}/{run}: {config.algo} on {config.env}, "

@@ -312,6 +312,27 @@ def check_output_dir(out: Path, *, overwrite: bool, ignore: tuple[str, ...] = ()
                                  f"({error.strerror}); give a folder you can write") from None
 
 
+def holds_this_run(path: Path, config: Config, *, overwrite: bool, whose: str,
+                   again: str = "training again") -> bool:
+    """True if `path` holds a finished run of `config` (a job that resumes skips it); False
+    if `overwrite`, or it holds none, an unfinished or a damaged run (said in one line starting
+    with `again`: it is to be trained again); a finished run of other settings is refused
+    (ConfigError on `out`, naming `whose` settings were asked for). Shared by `npvdqn
+    reproduce` and `npvdqn study`."""
+    path = Path(path)
+    if overwrite or not (path / "summary.json").is_file():
+        return False
+    try:
+        found = read_run(path)
+    except RunFolderError as error:
+        print(f"{again}: {error}", flush=True)
+        return False
+    if found.config == config:
+        return True
+    raise ConfigError("out", str(path), f"holds a run with other settings than {whose}; give "
+                                        "another folder or pass --overwrite to replace it")
+
+
 def write_run(result: RunResult, out: Path, *, overwrite: bool = False,
               keep: tuple[str, ...] = (), kept_in: Path | None = None) -> Path:
     """Write the run folder atomically: into a temporary sibling, then swapped into place.

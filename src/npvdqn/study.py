@@ -40,7 +40,7 @@ from npvdqn.presets import (
     SuiteEnv,
     study_config,
 )
-from npvdqn.results import provenance, read_run, write_json
+from npvdqn.results import holds_this_run, provenance, read_run, write_json
 
 NORMALISATION = "normalisation.json"
 RUNS_DIR = "runs"
@@ -133,20 +133,9 @@ def _train_cell(config: dict, path: str) -> float:
 
 
 def is_finished(cell: Cell, out: Path, *, overwrite: bool = False) -> bool:
-    """True if the cell's folder holds this very run; a damaged or unfinished one is trained
-    again; one of other settings is refused (ConfigError) unless `overwrite`."""
-    path = cell.path(out)
-    if overwrite or not (path / "summary.json").is_file():
-        return False
-    try:
-        found = read_run(path)
-    except RunFolderError as error:
-        print(f"study: training {cell.label} again: {error}", flush=True)
-        return False
-    if found.config == cell.config:
-        return True
-    raise ConfigError("out", str(path), "holds a run with other settings than this study's "
-                                        "cell; give another folder or pass --overwrite")
+    """True if the cell's folder holds this very run (`results.holds_this_run`)."""
+    return holds_this_run(cell.path(out), cell.config, overwrite=overwrite,
+                          whose="this study's cell", again=f"study: training {cell.label} again")
 
 
 def _remaining(done_work: int, left_work: int, elapsed: float) -> str:
