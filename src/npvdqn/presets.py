@@ -15,7 +15,7 @@ from pathlib import Path
 
 from npvdqn.config import Config
 from npvdqn.envs.gridworld import optimal_return as _gridworld_optimum
-from npvdqn.results import RunResult, read_run
+from npvdqn.results import RunResult, is_complete, read_run
 
 MANIFEST = "reproduce.json"
 """The reproduction's record in OUT: quick or full, provenance, wall times."""
@@ -79,11 +79,6 @@ def experiment_runs(experiment: Experiment, *, is_quick: bool) -> dict[str, Conf
 
 def run_dir(out: Path, experiment: str, run: str) -> Path:
     return Path(out) / experiment / run
-
-
-def is_complete(path: Path) -> bool:
-    """Run folders are written atomically, so summary.json means the whole folder is there."""
-    return (Path(path) / "summary.json").is_file()
 
 
 def read_experiments(out: Path) -> dict[str, dict[str, RunResult]]:

@@ -312,6 +312,11 @@ def check_output_dir(out: Path, *, overwrite: bool, ignore: tuple[str, ...] = ()
                                  f"({error.strerror}); give a folder you can write") from None
 
 
+def is_complete(path: Path) -> bool:
+    """Run folders are written atomically, so summary.json means the whole folder is there."""
+    return (Path(path) / "summary.json").is_file()
+
+
 def holds_this_run(path: Path, config: Config, *, overwrite: bool, whose: str,
                    again: str = "training again") -> bool:
     """True if `path` holds a finished run of `config` (a job that resumes skips it); False
@@ -319,8 +324,7 @@ def holds_this_run(path: Path, config: Config, *, overwrite: bool, whose: str,
     with `again`: it is to be trained again); a finished run of other settings is refused
     (ConfigError on `out`, naming `whose` settings were asked for). Shared by `npvdqn
     reproduce` and `npvdqn study`."""
-    path = Path(path)
-    if overwrite or not (path / "summary.json").is_file():
+    if overwrite or not is_complete(path):
         return False
     try:
         found = read_run(path)

@@ -24,7 +24,7 @@ from matplotlib.figure import Figure
 from npvdqn.analysis import measures, stats
 from npvdqn.analysis.plots import FIGURES_DIR, _save
 from npvdqn.presets import AGENTS, STUDY_MANIFEST, SUITES
-from npvdqn.results import RunResult, read_run
+from npvdqn.results import RunResult, is_complete, read_run
 
 REPORT = "report.md"
 METRICS = {"final": "final greedy score", "auc": "area under the greedy curve"}
@@ -93,7 +93,7 @@ def load(out: Path) -> StudyData:
     runs = {}
     for cell in manifest["cells"].values():
         path = out / cell["path"]
-        if (path / "summary.json").is_file():
+        if is_complete(path):
             runs[(cell["env"], cell["agent"])] = read_run(path)
     suite = [e.name for e in SUITES[manifest["suite"]]]
     envs = [e for e in suite if any(key[0] == e for key in runs)]
