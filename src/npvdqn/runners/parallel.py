@@ -40,7 +40,7 @@ from npvdqn.config import Config
 from npvdqn.errors import ConfigError
 from npvdqn.runners.base import PeriodObserver, TrainOutput, loop_periods, seed_keys, stack_periods
 from npvdqn.runners.compiled import CompiledRunner, compile_period, init_runners, make_trainer
-from npvdqn.runners.threads import ONE_THREAD_XLA_FLAGS, pin_threads
+from npvdqn.runners.threads import ONE_THREAD_XLA_FLAGS, one_xla_thread, pin_threads
 
 # One XLA thread per worker: the worker owns one core (its pool has one thread); more
 # threads only contend for it.
@@ -101,10 +101,7 @@ def _worker(index: int, address: str, authkey: bytes) -> None:
         conn.send(("hello", index))
         config_dict, core, cache_dir, send_state = conn.recv()
         start = time.perf_counter()
-        cores = os.sched_getaffinity(0)
-        os.sched_setaffinity(0, {core})  # while XLA starts: its thread pool gets one thread
-        jax.devices()
-        pin_threads(cores)  # compiling uses every core (the other workers are waiting) ...
+        one_xla_thread()  # one XLA pool thread; compiling uses every core (the others wait) ...
         if cache_dir:
             enable_compilation_cache(cache_dir)
         config = Config.from_dict(config_dict)

@@ -4,11 +4,11 @@ XLA's CPU client makes its thread pool one thread per core that the creating thr
 on, and runs the independent parts (thunks) of a program on that pool at the same time. The
 training step is a chain of small kernels (products of 32 × 120 and smaller, the replay's
 gathers, Adam's updates): spread over threads they wait on each other more than they gain.
-`python benchmarks/threads.py --rounds 1` on the 2-core machine of issue 15, with another
-job running beside it (load about 5, so contended numbers): one XLA thread ran CartPole DQN
-and NPV-DQN, 1 and 10 seeds, at 1.5–2.2 times the steps/s of the default two threads.
-Worker processes (`parallel.py`) are pinned to one core, so their pool has one thread
-already.
+`python benchmarks/threads.py --rounds 1` on the 2-core machine of issue 15, nothing else
+running (2026-12-14): one XLA thread ran CartPole DQN and NPV-DQN, 1 and 10 seeds, at
+1.1–1.3 times the steps/s of the default two threads (see the README's speed section).
+Worker processes (`parallel.py`) call it too, then hold every thread to their own core once
+their programs are compiled (`pin_threads`).
 
 The thread count cannot change once the backend exists, so `one_xla_thread` acts only
 before JAX's first computation; a seed's numbers do not depend on the thread count (the

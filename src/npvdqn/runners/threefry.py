@@ -1,4 +1,4 @@
-"""JAX's Threefry hash lowered without its loop on CPU, for the period program only.
+"""JAX's Threefry hash lowered without its loop on CPU, for npvdqn's training programs only.
 
 `jax.random` hashes with Threefry-2x32: five blocks of four rounds. On CPU JAX emits them as
 an XLA while loop of five iterations (`use_rolled_loops=True`, a smaller program); on other
@@ -11,10 +11,11 @@ issue 15 (CartPole, 20,000 steps, one XLA thread; `python benchmarks/threefry.py
 README's speed section.
 
 `unrolled_threefry()` swaps JAX's CPU rule for the straight-line one while a program is
-lowered, and puts JAX's rule back after, so nothing outside npvdqn's period program (a user's
-own JAX code, PureJaxRL timed by `npvdqn bench`) changes. It uses JAX internals
-(`jax._src`); where they are not as expected (another JAX version) it does nothing, and the
-program is lowered with JAX's own rule — the same numbers, only slower.
+lowered, and puts JAX's rule back after: npvdqn's training programs (the period program, the
+seeds' starting states) get the straight-line form, and nothing else does (a user's own JAX
+code, PureJaxRL timed by `npvdqn bench`). It uses JAX internals (`jax._src`); where they are
+not as expected (another JAX version) it does nothing, and the program is lowered with JAX's
+own rule — the same numbers, only slower.
 """
 
 from __future__ import annotations
