@@ -57,25 +57,37 @@ def time_cases(steps: int, repeats: int) -> tuple[dict, dict]:
     return rates, sums
 
 
+def in_fresh_process(module: str, setting: str, steps: int, repeats: int) -> tuple[dict, dict]:
+    """`time_cases` under `module.child(setting, …)` in a fresh interpreter (the settings act
+    when JAX starts or lowers, so each needs its own process): (rates, parameter sums). Also
+    used by threefry.py."""
+    code = (f"import sys; sys.path.insert(0, {sys.path[0]!r}); from {module} import child; "
+            f"child({setting!r}, {steps}, {repeats})")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    rates, sums = json.loads(out.splitlines()[-1])
+    return rates, sums
+
+
+def describe(rates: dict) -> str:
+    """Each case's steps/s as median (min-max)."""
+    return "; ".join(f"{name} {statistics.median(r):,.0f} ({min(r):,.0f}-{max(r):,.0f})"
+                     for name, r in rates.items())
+
+
 def child(setting: str, steps: int, repeats: int) -> None:
     if setting == "one thread":
         from npvdqn.runners.threads import one_xla_thread
 
         assert one_xla_thread()
-    print(json.dumps(time_cases(steps, repeats)[0]))
+    print(json.dumps(time_cases(steps, repeats)))
 
 
 def main(steps: int = 2_000, repeats: int = 5, rounds: int = 2) -> None:
     for round_index in range(1, rounds + 1):
         for setting in ("default threads", "one thread"):
-            code = (f"import sys; sys.path.insert(0, {sys.path[0]!r}); from threads import "
-                    f"child; child({setting!r}, {steps}, {repeats})")
-            out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                                 check=True).stdout
-            rates = json.loads(out.splitlines()[-1])
-            cells = [f"{name} {statistics.median(r):,.0f} ({min(r):,.0f}-{max(r):,.0f})"
-                     for name, r in rates.items()]
-            print(f"round {round_index}, {setting}: " + "; ".join(cells))
+            rates, _ = in_fresh_process("threads", setting, steps, repeats)
+            print(f"round {round_index}, {setting}: {describe(rates)}")
 
 
 if __name__ == "__main__":

@@ -13,11 +13,8 @@ from __future__ import annotations
 
 import contextlib
 import json
-import statistics
-import subprocess
-import sys
 
-from threads import time_cases  # the same cases and timing as benchmarks/threads.py
+from threads import describe, in_fresh_process, time_cases  # benchmarks/threads.py's cases
 
 
 def child(lowering: str, steps: int, repeats: int) -> None:
@@ -34,14 +31,8 @@ def main(steps: int = 4_000, repeats: int = 5, rounds: int = 2) -> None:
     sums = {}
     for round_index in range(1, rounds + 1):
         for lowering in ("JAX's", "straight-line"):
-            code = (f"import sys; sys.path.insert(0, {sys.path[0]!r}); from threefry import "
-                    f"child; child({lowering!r}, {steps}, {repeats})")
-            out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                                 check=True).stdout
-            rates, sums[lowering] = json.loads(out.splitlines()[-1])
-            cells = [f"{name} {statistics.median(r):,.0f} ({min(r):,.0f}-{max(r):,.0f})"
-                     for name, r in rates.items()]
-            print(f"round {round_index}, {lowering} Threefry: " + "; ".join(cells))
+            rates, sums[lowering] = in_fresh_process("threefry", lowering, steps, repeats)
+            print(f"round {round_index}, {lowering} Threefry: {describe(rates)}")
     same = sums["JAX's"] == sums["straight-line"]
     print("final parameters", "identical" if same else f"DIFFER: {sums}")
 
