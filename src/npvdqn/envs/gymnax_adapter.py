@@ -123,13 +123,14 @@ def import_gymnax(name: str = GYMNAX_PREFIX + "ID"):
     return gymnax
 
 
-def parse_gymnax_id(spec: str) -> tuple[str, dict[str, int | float | bool]]:
-    """`"ID(a=1, b=true)"` -> `("ID", {"a": 1, "b": True})`; ConfigError naming the env if the
-    arguments are not `name=value` pairs of numbers or true/false."""
-    name = GYMNAX_PREFIX + spec
+def parse_gymnax_id(spec: str, prefix: str = GYMNAX_PREFIX
+                    ) -> tuple[str, dict[str, int | float | bool]]:
+    """`"ID(a=1, b=true)"` -> `("ID", {"a": 1, "b": True})`; ConfigError naming the env
+    (`prefix` + spec) if the arguments are not `name=value` pairs of numbers or true/false."""
+    name = prefix + spec
     match = _ID_WITH_ARGUMENTS.fullmatch(spec)
     if match is None:
-        raise ConfigError("env", name, "give gymnax:ID or gymnax:ID(name=value, ...)")
+        raise ConfigError("env", name, f"give {prefix}ID or {prefix}ID(name=value, ...)")
     arguments: dict[str, int | float | bool] = {}
     listed = (match["args"] or "").strip()
     for item in listed.split(",") if listed else []:

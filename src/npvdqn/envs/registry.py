@@ -22,11 +22,12 @@ from collections.abc import Callable
 from typing import Any
 
 from npvdqn.envs.gymnax_adapter import GYMNAX_PREFIX, make_gymnax_env
+from npvdqn.envs.toytext import TOYTEXT_PREFIX, make_toytext_env
 from npvdqn.errors import ConfigError
 
 BUILTIN_ENVS = ("cartpole", "gridworld")
 GYMNASIUM_PREFIX = "gymnasium:"
-EXTERNAL_PREFIXES = (GYMNASIUM_PREFIX, GYMNAX_PREFIX)
+EXTERNAL_PREFIXES = (GYMNASIUM_PREFIX, GYMNAX_PREFIX, TOYTEXT_PREFIX)
 ENTRY_POINT_GROUP = "npvdqn.envs"
 # A registered name: no prefix, so no ':'; letters, digits and -_./ as in Gymnasium's ids.
 _REGISTERED_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_./-]*")
@@ -63,9 +64,12 @@ def jax_env_names() -> list[str]:
 
 
 def make_jax_env(name: str) -> tuple[Any, Any]:
-    """`(env, params)` for `gymnax:ID` or a registered name; ConfigError if there is none."""
+    """`(env, params)` for `gymnax:ID`, `toytext:ID` or a registered name; ConfigError if
+    there is none."""
     if name.startswith(GYMNAX_PREFIX):
         return make_gymnax_env(name.removeprefix(GYMNAX_PREFIX))
+    if name.startswith(TOYTEXT_PREFIX):
+        return make_toytext_env(name.removeprefix(TOYTEXT_PREFIX))
     if name in _REGISTRY:
         return _REGISTRY[name]()
     for entry_point in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP, name=name):
