@@ -480,3 +480,28 @@ def test_two_heads_is_select_action():
         expected = select_action(key, q[0], q[1], 0.3, rule="intent", k=0.5, ambiguity="gap")
         assert (int(action), bool(head > 0), bool(differed)) == tuple(
             x.item() for x in expected)
+
+
+def test_perturb_at_zero_is_largest():
+    assert all((np.asarray(a) == np.asarray(b)).all()
+               for a, b in zip(_select("perturb", Q3, perturb_p=0.0), _select("largest", Q3),
+                               strict=True))
+
+
+def test_perturb_at_one_takes_each_other_action_equally_often():
+    """argmax Q is action 1: with p = 1 every greedy step takes 0 or 2, each about half the
+    time, and is counted as differing; no short head acted."""
+    action, head, differed = _select("perturb", Q3, perturb_p=1.0)
+    counts = np.bincount(np.asarray(action), minlength=3) / 400
+    assert counts[1] == 0 and 0.42 < counts[0] < 0.58 and 0.42 < counts[2] < 0.58
+    assert np.asarray(differed).all() and (np.asarray(head) == 0).all()
+
+
+def test_perturb_differs_at_its_rate():
+    _, _, differed = _select("perturb", Q3, perturb_p=0.25)
+    assert 0.19 < float(np.asarray(differed).mean()) < 0.31
+
+
+def test_a_misspelt_acting_rule_is_refused():
+    with pytest.raises(ValueError, match="acting='mixx'; allowed: npv, largest"):
+        make_head_selector(acting="mixx", gammas=(0.99, 0.7))

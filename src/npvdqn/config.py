@@ -21,7 +21,7 @@ Rule = Literal["paper", "intent"]
 Ambiguity = Literal["range", "gap"]
 Layout = Literal["separate", "shared"]
 Loss = Literal["mse", "huber"]
-Acting = Literal["npv", "largest", "mix", "hyperbolic"]
+Acting = Literal["npv", "largest", "mix", "hyperbolic", "perturb"]
 Priority = Literal["long", "max", "mean"]
 ALGOS, RULES, AMBIGUITIES, LAYOUTS, LOSSES, ACTINGS, PRIORITIES = (
     get_args(t) for t in (Algo, Rule, Ambiguity, Layout, Loss, Acting, Priority))
@@ -73,9 +73,15 @@ class Config:
     """Who acts (npv only): `npv` the paper's selector over N heads (the short head with the
     least ambiguous maximum against Q, by `rule` and `ambiguity`); `largest` always Q (the short
     heads only learn: the auxiliary-task control); `mix` the candidate head with probability
-    `mix_p` whatever the ambiguity; `hyperbolic` the argmax of Fedus et al.'s hyperbolic Q."""
+    `mix_p` whatever the ambiguity; `hyperbolic` the argmax of Fedus et al.'s hyperbolic Q;
+    `perturb` Q, except that with probability `perturb_p` a greedy step takes a uniformly
+    random action other than argmax Q (the short heads only learn: a control for deviating
+    from Q as often as a selector does, without its information)."""
     mix_p: float = 0.1
     """`acting=mix`: probability that the candidate short head acts, in [0, 1]."""
+    perturb_p: float = 0.1
+    """`acting=perturb`: probability that a greedy step takes another action than argmax Q,
+    in [0, 1]."""
     hyperbolic_k: float = 0.1
     """`acting=hyperbolic`: the k of the hyperbolic discount 1/(1 + k t), > 0 (Fedus et al.'s
     0.1)."""
@@ -267,6 +273,7 @@ def validate(cfg: Config) -> None:
     if cfg.acting == "hyperbolic" and cfg.num_horizons < 2:
         raise ConfigError("acting", cfg.acting, "needs at least two heads (algo=npv)")
     _in_range(cfg, "mix_p", 0.0, 1.0, low_open=False, high_open=False)
+    _in_range(cfg, "perturb_p", 0.0, 1.0, low_open=False, high_open=False)
     _in_range(cfg, "hyperbolic_k", 0.0, float("inf"), low_open=True, high_open=True)
     _at_least(cfg, "n_step", 1)
     _in_range(cfg, "per_alpha", 0.0, float("inf"), low_open=False, high_open=True)

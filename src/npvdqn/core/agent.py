@@ -64,7 +64,7 @@ def make_agent(config: Config, num_actions: int) -> Agent:
     select = selection.make_head_selector(
         acting=config.acting, gammas=config.gammas, probability=short_probability,
         measure=config.ambiguity, tau=config.tau, mix_p=config.mix_p,
-        hyperbolic_k=config.hyperbolic_k)
+        perturb_p=config.perturb_p, hyperbolic_k=config.hyperbolic_k)
     td_loss = losses.loss_function(config.loss, huber_delta=config.huber_delta)
 
     def init(key, obs) -> AgentState:

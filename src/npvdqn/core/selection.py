@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from npvdqn.config import AMBIGUITIES, RULES
+from npvdqn.config import ACTINGS, AMBIGUITIES, RULES
 
 AMBIGUITY_MEASURES = AMBIGUITIES
 SELECTION_RULES = RULES
@@ -284,7 +284,7 @@ def hyperbolic_weights(gammas: Sequence[float], *, k: float) -> np.ndarray:
 def make_head_selector(*, acting: str, gammas: Sequence[float],
                        probability: Callable[..., jax.Array] | None = None,
                        measure: str = "range", tau: float = 1.0, mix_p: float = 0.0,
-                       hyperbolic_k: float = 0.1):
+                       perturb_p: float = 0.0, hyperbolic_k: float = 0.1):
     """`select(key, q [H, A], epsilon) -> (action, head, differed)` over H heads (long first,
     discounts `gammas`), for the acting rule `acting`, chosen once:
 
@@ -293,13 +293,17 @@ def make_head_selector(*, acting: str, gammas: Sequence[float],
       the paper's rule (`select_action`);
     - `largest`: Q always acts (the short heads learn but never act);
     - `mix`: the candidate acts with the fixed probability `mix_p`, whatever the ambiguity;
-    - `hyperbolic`: the argmax of Σᵢ wᵢ Qᵢ (`hyperbolic_weights`).
+    - `hyperbolic`: the argmax of Σᵢ wᵢ Qᵢ (`hyperbolic_weights`);
+    - `perturb`: argmax Q, except that with probability `perturb_p` a uniformly random action
+      other than argmax Q (so the greedy action changes at exactly that rate; no head acts).
 
     `head` is the index of the head whose argmax was taken (0: Q, also on exploring steps;
     -1: `hyperbolic`, where the weighted sum acts, no head alone); `differed`: a greedy action
     that is not argmax Q. The key is split (explore, random action, choice) as in
     `select_action`, which is this function for one or two heads.
     """
+    if acting not in ACTINGS:
+        raise ValueError(f"acting={acting!r}; allowed: {', '.join(ACTINGS)}")
     num_short = len(gammas) - 1
     if acting == "hyperbolic":
         weights = jnp.asarray(hyperbolic_weights(gammas, k=hyperbolic_k), jnp.float32)
@@ -312,6 +316,8 @@ def make_head_selector(*, acting: str, gammas: Sequence[float],
 
     def greedy(choice_key, q):
         long_action = jnp.argmax(q[0]).astype(jnp.int32)
+        if acting == "perturb":
+            return perturbed(choice_key, long_action, q.shape[1]), jnp.int32(0)
         if acting == "largest" or num_short == 0:
             return long_action, jnp.int32(0)
         if acting == "hyperbolic":
@@ -321,6 +327,16 @@ def make_head_selector(*, acting: str, gammas: Sequence[float],
         takes = jax.random.bernoulli(choice_key, p)
         action = jnp.where(takes, jnp.argmax(q_candidate).astype(jnp.int32), long_action)
         return action, jnp.where(takes, index + 1, 0).astype(jnp.int32)
+
+    def perturbed(choice_key, long_action, num_actions):
+        if num_actions < 2:
+            return long_action
+        takes_key, other_key = jax.random.split(choice_key)
+        takes = jax.random.bernoulli(takes_key, perturb_p)
+        # One of the A − 1 other actions, uniformly: draw from 0..A−2, skip argmax Q.
+        other = jax.random.randint(other_key, (), 0, num_actions - 1, dtype=jnp.int32)
+        other = other + (other >= long_action).astype(jnp.int32)
+        return jnp.where(takes, other, long_action)
 
     def select(key, q, epsilon):
         q = _as_float(q)
