@@ -15,7 +15,7 @@ Layers, lowest first (a module may import its own layer and the layers below it)
 | 6 | api, policy, render, tensorboard | train / resume, saved agents, logging |
 | 7 | presets | the paper's experiments |
 | 8 | analysis | statistics, report, figures: they read run folders and never train |
-| 9 | reproduce, sweep, study, bench | the jobs |
+| 9 | reproduce, sweep, study, powered, bench | the jobs |
 | 10 | cli, the package itself | the command line, `import npvdqn` |
 """
 
@@ -38,7 +38,7 @@ LAYERS = [
     ("api", "policy", "render", "tensorboard"),
     ("presets",),
     ("analysis",),
-    ("reproduce", "sweep", "study", "bench"),
+    ("reproduce", "sweep", "study", "powered", "bench"),
     ("cli", ""),  # "": the package's own __init__
 ]
 # Beyond the layers: the analysis never trains, and nothing but the analysis draws figures.

@@ -7,6 +7,7 @@ naming the field, the value and what is allowed, with exit code 2 and nothing wr
 from __future__ import annotations
 
 import dataclasses
+import functools
 import sys
 import warnings
 from pathlib import Path
@@ -29,9 +30,10 @@ from npvdqn.errors import (
     RunFolderError,
 )
 from npvdqn.policy import greedy_episodes, greedy_rollout, load_agent
+from npvdqn.powered import powered_study
 from npvdqn.reproduce import ReproduceError, plot, report, reproduce
 from npvdqn.results import OutputDirError
-from npvdqn.study import study
+from npvdqn.study import study as run_study
 from npvdqn.sweep import sweep
 
 
@@ -142,6 +144,18 @@ def render(run: Annotated[Path, tyro.conf.Positional], out: Path, seed_index: in
     print(f"{policy.config.env} episode of seed {policy.seed}: return "
           f"{float(rollout.episode_return):.2f}, {int(rollout.length)} steps, "
           f"{frames} frames -> {out}")
+
+
+@functools.wraps(run_study)
+def study(*args, **kwargs) -> Path:
+    if kwargs.get("suite") == "powered":
+        unused = [f"--{name}" for name in ("agents", "pilot") if kwargs.get(name)]
+        if unused:
+            raise ConfigError("suite", "powered", f"runs its own agents and pilot; drop "
+                              f"{' '.join(unused)}")
+        return powered_study(kwargs["out"], quick=kwargs["quick"], address=kwargs["address"],
+                             overwrite=kwargs["overwrite"])
+    return run_study(*args, **kwargs)
 
 
 COMMANDS = {"train": train, "reproduce": reproduce, "plot": plot, "report": report, "sweep": sweep,

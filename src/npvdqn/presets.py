@@ -13,8 +13,12 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from npvdqn.config import Config
+from npvdqn.envs.gridworld import discounted_optimal_return as _gridworld_discounted
 from npvdqn.envs.gridworld import optimal_return as _gridworld_optimum
+from npvdqn.envs.toytext import optimal_return as _toytext_best
 from npvdqn.results import RunResult, is_complete, read_run
 
 MANIFEST = "reproduce.json"
@@ -121,6 +125,17 @@ class SuiteEnv:
     """What the environment asks of an agent, and what a short-horizon selector should do."""
     fields: tuple[tuple[str, object], ...] = ()
     """Config fields this environment needs, the same for every agent."""
+    score: str = "return"
+    """What one episode scores: `return`, or `speed` = 1 − length / `score_limit` (0 when the
+    episode ran to the limit), for a task whose return is only "reached the goal or not"."""
+    score_limit: int = 0
+    """`speed`: the episode's step limit."""
+
+    def episode_scores(self, returns, lengths):
+        """Each episode's score (numpy arrays of its returns and lengths)."""
+        if self.score == "speed":
+            return 1.0 - np.asarray(lengths, dtype=float) / self.score_limit
+        return np.asarray(returns)  # as measured (float32 for the core study's record)
 
 
 GYMNAX_README = ("gymnax 0.0.9 README, return of the gymnax-blines PPO/ES agent (the best "
@@ -170,6 +185,49 @@ SUITES: dict[str, tuple[SuiteEnv, ...]] = {
 """The study's suites. DiscountingChain runs with mapping_seed=2 (gymnax's default, 0, pays
 1.1 on the 1-step chain, where myopic and far-sighted agents agree) and with its 100-step end
 stored as a termination, as bsuite defines it (the adapter would read it as a time limit)."""
+
+
+DP_BEST = ("computed: the largest expected return within the time limit (backward induction "
+           "on the table, npvdqn.envs.toytext.optimal_return)")
+SUITES["powered"] = (
+    SuiteEnv("cartpole", "cartpole", 200_000, 500.0,
+             "computed: +1 a step up to the 500-step limit",
+             "2 actions: balance; the printed rule cannot act, intent/gap can"),
+    SuiteEnv("acrobot", "gymnax:Acrobot-v1", 200_000, -80.0, GYMNAX_README,
+             "−1 a step until the swing-up: a long horizon"),
+    SuiteEnv("mountaincar", "gymnax:MountainCar-v0", 200_000, -118.0, GYMNAX_README,
+             "−1 a step, the goal behind a hill: hard exploration"),
+    SuiteEnv("catch", "gymnax:Catch-bsuite", 20_000, 1.0,
+             "computed: every ball caught (+1 per episode)",
+             "a 9-step episode with one reward at its end"),
+    SuiteEnv("gridworld", "gridworld", 100_000, float(_gridworld_discounted(0.99)),
+             "computed: the γ = 0.99-optimal policy's return "
+             "(npvdqn.envs.gridworld.discounted_optimal_return(0.99)); the undiscounted "
+             "optimum −296.08 is not what a γ = 0.99 learner converges to",
+             "the paper's patrol of 20 goals with a step cost"),
+    SuiteEnv("fourrooms", "gymnax:FourRooms-misc", 100_000, 1.0,
+             "an upper bound: 1 − 0/500 (no episode takes 0 steps)",
+             "navigation with one sparse reward and slippery moves; scored by speed, "
+             "1 − steps to the goal / 500, since a random walk reaches the goal in 46% of "
+             "its 500-step episodes", score="speed", score_limit=500),
+    SuiteEnv("discountingchain", "gymnax:DiscountingChain-bsuite(mapping_seed=2)", 20_000,
+             1.1, "computed: the chain that pays 1.1 (10 steps after the first action)",
+             "the first choice: 1.1 after 10 steps (0.995 at γ = 0.99) against 1.0 after "
+             "1 step (0.99); the score is a linear map of 'chose the far chain'",
+             (("truncation_is_termination", True),)),
+    SuiteEnv("cliffwalking", "toytext:CliffWalking-v1", 50_000,
+             _toytext_best("CliffWalking-v1"), DP_BEST,
+             "−1 a step, −100 and back to the start for a step into the cliff: the shortest "
+             "path runs along the cliff (the paper reads a steeper discount as risk aversion)"),
+    SuiteEnv("taxi", "toytext:Taxi-v4", 200_000, _toytext_best("Taxi-v4"), DP_BEST,
+             "pick up and drop off a passenger: 6 actions, −10 for a wrong pickup or drop"),
+    SuiteEnv("frozenlake", "toytext:FrozenLake-v1", 100_000, _toytext_best("FrozenLake-v1"),
+             DP_BEST, "slippery 4×4 ice with holes: reach the goal (+1) within 100 steps"),
+    SuiteEnv("breakout", "gymnax:Breakout-MinAtar", 500_000, 28.0, GYMNAX_README,
+             "MinAtar Breakout, the 10×10×4 grid flattened for the MLP"),
+)
+"""The second study's candidates (results/study2/PLAN.md): which of them are confirmatory is
+decided by the admission rule on DQN's tuning runs."""
 
 RANDOM_EPISODES = 10_000
 """Episodes of the uniform random policy that measure each environment's random score."""
@@ -232,3 +290,68 @@ def study_config(env: SuiteEnv, agent: str, *, quick: bool = False, pilot: bool 
                                      eval_every=1_000, eval_episodes=2, log_every=500,
                                      grid_max_steps=100)
     return config
+
+
+# ---- the second study (`npvdqn study --suite powered`, results/study2/PLAN.md) ----
+
+@dataclass(frozen=True)
+class Agent:
+    """One agent of a study: its label in the report and its Config fields."""
+
+    label: str
+    fields: dict
+
+
+_SHORT = dict(algo="npv", layout="shared")
+POWERED_AGENTS: dict[str, Agent] = {
+    "dqn": Agent("DQN", dict(algo="dqn")),
+    "npv": Agent("NPV-DQN (intent, gap, γ' 0.7)",
+                 dict(_SHORT, gamma_short=(0.7,), rule="intent", ambiguity="gap")),
+    "largest": Agent("control: Q' learns, never acts (largest)",
+                     dict(_SHORT, gamma_short=(0.7,), acting="largest")),
+    "mix": Agent("control: Q' acts at NPV's rate (mix)",
+                 dict(_SHORT, gamma_short=(0.7,), acting="mix")),
+    "perturb": Agent("control: random deviation at NPV's rate (perturb)",
+                     dict(_SHORT, gamma_short=(0.7,), acting="perturb")),
+    "npv-0.5": Agent("NPV-DQN, γ' 0.5",
+                     dict(_SHORT, gamma_short=(0.5,), rule="intent", ambiguity="gap")),
+    "npv-0.9": Agent("NPV-DQN, γ' 0.9",
+                     dict(_SHORT, gamma_short=(0.9,), rule="intent", ambiguity="gap")),
+}
+"""The second study's agents; every one with a short head on the shared layout."""
+
+START_SETTINGS: dict = dict(lr=2.5e-4, buffer_size=10_000, batch_size=128, train_every=10,
+                            target_update_every=500, eps_start=1.0, eps_end=0.05,
+                            exploration_fraction=0.5, hidden=(120, 84), loss="mse", gamma=0.99)
+"""DQN's start configuration on every environment: CleanRL's dqn.py defaults."""
+GRID: tuple[dict, ...] = tuple(dict(lr=lr, train_every=every, loss=loss)
+                               for lr in (2.5e-4, 1e-3) for every in (1, 4)
+                               for loss in ("mse", "huber"))
+"""The pre-declared grid, tried only where the start configuration fails the admission rule."""
+ADMIT_FINAL, ADMIT_AUC = 0.5, 0.9
+"""Admission: DQN's mean normalised final score >= 0.5 and its auc <= 0.9 (tuning seeds)."""
+TUNING_SEED, TUNING_SEEDS = 1000, 5
+POWERED_PILOT_SEED, POWERED_PILOT_SEEDS = 2000, 5
+SEEDS_MIN, SEEDS_MAX, EXPLORATORY_SEEDS = 10, 40, 10
+"""The power analysis picks N in [SEEDS_MIN, SEEDS_MAX]; non-admitted environments get 10."""
+EVAL_EPISODES = 30
+POWERED_QUICK_ENVS = ("catch", "cliffwalking")
+
+
+def powered_config(env: SuiteEnv, agent: str, settings: dict, *, seed: int, seeds: int,
+                   rates: dict | None = None, quick: bool = False) -> Config:
+    """One run of the second study: the environment's frozen DQN settings (`settings`: the
+    start configuration, or a grid point over it), the agent's fields, the controls' rates
+    from the pilot (`rates`: p_mix, p_perturb), ten evaluations of 30 episodes."""
+    fields = dict(POWERED_AGENTS[agent].fields)
+    if agent in ("mix", "perturb"):
+        fields[f"{agent}_p"] = (rates or {})[f"p_{agent}"]
+    steps = 2_000 if quick else env.steps
+    config = dict(START_SETTINGS, **settings)
+    config["hidden"] = tuple(config["hidden"])
+    learning_starts = max(config["batch_size"], steps // 50)
+    return Config(env=env.env, steps=steps, seeds=seeds, seed=seed,
+                  learning_starts=learning_starts, eval_every=steps // 10,
+                  eval_episodes=2 if quick else EVAL_EPISODES, log_every=steps // 20,
+                  on_divergence="warn", **dict(env.fields), **config, **fields,
+                  **({"grid_max_steps": 100} if quick else {}))

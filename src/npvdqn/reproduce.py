@@ -152,7 +152,10 @@ def report(out: Path = Path("results/paper")) -> Path:
     from npvdqn.analysis import report as reporting
 
     if (Path(out) / STUDY_MANIFEST).is_file():
-        from npvdqn.analysis.study import write_report
+        if (Path(out) / "tuning.json").is_file():  # the second, powered study
+            from npvdqn.analysis.powered import write_report
+        else:
+            from npvdqn.analysis.study import write_report
 
         path = write_report(Path(out))
         print(f"report: {path}")

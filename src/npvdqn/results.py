@@ -40,7 +40,8 @@ CSV_FILES = ("episodes.csv", "evals.csv", "train_log.csv")
 EPISODE_COLUMNS = ("seed", "episode", "step", "return", "length", "terminated", "short_frac",
                    "differ_frac")
 EVAL_COLUMNS = ("seed", "step", "episode", "return", "length", "train_episodes")
-PACKAGES = ("npvdqn", "jax", "jaxlib", "flax", "optax", "numpy", "gymnasium", "pandas", "scipy")
+PACKAGES = ("npvdqn", "jax", "jaxlib", "flax", "optax", "numpy", "gymnasium", "gymnax", "pandas",
+            "scipy")
 
 
 class OutputDirError(ValueError):

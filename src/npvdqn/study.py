@@ -44,7 +44,7 @@ from npvdqn.results import holds_this_run, provenance, read_run, write_json
 
 NORMALISATION = "normalisation.json"
 RUNS_DIR = "runs"
-Suite = Literal["core", "minatar"]
+Suite = Literal["core", "minatar", "powered"]
 
 
 @dataclass(frozen=True)
@@ -54,13 +54,17 @@ class Cell:
     env: SuiteEnv
     agent: str
     config: Config
+    stage: str = RUNS_DIR
+    """The folder of OUT it lives in: `runs` (the study's cells), or a stage before them
+    (`tuning`, `pilot`) of the second study."""
 
     @property
     def label(self) -> str:
-        return f"{self.env.name}/{self.agent}"
+        prefix = "" if self.stage == RUNS_DIR else f"{self.stage}/"
+        return f"{prefix}{self.env.name}/{self.agent}"
 
     def path(self, out: Path) -> Path:
-        return Path(out) / RUNS_DIR / self.env.name / self.agent
+        return Path(out) / self.stage / self.env.name / self.agent
 
     @property
     def work(self) -> int:
@@ -97,7 +101,7 @@ def measure_random(cells: list[Cell], out: Path, episodes: int = RANDOM_EPISODES
     import numpy as np
 
     from npvdqn.runners.compiled import env_for
-    from npvdqn.runners.greedy import random_returns
+    from npvdqn.runners.greedy import random_episodes
 
     path = Path(out) / NORMALISATION
     table = json.loads(path.read_text()) if path.is_file() else {}
@@ -106,7 +110,8 @@ def measure_random(cells: list[Cell], out: Path, episodes: int = RANDOM_EPISODES
         if entry.get("env") == cell.config.env and entry.get("episodes") == episodes:
             continue
         env, params = env_for(cell.config)
-        returns = np.asarray(random_returns(env, params, jax.random.key(0), episodes))
+        returns, lengths = random_episodes(env, params, jax.random.key(0), episodes)
+        returns = cell.env.episode_scores(np.asarray(returns), np.asarray(lengths))
         table[cell.env.name] = {
             "env": cell.config.env, "episodes": episodes,
             "random": float(returns.mean()),
@@ -216,8 +221,10 @@ def study(suite: Suite = "core", agents: tuple[str, ...] = (),
     """Train every agent on every environment of a suite (10 seeds a cell), then report.
 
     Args:
-        suite: `core` (9 small environments, for this 2-core CPU) or `minatar`
-            (for a GPU or a Ray cluster).
+        suite: `core` (9 small environments, for this 2-core CPU), `minatar`
+            (for a GPU or a Ray cluster), or `powered`: the second study
+            (results/study2/PLAN.md: tuning, pilot, power analysis and its own agents;
+            `npvdqn.powered`).
         agents: The agents to run (default: all): dqn, npv-paper, npv, largest, mix, heads3,
             hyperbolic.
         out: Folder of the study: runs/<env>/<agent>/, normalisation.json, study.json,
@@ -229,6 +236,9 @@ def study(suite: Suite = "core", agents: tuple[str, ...] = (),
             a local Ray on this machine's cores.
         overwrite: Retrain finished cells, and replace a study of another suite or budget.
     """
+    if suite == "powered":
+        raise ConfigError("suite", suite, "is run by npvdqn.powered.powered_study (npvdqn "
+                                          "study --suite powered)")
     start = time.perf_counter()
     out = Path(out)
     cells = plan(suite, agents, quick=quick, pilot=pilot)

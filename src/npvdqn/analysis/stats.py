@@ -50,7 +50,8 @@ def _iqm_last(values: np.ndarray, axis: int = -1) -> np.ndarray:
     return iqm(values, axis=axis)
 
 
-def _bootstrap(samples: tuple[np.ndarray, ...], statistic: Callable, estimate: float) -> Interval:
+def _bootstrap(samples: tuple[np.ndarray, ...], statistic: Callable, estimate: float,
+               confidence: float = CONFIDENCE) -> Interval:
     """BCa interval; percentile where BCa is undefined (e.g. 2 seeds); a point if no spread."""
     if not np.isfinite(estimate):
         return Interval(estimate, np.nan, np.nan)
@@ -61,7 +62,7 @@ def _bootstrap(samples: tuple[np.ndarray, ...], statistic: Callable, estimate: f
             # BCa warns (and returns NaN) when its jackknife degenerates; we fall back instead.
             warnings.simplefilter("ignore")
             result = stats.bootstrap(samples, statistic, vectorized=True, method=method,
-                                     confidence_level=CONFIDENCE, n_resamples=N_RESAMPLES,
+                                     confidence_level=confidence, n_resamples=N_RESAMPLES,
                                      rng=np.random.default_rng(RNG_SEED))
         low, high = result.confidence_interval
         if np.isfinite(low) and np.isfinite(high):
@@ -484,3 +485,84 @@ PROPOSITION_COUNTEREXAMPLE = Counterexample(rewards=(1.0, 0.0), next_values=(0.0
 """Two transitions with r >= 0 and Z >= 0 (Proposition 1's hypotheses; negate both for
 Proposition 2's) whose TD-target variance is larger under the smaller discount: Cov(r, Z) =
 −1/4 < −(γ + γ')/2 · Var Z = −(γ + γ')/8 whenever γ + γ' < 2."""
+
+
+# ---- paired designs: differences d(task, seed) = x(task, seed) − y(task, seed) ----
+# The second study's statistic is D, the mean over tasks of each task's mean difference (each
+# task weighs the same); its tests flip the signs of the pairs (results/study2/PLAN.md).
+
+SIGN_FLIPS = 9999
+Alternative = Literal["two-sided", "greater", "less"]
+
+
+def paired_differences(x: Sequence[Sequence[float]], y: Sequence[Sequence[float]]
+                       ) -> tuple[np.ndarray, ...]:
+    """Per task, x − y seed by seed (the same seeds, in the same order, on both sides)."""
+    xs, ys = _tasks(x), _tasks(y)
+    if [a.shape for a in xs] != [b.shape for b in ys]:
+        raise ValueError("x and y must have the same seeds on every task to be paired")
+    return tuple(a - b for a, b in zip(xs, ys, strict=True))
+
+
+def mean_of_task_means(per_task: Sequence[Sequence[float]], axis: int = -1) -> np.ndarray:
+    """D: the mean over tasks of each task's mean (along `axis` of each task's array)."""
+    return np.mean([np.mean(np.asarray(t, dtype=float), axis=axis) for t in per_task], axis=0)
+
+
+def task_means_ci(per_task: Sequence[Sequence[float]], confidence: float = CONFIDENCE
+                  ) -> Interval:
+    """D with its stratified-bootstrap interval (seeds resampled within each task; for paired
+    differences the pairs stay together)."""
+    tasks = _tasks(per_task)
+
+    def statistic(*samples: np.ndarray, axis: int = -1) -> np.ndarray:
+        return mean_of_task_means(samples, axis=axis)
+
+    return _bootstrap(tasks, statistic, float(mean_of_task_means(tasks)), confidence)
+
+
+def sign_flip_p(d: Sequence[Sequence[float]], *, shift: float = 0.0,
+                alternative: Alternative = "two-sided") -> float:
+    """Sign-flip permutation p-value of D of the paired differences d + shift, against a null
+    symmetric about 0: each pair's sign flipped at random, SIGN_FLIPS draws (seeded), p =
+    (1 + #{draws as extreme as observed}) / (1 + SIGN_FLIPS)."""
+    tasks = [np.asarray(t, dtype=float) + shift for t in d]
+    observed = float(mean_of_task_means(tasks))
+    rng = np.random.default_rng(RNG_SEED)
+    flipped = [t * rng.choice([-1.0, 1.0], size=(SIGN_FLIPS, t.size)) for t in tasks]
+    draws = mean_of_task_means(flipped, axis=1)
+    tolerance = 1e-12
+    if alternative == "two-sided":
+        extreme = np.sum(np.abs(draws) >= abs(observed) - tolerance)
+    elif alternative == "greater":
+        extreme = np.sum(draws >= observed - tolerance)
+    else:
+        extreme = np.sum(draws <= observed + tolerance)
+    return float((1 + extreme) / (1 + SIGN_FLIPS))
+
+
+def tost_p(d: Sequence[Sequence[float]], margin: float) -> float:
+    """Two one-sided tests of equivalence, |D| < margin: the larger of the p-values of
+    "D > −margin" (flips of d + margin) and "D < +margin" (flips of d − margin)."""
+    return max(sign_flip_p(d, shift=margin, alternative="greater"),
+               sign_flip_p(d, shift=-margin, alternative="less"))
+
+
+def minimum_detectable_difference(variances: Sequence[float], seeds: int, *, alpha: float,
+                                  power: float = 0.8) -> float:
+    """The smallest D a two-sided test at level `alpha` finds with probability `power`, for
+    unpaired runs of `seeds` seeds per task with these per-task score variances (one per task,
+    the same for both agents): (z_{1−α/2} + z_power) · √(Σ 2σ² / N) / T."""
+    variances = np.asarray(variances, dtype=float)
+    z = stats.norm.ppf(1 - alpha / 2) + stats.norm.ppf(power)
+    return float(z * np.sqrt(np.sum(2 * variances) / seeds) / variances.size)
+
+
+def seeds_for(variances: Sequence[float], target: float, *, alpha: float, low: int, high: int,
+              power: float = 0.8) -> int:
+    """The smallest N in [low, high] whose minimum detectable difference is <= target (high if
+    none is)."""
+    for seeds in range(low, high + 1):
+        if minimum_detectable_difference(variances, seeds, alpha=alpha, power=power) <= target:
+            return seeds
+    return high

@@ -89,9 +89,11 @@ def play_greedy(env, env_params, act: Act, params, key: jax.Array, *,
     return jax.lax.while_loop(running, body, start)
 
 
-def random_returns(env, env_params, key: jax.Array, episodes: int) -> jax.Array:
-    """Undiscounted returns of `episodes` episodes of the uniform random policy (the study's
-    "random" score), drawn with the greedy loop's keys and step limit; [episodes] float32."""
+def random_episodes(env, env_params, key: jax.Array, episodes: int
+                    ) -> tuple[jax.Array, jax.Array]:
+    """Undiscounted returns and lengths of `episodes` episodes of the uniform random policy
+    (the study's "random" score), drawn with the greedy loop's keys and step limit;
+    ([episodes] float32, [episodes] int32)."""
     num_actions = env.num_actions(env_params)
 
     def act(act_key, params, obs, epsilon):
@@ -99,6 +101,12 @@ def random_returns(env, env_params, key: jax.Array, episodes: int) -> jax.Array:
         return action, jnp.int32(0), jnp.bool_(False)
 
     def one(episode_key):
-        return play_greedy(env, env_params, act, None, episode_key).episode_return
+        end = play_greedy(env, env_params, act, None, episode_key)
+        return end.episode_return, end.length
 
     return jax.jit(jax.vmap(one))(jax.random.split(key, episodes))
+
+
+def random_returns(env, env_params, key: jax.Array, episodes: int) -> jax.Array:
+    """The returns of `random_episodes`; [episodes] float32."""
+    return random_episodes(env, env_params, key, episodes)[0]

@@ -1,0 +1,302 @@
+"""The second study's scores, tests and report (results/study2/PLAN.md), from its folder alone.
+
+Per seed, two normalised metrics of the greedy evaluations: `final` (the last evaluation's
+mean episode score) and `auc` (the mean over the evaluations). An episode's score is its return,
+or its speed where the environment says so (`SuiteEnv.episode_scores`). The hypotheses pair
+agents by seed; each gets a sign-flip difference test and an equivalence test (TOST) with the
+plan's margin, Holm-corrected within each family (`npvdqn.analysis.stats`).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from npvdqn.analysis import stats
+from npvdqn.presets import POWERED_AGENTS, STUDY_MANIFEST, SUITES, SuiteEnv
+from npvdqn.results import RunResult, is_complete, read_run
+
+REPORT = "report.md"
+METRICS = {"final": "final greedy score", "auc": "area under the greedy curve"}
+MARGIN = 0.05
+"""The plan's equivalence margin δ (normalised)."""
+
+
+def greedy_curves(run: RunResult, env: SuiteEnv) -> tuple[np.ndarray, np.ndarray]:
+    """(evaluation steps [P], mean episode score per seed and evaluation [S, P])."""
+    evals = run.evals.assign(score=env.episode_scores(run.evals["return"].to_numpy(),
+                                                      run.evals["length"].to_numpy()))
+    table = evals.groupby(["seed", "step"])["score"].mean().unstack("step")
+    return table.columns.to_numpy(), table.to_numpy()
+
+
+def normalise(values, entry: dict) -> np.ndarray:
+    return (np.asarray(values, dtype=float) - entry["random"]) / (entry["best"] - entry["random"])
+
+
+def seed_scores(run: RunResult, env: SuiteEnv, normalisation: dict) -> dict[str, np.ndarray]:
+    """{"final": [S], "auc": [S]}: the normalised metrics of each seed, in seed order."""
+    _, curves = greedy_curves(run, env)
+    normalised = normalise(curves, normalisation[env.name])
+    return {"final": normalised[:, -1], "auc": normalised.mean(axis=1)}
+
+
+@dataclass(frozen=True)
+class Hypothesis:
+    key: str
+    claim: str
+    x: str
+    y: str
+
+
+HYPOTHESES = (
+    Hypothesis("H1", "NPV-DQN differs from DQN", "npv", "dqn"),
+    Hypothesis("H2", "the selector's information matters: NPV differs from random deviation "
+               "at its rate", "npv", "perturb"),
+    Hypothesis("H3", "the ambiguity signal matters: NPV differs from a fixed-rate short head",
+               "npv", "mix"),
+    Hypothesis("H4", "the auxiliary task matters: a short head that only learns changes DQN",
+               "largest", "dqn"),
+    Hypothesis("H5", "plain perturbation matters: random deviation changes the agent with the "
+               "auxiliary head", "perturb", "largest"),
+)
+"""results/study2/PLAN.md's hypotheses, each tested on both metrics."""
+
+
+@dataclass(frozen=True)
+class StudyData:
+    out: Path
+    manifest: dict
+    normalisation: dict
+    tuning: dict
+    pilot: dict
+    power: dict
+    envs: list[SuiteEnv]
+    runs: dict[tuple[str, str], RunResult]
+
+    @property
+    def confirmatory(self) -> list[SuiteEnv]:
+        return [e for e in self.envs if self.tuning[e.name]["admitted"]]
+
+    def scores(self, env: SuiteEnv, agent: str, metric: str) -> np.ndarray:
+        return seed_scores(self.runs[(env.name, agent)], env, self.normalisation)[metric]
+
+    def complete(self, envs: list[SuiteEnv], *agents: str) -> bool:
+        return all((e.name, a) in self.runs for e in envs for a in agents)
+
+
+def _json(path: Path) -> dict:
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def load(out: Path) -> StudyData:
+    out = Path(out)
+    manifest = _json(out / STUDY_MANIFEST)
+    runs = {}
+    for cell in manifest.get("cells", {}).values():
+        if is_complete(out / cell["path"]):
+            runs[(cell["env"], cell["agent"])] = read_run(out / cell["path"])
+    tuning = _json(out / "tuning.json")
+    envs = [e for e in SUITES["powered"] if e.name in tuning]
+    return StudyData(out, manifest, _json(out / "normalisation.json"), tuning,
+                     _json(out / "pilot.json"), _json(out / "power.json"), envs, runs)
+
+
+# ---- the tests ----
+
+@dataclass(frozen=True)
+class TestRow:
+    hypothesis: Hypothesis
+    metric: str
+    difference: stats.Interval  # D with its 95% interval
+    interval90: stats.Interval  # D with its 90% interval (beside the TOST)
+    p: float
+    p_tost: float
+    p_holm: float = float("nan")
+    p_tost_holm: float = float("nan")
+
+    @property
+    def verdict(self) -> str:
+        differs, equivalent = self.p_holm < stats.ALPHA, self.p_tost_holm < stats.ALPHA
+        if differs and equivalent:
+            return f"differs ({'+' if self.difference.estimate > 0 else '−'}), by less than δ"
+        if differs:
+            return "differs: " + ("higher" if self.difference.estimate > 0 else "lower")
+        return "equivalent (|D| < δ)" if equivalent else "inconclusive"
+
+
+def differences(data: StudyData, h: Hypothesis, metric: str,
+                envs: list[SuiteEnv]) -> tuple[np.ndarray, ...]:
+    return stats.paired_differences([data.scores(e, h.x, metric) for e in envs],
+                                    [data.scores(e, h.y, metric) for e in envs])
+
+
+def tests(data: StudyData) -> list[TestRow]:
+    """The two pre-registered families (difference, equivalence), each Holm-adjusted."""
+    envs = data.confirmatory
+    rows = []
+    for h in HYPOTHESES:
+        if not envs or not data.complete(envs, h.x, h.y):
+            continue
+        for metric in METRICS:
+            d = differences(data, h, metric, envs)
+            rows.append(TestRow(h, metric, stats.task_means_ci(d),
+                                stats.task_means_ci(d, confidence=0.90),
+                                stats.sign_flip_p(d), stats.tost_p(d, MARGIN)))
+    if not rows:
+        return rows
+    holm = stats.holm([r.p for r in rows])
+    holm_tost = stats.holm([r.p_tost for r in rows])
+    return [TestRow(r.hypothesis, r.metric, r.difference, r.interval90, r.p, r.p_tost,
+                    float(a), float(b)) for r, a, b in zip(rows, holm, holm_tost, strict=True)]
+
+
+def secondary(data: StudyData) -> list[tuple[Hypothesis, str, float, float, float]]:
+    """Per confirmatory environment, each hypothesis's auc difference: (hypothesis, env, mean
+    difference, p, Holm-adjusted p over the whole family)."""
+    rows = []
+    for h in HYPOTHESES:
+        for env in data.confirmatory:
+            if data.complete([env], h.x, h.y):
+                (d,) = differences(data, h, "auc", [env])
+                rows.append((h, env.name, float(d.mean()), stats.sign_flip_p([d])))
+    holm = stats.holm([r[3] for r in rows]) if rows else []
+    return [(*r, float(a)) for r, a in zip(rows, holm, strict=True)]
+
+
+# ---- the report ----
+
+def _f(x: float | None, digits: int = 3) -> str:
+    return "—" if x is None or not np.isfinite(x) else f"{x:.{digits}f}"
+
+
+def _ci(i: stats.Interval, digits: int = 3) -> str:
+    return f"{_f(i.estimate, digits)} [{_f(i.low, digits)}, {_f(i.high, digits)}]"
+
+
+def _p(p: float) -> str:
+    return "—" if not np.isfinite(p) else ("< 0.001" if p < 0.001 else f"{p:.3f}")
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header),
+            *("| " + " | ".join(row) + " |" for row in rows), ""]
+
+
+def label(agent: str) -> str:
+    return POWERED_AGENTS[agent].label
+
+
+def answer_section(data: StudyData, rows: list[TestRow]) -> list[str]:
+    envs = data.confirmatory
+    if not rows:
+        return ["**The study is incomplete**: not every cell of the confirmatory environments "
+                "exists yet, so no hypothesis is tested.", ""]
+    lines = [f"**The answer.** {len(envs)} of {len(data.envs)} candidate environments admitted "
+             f"(DQN learns there: {', '.join(e.name for e in envs)}), "
+             f"{data.power.get('seeds')} seeds per cell; D is the mean over those environments "
+             "of the per-environment mean difference of normalised scores (1 = the best known "
+             f"score, 0 = random); δ = {MARGIN}."]
+    for row in rows:
+        if row.metric != "final":
+            continue
+        auc = next(r for r in rows if r.hypothesis is row.hypothesis and r.metric == "auc")
+        lines.append(f"{row.hypothesis.key} ({row.hypothesis.x} − {row.hypothesis.y}): final "
+                     f"D = {_ci(row.difference)}, {row.verdict}; auc D = {_ci(auc.difference)},"
+                     f" {auc.verdict}.")
+    mde = data.power.get("mde", {})
+    lines.append(f"With these seeds the smallest difference the tests find with power 0.8 at "
+                 f"Holm's first level is {_f(mde.get('final'))} (final) and "
+                 f"{_f(mde.get('auc'))} (auc).")
+    return [" ".join(lines), ""]
+
+
+def tests_section(rows: list[TestRow]) -> list[str]:
+    table = [[r.hypothesis.key, r.hypothesis.claim, r.metric,
+              f"{r.hypothesis.x} − {r.hypothesis.y}", _ci(r.difference), _p(r.p), _p(r.p_holm),
+              _ci(r.interval90), _p(r.p_tost), _p(r.p_tost_holm), r.verdict] for r in rows]
+    return ["## The pre-registered hypotheses (results/study2/PLAN.md)", "",
+            "D: mean over the confirmatory environments of the seed-paired mean difference, "
+            "with its 95% paired stratified-bootstrap interval. p: two-sided sign-flip test "
+            "(9,999 draws); TOST: two one-sided sign-flip tests against ±δ, beside D's 90% "
+            "interval. Holm within each family of ten.", "",
+            *_table(["", "claim", "metric", "pair", "D [95% CI]", "p", "p (Holm)",
+                     "D [90% CI]", "p TOST", "p TOST (Holm)", "verdict"], table)]
+
+
+def secondary_section(data: StudyData) -> list[str]:
+    rows = [[h.key, env, _f(d), _p(p), _p(ph), "differs" if ph < stats.ALPHA else "—"]
+            for h, env, d, p, ph in secondary(data)]
+    if not rows:
+        return []
+    return ["## Secondary: per environment, auc (pre-registered)", "",
+            "Mean paired difference x − y of the normalised auc, sign-flip test, Holm over "
+            "the whole table.", "",
+            *_table(["", "environment", "x − y", "p", "p (Holm)", ""], rows)]
+
+
+def admission_section(data: StudyData) -> list[str]:
+    rows = []
+    for env in data.envs:
+        t = data.tuning[env.name]
+        rows.append([env.name, f"`{env.env}`", f"{env.steps:,}", t["chosen"],
+                     ", ".join(f"{k}={v}" for k, v in t["settings"].items()) or "start",
+                     _f(t["start"]["final"]), _f(t["start"]["auc"]), _f(t["final"]),
+                     _f(t["auc"]), "yes" if t["admitted"] else "no"])
+    return ["## Tuning and admission", "",
+            "DQN on the tuning seeds (1000–1004): the start configuration (CleanRL's dqn.py "
+            "defaults), and where it failed the rule (final ≥ 0.5, auc ≤ 0.9) the grid's best "
+            "point. Settings: what the chosen point changes.", "",
+            *_table(["environment", "env", "steps", "chosen", "settings", "start final",
+                     "start auc", "final", "auc", "admitted"], rows)]
+
+
+def per_env_section(data: StudyData) -> list[str]:
+    lines = ["## Per environment", "",
+             "Normalised final and auc (mean [95% CI] over seeds); differs: the share of "
+             "training steps whose action was not argmax Q (ε-random steps count as not "
+             "differing); Q: the mean predicted Q of the taken actions in the last training "
+             "bin, beside the best return (an upper bound for Q where rewards are >= 0).", ""]
+    for env in data.envs:
+        entry = data.normalisation[env.name]
+        rows = []
+        for agent in POWERED_AGENTS:
+            run = data.runs.get((env.name, agent))
+            if run is None:
+                continue
+            q = float(run.train_log.groupby("seed")["q_mean_long"].last().mean())
+            diverged = " (diverged)" if run.summary.get("divergence") else ""
+            rows.append([label(agent) + diverged, str(run.config.seeds),
+                         _ci(stats.mean_ci(data.scores(env, agent, "final"))),
+                         _ci(stats.mean_ci(data.scores(env, agent, "auc"))),
+                         f"{100 * float(run.summary.get('short_differ_frac', 0.0)):.1f}%",
+                         _f(q, 2)])
+        kind = "confirmatory" if data.tuning[env.name]["admitted"] else "not admitted"
+        lines += [f"### {env.name} (`{env.env}`, {env.steps:,} steps, {kind})", "",
+                  f"Random {entry['random']:.3f}, best {entry['best']:.3f} "
+                  f"({entry['best_source']}). {env.why[:1].upper()}{env.why[1:]}.", "",
+                  *_table(["agent", "seeds", "final", "auc", "differs", "Q"], rows)]
+    return lines
+
+
+def build_report(data: StudyData) -> str:
+    rows = tests(data)
+    quick = bool(data.manifest.get("quick"))
+    first = ("**This is a quick study: its verdicts mean nothing; it checks that the pipeline "
+             "runs.**" if quick else "# Does a short-horizon selector help? The powered study")
+    lines = [first, "", *answer_section(data, rows), *tests_section(rows),
+             *secondary_section(data), *admission_section(data), *per_env_section(data)]
+    return "\n".join(lines) + "\n"
+
+
+def write_report(out: Path) -> Path:
+    """report.md of the second study in `out`, from its files alone."""
+    data = load(out)
+    path = Path(out) / REPORT
+    tmp = path.with_suffix(".md.tmp")
+    tmp.write_text(build_report(data))
+    tmp.replace(path)
+    return path

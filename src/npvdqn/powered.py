@@ -1,0 +1,241 @@
+"""`npvdqn study --suite powered`: the second, powered study of results/study2/PLAN.md.
+
+    npvdqn study --suite powered --out results/study2          # every stage, resumable
+    npvdqn study --suite powered --out /tmp/s2 --quick         # the pipeline in minutes
+    npvdqn study --suite powered --out results/study2 --address auto   # on a Ray cluster
+
+The stages run in order, each as Ray tasks of one run folder (`study.run_cells`), each folder
+skipped once finished, so the same command goes on where it stopped:
+
+1. random scores (`normalisation.json`), as the core study;
+2. tuning: DQN with the start configuration on the tuning seeds (`tuning/<env>/start`); where
+   it fails the admission rule, the grid's points (`tuning/<env>/grid-<i>`); the chosen
+   settings and the admitted environments in `tuning.json`;
+3. pilot: `npv` on the pilot seeds with those settings (`pilot/<env>/npv`); the controls'
+   rates in `pilot.json`;
+4. power: the number of seeds from the pilot's and the tuning's variances (`power.json`);
+5. the cells: every agent on every environment (`runs/<env>/<agent>`), N seeds where the
+   environment is admitted, 10 where it is not;
+6. the report (`npvdqn.analysis.powered`).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from npvdqn.analysis import powered as analysis
+from npvdqn.analysis import stats
+from npvdqn.errors import Interrupted, RunFolderError
+from npvdqn.presets import (
+    ADMIT_AUC,
+    ADMIT_FINAL,
+    EXPLORATORY_SEEDS,
+    GRID,
+    POWERED_AGENTS,
+    POWERED_PILOT_SEED,
+    POWERED_PILOT_SEEDS,
+    POWERED_QUICK_ENVS,
+    SEEDS_MAX,
+    SEEDS_MIN,
+    STUDY_MANIFEST,
+    SUITES,
+    TUNING_SEED,
+    TUNING_SEEDS,
+    SuiteEnv,
+    powered_config,
+)
+from npvdqn.results import provenance, read_run, write_json
+from npvdqn.study import (
+    Cell,
+    _check_kind,
+    _read_manifest,
+    _stop_ray,
+    greedy_share,
+    is_finished,
+    measure_random,
+    run_cells,
+    start_ray,
+)
+
+TUNING, PILOT = "tuning", "pilot"
+TUNING_FILE, PILOT_FILE, POWER_FILE = "tuning.json", "pilot.json", "power.json"
+MARGIN = analysis.MARGIN  # the equivalence margin δ, also the target minimum detectable D
+FIRST_HOLM_ALPHA = stats.ALPHA / 10
+"""The power analysis's level: Holm's first step over the ten difference tests."""
+QUICK_SEEDS = 2
+
+
+def suite(quick: bool) -> list[SuiteEnv]:
+    return [e for e in SUITES["powered"] if not quick or e.name in POWERED_QUICK_ENVS]
+
+
+def _run(cells: list[Cell], out: Path, record: dict) -> None:
+    """Train the cells not finished yet; RunFolderError naming any that failed."""
+    todo = [c for c in cells if not is_finished(c, out)]
+    if not todo:
+        return
+    failed = run_cells(todo, out, record=record)
+    if failed:
+        raise RunFolderError(f"{len(failed)} run(s) failed: {', '.join(failed)}; run the same "
+                             "command again to retry them")
+
+
+def _means(cell: Cell, out: Path, normalisation: dict) -> dict:
+    scores = analysis.seed_scores(read_run(cell.path(out)), cell.env, normalisation)
+    return {metric: float(np.mean(values)) for metric, values in scores.items()}
+
+
+def admitted(means: dict) -> bool:
+    return means["final"] >= ADMIT_FINAL and means["auc"] <= ADMIT_AUC
+
+
+def tune(envs: list[SuiteEnv], out: Path, normalisation: dict, record: dict, *,
+         quick: bool) -> dict:
+    """Stage 2: the start configuration on the tuning seeds, the grid where it fails the
+    admission rule; tuning.json."""
+    seeds = QUICK_SEEDS if quick else TUNING_SEEDS
+    grid = GRID[:2] if quick else GRID
+
+    def cell(env: SuiteEnv, name: str, settings: dict) -> Cell:
+        return Cell(env, name, powered_config(env, "dqn", settings, seed=TUNING_SEED,
+                                              seeds=seeds, quick=quick), TUNING)
+
+    start = {e.name: cell(e, "start", {}) for e in envs}
+    _run(list(start.values()), out, record)
+    table = {}
+    failing = [e for e in envs if not admitted(_means(start[e.name], out, normalisation))]
+    points = {e.name: [cell(e, f"grid-{i}", p) for i, p in enumerate(grid)] for e in failing}
+    _run([c for cells in points.values() for c in cells], out, record)
+    for env in envs:
+        entry = {"start": _means(start[env.name], out, normalisation), "grid": []}
+        chosen, settings = "start", {}
+        for i, point in enumerate(points.get(env.name, [])):
+            entry["grid"].append({"point": f"grid-{i}", "settings": grid[i],
+                                  **_means(point, out, normalisation)})
+        if entry["grid"]:
+            best = max(entry["grid"], key=lambda g: (g["final"], g["auc"]))  # first on ties
+            if admitted(best):
+                chosen, settings = best["point"], best["settings"]
+        means = entry["start"] if chosen == "start" else next(
+            g for g in entry["grid"] if g["point"] == chosen)
+        entry.update(chosen=chosen, settings=settings, admitted=admitted(means),
+                     final=means["final"], auc=means["auc"])
+        table[env.name] = entry
+        print(f"tuning: {env.name}: {chosen}, DQN final {means['final']:.3f}, auc "
+              f"{means['auc']:.3f}: {'admitted' if entry['admitted'] else 'not admitted'}",
+              flush=True)
+    write_json(Path(out) / TUNING_FILE, table)
+    return table
+
+
+def pilot(envs: list[SuiteEnv], out: Path, tuning: dict, normalisation: dict, record: dict, *,
+          quick: bool) -> dict:
+    """Stage 3: npv on the pilot seeds; the controls' rates per environment, pilot.json."""
+    seeds = QUICK_SEEDS if quick else POWERED_PILOT_SEEDS
+    cells = [Cell(e, "npv", powered_config(e, "npv", tuning[e.name]["settings"],
+                                           seed=POWERED_PILOT_SEED, seeds=seeds, quick=quick),
+                  PILOT) for e in envs]
+    _run(cells, out, record)
+    table = {}
+    for cell in cells:
+        summary = read_run(cell.path(out)).summary
+        greedy = greedy_share(cell.config)
+        table[cell.env.name] = {
+            "short_frac": summary["short_frac"], "short_differ_frac": summary["short_differ_frac"],
+            "greedy_share": greedy,
+            "p_mix": round(summary["short_frac"] / greedy, 3),
+            "p_perturb": round(summary["short_differ_frac"] / greedy, 3),
+            **_means(cell, out, normalisation)}
+        print(f"pilot: {cell.env.name}: p_mix {table[cell.env.name]['p_mix']}, p_perturb "
+              f"{table[cell.env.name]['p_perturb']}", flush=True)
+    write_json(Path(out) / PILOT_FILE, table)
+    return table
+
+
+def power(envs: list[SuiteEnv], out: Path, tuning: dict, normalisation: dict, *,
+          quick: bool) -> dict:
+    """Stage 4: σ²(e) per metric from DQN's tuning runs (the chosen settings) and npv's pilot,
+    N from the plan's rule; power.json."""
+    confirmatory = [e for e in envs if tuning[e.name]["admitted"]]
+    variances: dict[str, dict] = {}
+    for env in confirmatory:
+        dqn_run = read_run(Path(out) / TUNING / env.name / tuning[env.name]["chosen"])
+        npv_run = read_run(Path(out) / PILOT / env.name / "npv")
+        dqn, npv = (analysis.seed_scores(r, env, normalisation) for r in (dqn_run, npv_run))
+        variances[env.name] = {m: float(np.mean([np.var(dqn[m], ddof=1),
+                                                 np.var(npv[m], ddof=1)]))
+                               for m in analysis.METRICS}
+    seeds, mde = SEEDS_MAX, {}
+    if confirmatory:
+        needed = [stats.seeds_for([v[m] for v in variances.values()], MARGIN,
+                                  alpha=FIRST_HOLM_ALPHA, low=SEEDS_MIN, high=SEEDS_MAX)
+                  for m in analysis.METRICS]
+        seeds = max(needed)
+    used = QUICK_SEEDS if quick else seeds
+    for metric in analysis.METRICS:
+        values = [v[metric] for v in variances.values()]
+        mde[metric] = (stats.minimum_detectable_difference(values, used, alpha=FIRST_HOLM_ALPHA)
+                       if values else float("nan"))
+    result = {"confirmatory": [e.name for e in confirmatory], "variances": variances,
+              "seeds_rule": seeds, "seeds": used, "capped": bool(confirmatory) and (
+                  max(mde.values()) > MARGIN), "mde": mde, "target": MARGIN,
+              "alpha": FIRST_HOLM_ALPHA, "power": 0.8, "quick": quick}
+    print(f"power: {len(confirmatory)} confirmatory environments, {used} seeds per cell, "
+          f"MDE final {mde['final']:.3f}, auc {mde['auc']:.3f}", flush=True)
+    write_json(Path(out) / POWER_FILE, result)
+    return result
+
+
+def study_cells(envs: list[SuiteEnv], tuning: dict, rates: dict, seeds: int, *,
+                quick: bool) -> list[Cell]:
+    cells = []
+    for env in envs:
+        count = seeds if tuning[env.name]["admitted"] else (
+            QUICK_SEEDS if quick else EXPLORATORY_SEEDS)
+        cells += [Cell(env, agent, powered_config(env, agent, tuning[env.name]["settings"],
+                                                  seed=0, seeds=count, rates=rates[env.name],
+                                                  quick=quick))
+                  for agent in POWERED_AGENTS]
+    return sorted(cells, key=lambda c: -c.work)
+
+
+def powered_study(out: Path, *, quick: bool = False, address: str | None = None,
+                  overwrite: bool = False) -> Path:
+    """Every stage of the second study in `out` (see the module's docstring)."""
+    start = time.perf_counter()
+    out = Path(out)
+    envs = suite(quick)
+    kind = {"suite": "powered", "quick": quick, "pilot": False}
+    manifest = _check_kind(out, _read_manifest(out), kind, overwrite=overwrite)
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"study: powered suite, {len(envs)} candidate environments -> {out}", flush=True)
+    start_ray(address)
+    record = manifest.setdefault("train_seconds", {})
+    manifest.update(provenance())
+    try:
+        probes = [Cell(e, "dqn", powered_config(e, "dqn", {}, seed=0, seeds=1, quick=quick))
+                  for e in envs]
+        normalisation = measure_random(probes, out)
+        tuning = tune(envs, out, normalisation, record, quick=quick)
+        rates = pilot(envs, out, tuning, normalisation, record, quick=quick)
+        seeds = power(envs, out, tuning, normalisation, quick=quick)["seeds"]
+        cells = study_cells(envs, tuning, rates, seeds, quick=quick)
+        manifest["cells"] = {c.label: {"env": c.env.name, "agent": c.agent,
+                                       "path": str(c.path(out).relative_to(out))}
+                             for c in cells}
+        write_json(out / STUDY_MANIFEST, manifest)
+        _run(cells, out, record)
+    except KeyboardInterrupt:
+        write_json(out / STUDY_MANIFEST, manifest)
+        raise Interrupted(f"study interrupted in {out}; the same command goes on from "
+                          "there") from None
+    finally:
+        _stop_ray()
+    manifest["last_call"] = {"wall_seconds": time.perf_counter() - start, "address": address}
+    write_json(out / STUDY_MANIFEST, manifest)
+    report = analysis.write_report(out)
+    print(f"study: report {report}, {time.perf_counter() - start:.0f} s", flush=True)
+    return out
