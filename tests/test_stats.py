@@ -200,3 +200,59 @@ def test_covariance_condition_is_exactly_the_variance_comparison():
     # Same signs and no covariance: it holds (Var Z scaled by γ² > γ'²).
     assert stats.variance_grows_with_discount([1.0, 1.0], [0.0, 2.0], gamma=0.99,
                                               gamma_short=0.7)
+
+
+# ---- the paired statistics of the second study ----
+
+def test_mean_of_task_means_weighs_tasks_equally():
+    # task means 2 and 10: D = 6, not the pooled mean (1 + 2 + 3 + 10) / 4 = 4.
+    assert stats.mean_of_task_means([[1.0, 2.0, 3.0], [10.0]]) == pytest.approx(6.0)
+
+
+def test_sign_flip_p_exact_by_hand():
+    """d = (1, 2, 3): D = 2; of the 8 sign vectors only (+,+,+) and (−,−,−) give |D*| >= 2,
+    so p = 2/8; one-sided ("greater") only (+,+,+): 1/8."""
+    assert stats.sign_flip_p([[1.0, 2.0, 3.0]]) == pytest.approx(0.25)
+    assert stats.sign_flip_p([[1.0, 2.0, 3.0]], alternative="greater") == pytest.approx(0.125)
+    assert stats.sign_flip_p([[1.0, 2.0, 3.0]], alternative="less") == pytest.approx(1.0)
+
+
+def test_sign_flip_p_shift_and_no_difference():
+    assert stats.sign_flip_p([[0.0, 0.0], [0.0]]) == 1.0
+    # d + shift with shift 1 on d = (-1, -1, -1): all zero, p = 1.
+    assert stats.sign_flip_p([[-1.0, -1.0, -1.0]], shift=1.0) == 1.0
+
+
+def test_sign_flip_p_random_draws_when_pairs_are_many():
+    d = [np.full(20, 0.1)]  # 2**20 > SIGN_FLIPS: random flips; all pairs the same sign
+    p = stats.sign_flip_p(d)
+    assert p == pytest.approx((1 + np.sum(np.abs(stats.mean_of_task_means(
+        [np.full(20, 0.1) * np.random.default_rng(0).choice([-1.0, 1.0], (stats.SIGN_FLIPS, 20))],
+        axis=1)) >= 0.1 - 1e-12)) / (1 + stats.SIGN_FLIPS))
+    assert p < 0.001
+
+
+def test_tost_equivalence_by_hand():
+    """d = (0.01, -0.01, 0.02, 0.0, 0.01), δ = 0.05: d + δ are all positive, so "D > −δ" has
+    exact p = 1/32 (only all +); d − δ all negative: "D < δ" p = 1/32. TOST p = 1/32."""
+    d = [[0.01, -0.01, 0.02, 0.0, 0.01]]
+    assert stats.tost_p(d, 0.05) == pytest.approx(1 / 32)
+    # A clear difference is not equivalent: d = 0.2 everywhere, "D < δ" cannot be shown.
+    assert stats.tost_p([[0.2] * 5], 0.05) == pytest.approx(1.0)
+
+
+def test_minimum_detectable_difference_by_hand():
+    """σ² = 0.04 on 4 tasks, N = 25: SE = √(4 · 2 · 0.04 / 25) / 4 = 0.0283; at α = 0.05 and
+    power 0.8, z = 1.960 + 0.842 = 2.802: MDE = 0.0792."""
+    mde = stats.minimum_detectable_difference([0.04] * 4, 25, alpha=0.05)
+    assert mde == pytest.approx(2.8016 * np.sqrt(4 * 2 * 0.04 / 25) / 4, rel=1e-4)
+    assert mde == pytest.approx(0.0792, abs=1e-4)
+    # N for MDE <= 0.05: 2.8016² · 0.32 / (16 · 0.05²) = 62.8, so 63; capped by `high`.
+    assert stats.seeds_for([0.04] * 4, 0.05, alpha=0.05, low=10, high=100) == 63
+    assert stats.seeds_for([0.04] * 4, 0.05, alpha=0.05, low=10, high=40) == 40
+
+
+def test_paired_differences_need_the_same_seeds():
+    assert [list(t) for t in stats.paired_differences([[1.0, 2.0]], [[0.5, 3.0]])] == [[0.5, -1.0]]
+    with pytest.raises(ValueError, match="same seeds"):
+        stats.paired_differences([[1.0, 2.0]], [[1.0]])

@@ -112,16 +112,33 @@ def measure_random(cells: list[Cell], out: Path, episodes: int = RANDOM_EPISODES
         env, params = env_for(cell.config)
         returns, lengths = random_episodes(env, params, jax.random.key(0), episodes)
         returns = cell.env.episode_scores(np.asarray(returns), np.asarray(lengths))
+        best, best_source = best_score(cell)
         table[cell.env.name] = {
             "env": cell.config.env, "episodes": episodes,
             "random": float(returns.mean()),
             "random_se": float(returns.std(ddof=1) / np.sqrt(episodes)),
-            "best": cell.env.best, "best_source": cell.env.best_source,
+            "best": best, "best_source": best_source,
             "steps": cell.config.steps, "why": cell.env.why}
         print(f"study: random score of {cell.env.name}: {returns.mean():.3f} "
               f"(± {table[cell.env.name]['random_se']:.3f}, {episodes:,} episodes)", flush=True)
     write_json(path, table)
     return table
+
+
+def best_score(cell: Cell) -> tuple[float, str]:
+    """The environment's best score and its source; for a gridworld cut short (a quick study's
+    100-step episodes) the best undiscounted return within that cut, since the suite's best is
+    that of 1,000-step episodes."""
+    config = cell.config
+    if config.env == "gridworld" and config.grid_max_steps != Config.grid_max_steps:
+        from npvdqn.envs.gridworld import PatrolGridParams, optimal_return
+
+        params = PatrolGridParams(half_width=config.grid_half_width,
+                                  num_goals=config.grid_goals, max_steps=config.grid_max_steps)
+        return float(optimal_return(params)), (
+            f"computed: the best return within {config.grid_max_steps}-step episodes "
+            "(npvdqn.envs.gridworld.optimal_return)")
+    return cell.env.best, cell.env.best_source
 
 
 # ---- running the cells ----

@@ -22,6 +22,7 @@ from npvdqn.envs import (
     optimal_return,
     random_policy_return,
 )
+from npvdqn.results import RunResult
 
 EPISODE_COLUMNS = ("seed", "episode", "step", "return", "length", "terminated")
 """What makes two runs' episodes the same (short_frac differs by construction between algos)."""
@@ -96,9 +97,39 @@ def identical_episodes(a: pd.DataFrame, b: pd.DataFrame) -> bool:
 
 def identical_pairs(episodes: dict[str, pd.DataFrame]) -> list[tuple[str, str]]:
     """Each pair of named runs (in the given order) whose episodes are identical."""
-    names = list(episodes)
+    return matching_pairs(episodes, identical_episodes)
+
+
+def same_run(a: RunResult, b: RunResult) -> bool:
+    """Whether two runs are the same run: byte-identical episodes.csv and evals.csv (their
+    SHA-256 in summary.json), so every episode and every evaluation agrees to the last bit."""
+    def digests(run: RunResult) -> tuple:
+        files = run.summary.get("files", {})
+        return tuple(files.get(name, {}).get("sha256") for name in ("episodes.csv", "evals.csv"))
+
+    found = digests(a)
+    if None in found:  # a folder without the digests: compare the tables themselves
+        return a.episodes.equals(b.episodes) and a.evals.equals(b.evals)
+    return found == digests(b)
+
+
+def equal_outcomes(a: RunResult, b: RunResult) -> bool:
+    """Whether two runs finished the same episodes (returns, lengths, steps) and evaluations
+    (returns, lengths): the same outcomes, though their training may differ."""
+    def outcomes(run: RunResult) -> tuple[pd.DataFrame, pd.DataFrame]:
+        return (run.episodes[["seed", "episode", "step", "return", "length"]]
+                .reset_index(drop=True),
+                run.evals[["seed", "step", "episode", "return", "length"]].reset_index(drop=True))
+
+    (ea, va), (eb, vb) = outcomes(a), outcomes(b)
+    return ea.equals(eb) and va.equals(vb)
+
+
+def matching_pairs(runs: dict, match: Callable) -> list[tuple[str, str]]:
+    """Each pair of named runs (in the given order) for which `match(a, b)` holds."""
+    names = list(runs)
     return [(a, b) for i, a in enumerate(names) for b in names[i + 1:]
-            if identical_episodes(episodes[a], episodes[b])]
+            if match(runs[a], runs[b])]
 
 
 # ---- the gridworld's reference levels ------------------------------------------------------------

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from npvdqn.analysis import stats
+from npvdqn.analysis.markdown import interval, number, p_value, table
 from npvdqn.presets import POWERED_AGENTS, STUDY_MANIFEST, SUITES, SuiteEnv
 from npvdqn.results import RunResult, is_complete, read_run
 
@@ -169,23 +170,6 @@ def secondary(data: StudyData) -> list[tuple[Hypothesis, str, float, float, floa
 
 # ---- the report ----
 
-def _f(x: float | None, digits: int = 3) -> str:
-    return "—" if x is None or not np.isfinite(x) else f"{x:.{digits}f}"
-
-
-def _ci(i: stats.Interval, digits: int = 3) -> str:
-    return f"{_f(i.estimate, digits)} [{_f(i.low, digits)}, {_f(i.high, digits)}]"
-
-
-def _p(p: float) -> str:
-    return "—" if not np.isfinite(p) else ("< 0.001" if p < 0.001 else f"{p:.3f}")
-
-
-def _table(header: list[str], rows: list[list[str]]) -> list[str]:
-    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header),
-            *("| " + " | ".join(row) + " |" for row in rows), ""]
-
-
 def label(agent: str) -> str:
     return POWERED_AGENTS[agent].label
 
@@ -205,37 +189,38 @@ def answer_section(data: StudyData, rows: list[TestRow]) -> list[str]:
             continue
         auc = next(r for r in rows if r.hypothesis is row.hypothesis and r.metric == "auc")
         lines.append(f"{row.hypothesis.key} ({row.hypothesis.x} − {row.hypothesis.y}): final "
-                     f"D = {_ci(row.difference)}, {row.verdict}; auc D = {_ci(auc.difference)},"
-                     f" {auc.verdict}.")
+                     f"D = {interval(row.difference, 3)}, {row.verdict}; "
+                     f"auc D = {interval(auc.difference, 3)}, {auc.verdict}.")
     mde = data.power.get("mde", {})
     lines.append(f"With these seeds the smallest difference the tests find with power 0.8 at "
-                 f"Holm's first level is {_f(mde.get('final'))} (final) and "
-                 f"{_f(mde.get('auc'))} (auc).")
+                 f"Holm's first level is {number(mde.get('final'), 3)} (final) and "
+                 f"{number(mde.get('auc'), 3)} (auc).")
     return [" ".join(lines), ""]
 
 
 def tests_section(rows: list[TestRow]) -> list[str]:
-    table = [[r.hypothesis.key, r.hypothesis.claim, r.metric,
-              f"{r.hypothesis.x} − {r.hypothesis.y}", _ci(r.difference), _p(r.p), _p(r.p_holm),
-              _ci(r.interval90), _p(r.p_tost), _p(r.p_tost_holm), r.verdict] for r in rows]
+    cells = [[r.hypothesis.key, r.hypothesis.claim, r.metric,
+              f"{r.hypothesis.x} − {r.hypothesis.y}", interval(r.difference, 3), p_value(r.p),
+              p_value(r.p_holm), interval(r.interval90, 3), p_value(r.p_tost),
+              p_value(r.p_tost_holm), r.verdict] for r in rows]
     return ["## The pre-registered hypotheses (results/study2/PLAN.md)", "",
             "D: mean over the confirmatory environments of the seed-paired mean difference, "
             "with its 95% paired stratified-bootstrap interval. p: two-sided sign-flip test "
             "(9,999 draws); TOST: two one-sided sign-flip tests against ±δ, beside D's 90% "
             "interval. Holm within each family of ten.", "",
-            *_table(["", "claim", "metric", "pair", "D [95% CI]", "p", "p (Holm)",
-                     "D [90% CI]", "p TOST", "p TOST (Holm)", "verdict"], table)]
+            *table(["", "claim", "metric", "pair", "D [95% CI]", "p", "p (Holm)",
+                     "D [90% CI]", "p TOST", "p TOST (Holm)", "verdict"], cells)]
 
 
 def secondary_section(data: StudyData) -> list[str]:
-    rows = [[h.key, env, _f(d), _p(p), _p(ph), "differs" if ph < stats.ALPHA else "—"]
-            for h, env, d, p, ph in secondary(data)]
+    rows = [[h.key, env, number(d, 3), p_value(p), p_value(ph),
+             "differs" if ph < stats.ALPHA else "—"] for h, env, d, p, ph in secondary(data)]
     if not rows:
         return []
     return ["## Secondary: per environment, auc (pre-registered)", "",
             "Mean paired difference x − y of the normalised auc, sign-flip test, Holm over "
             "the whole table.", "",
-            *_table(["", "environment", "x − y", "p", "p (Holm)", ""], rows)]
+            *table(["", "environment", "x − y", "p", "p (Holm)", ""], rows)]
 
 
 def admission_section(data: StudyData) -> list[str]:
@@ -244,13 +229,14 @@ def admission_section(data: StudyData) -> list[str]:
         t = data.tuning[env.name]
         rows.append([env.name, f"`{env.env}`", f"{env.steps:,}", t["chosen"],
                      ", ".join(f"{k}={v}" for k, v in t["settings"].items()) or "start",
-                     _f(t["start"]["final"]), _f(t["start"]["auc"]), _f(t["final"]),
-                     _f(t["auc"]), "yes" if t["admitted"] else "no"])
+                     *(number(v, 3) for v in (t["start"]["final"], t["start"]["auc"],
+                                              t["final"], t["auc"])),
+                     "yes" if t["admitted"] else "no"])
     return ["## Tuning and admission", "",
             "DQN on the tuning seeds (1000–1004): the start configuration (CleanRL's dqn.py "
             "defaults), and where it failed the rule (final ≥ 0.5, auc ≤ 0.9) the grid's best "
             "point. Settings: what the chosen point changes.", "",
-            *_table(["environment", "env", "steps", "chosen", "settings", "start final",
+            *table(["environment", "env", "steps", "chosen", "settings", "start final",
                      "start auc", "final", "auc", "admitted"], rows)]
 
 
@@ -270,15 +256,15 @@ def per_env_section(data: StudyData) -> list[str]:
             q = float(run.train_log.groupby("seed")["q_mean_long"].last().mean())
             diverged = " (diverged)" if run.summary.get("divergence") else ""
             rows.append([label(agent) + diverged, str(run.config.seeds),
-                         _ci(stats.mean_ci(data.scores(env, agent, "final"))),
-                         _ci(stats.mean_ci(data.scores(env, agent, "auc"))),
+                         interval(stats.mean_ci(data.scores(env, agent, "final")), 3),
+                         interval(stats.mean_ci(data.scores(env, agent, "auc")), 3),
                          f"{100 * float(run.summary.get('short_differ_frac', 0.0)):.1f}%",
-                         _f(q, 2)])
+                         number(q, 2)])
         kind = "confirmatory" if data.tuning[env.name]["admitted"] else "not admitted"
         lines += [f"### {env.name} (`{env.env}`, {env.steps:,} steps, {kind})", "",
                   f"Random {entry['random']:.3f}, best {entry['best']:.3f} "
                   f"({entry['best_source']}). {env.why[:1].upper()}{env.why[1:]}.", "",
-                  *_table(["agent", "seeds", "final", "auc", "differs", "Q"], rows)]
+                  *table(["agent", "seeds", "final", "auc", "differs", "Q"], rows)]
     return lines
 
 

@@ -521,16 +521,28 @@ def task_means_ci(per_task: Sequence[Sequence[float]], confidence: float = CONFI
     return _bootstrap(tasks, statistic, float(mean_of_task_means(tasks)), confidence)
 
 
+def _all_signs(size: int) -> np.ndarray:
+    """Every vector of ±1 of this size, [2**size, size]."""
+    bits = (np.arange(2**size)[:, None] >> np.arange(size)) & 1
+    return 1.0 - 2.0 * bits
+
+
 def sign_flip_p(d: Sequence[Sequence[float]], *, shift: float = 0.0,
                 alternative: Alternative = "two-sided") -> float:
     """Sign-flip permutation p-value of D of the paired differences d + shift, against a null
-    symmetric about 0: each pair's sign flipped at random, SIGN_FLIPS draws (seeded), p =
-    (1 + #{draws as extreme as observed}) / (1 + SIGN_FLIPS)."""
+    symmetric about 0. Exact when the pairs are few (2**pairs <= SIGN_FLIPS: every sign vector,
+    p = #{as extreme as observed} / 2**pairs); otherwise SIGN_FLIPS random flips (seeded), p =
+    (1 + #{as extreme}) / (1 + SIGN_FLIPS)."""
     tasks = [np.asarray(t, dtype=float) + shift for t in d]
     observed = float(mean_of_task_means(tasks))
-    rng = np.random.default_rng(RNG_SEED)
-    flipped = [t * rng.choice([-1.0, 1.0], size=(SIGN_FLIPS, t.size)) for t in tasks]
-    draws = mean_of_task_means(flipped, axis=1)
+    sizes = [t.size for t in tasks]
+    exact = 2 ** sum(sizes) <= SIGN_FLIPS
+    if exact:
+        signs = np.split(_all_signs(sum(sizes)), np.cumsum(sizes)[:-1], axis=1)
+    else:
+        rng = np.random.default_rng(RNG_SEED)
+        signs = [rng.choice([-1.0, 1.0], size=(SIGN_FLIPS, n)) for n in sizes]
+    draws = mean_of_task_means([t * s for t, s in zip(tasks, signs, strict=True)], axis=1)
     tolerance = 1e-12
     if alternative == "two-sided":
         extreme = np.sum(np.abs(draws) >= abs(observed) - tolerance)
@@ -538,7 +550,7 @@ def sign_flip_p(d: Sequence[Sequence[float]], *, shift: float = 0.0,
         extreme = np.sum(draws >= observed - tolerance)
     else:
         extreme = np.sum(draws <= observed + tolerance)
-    return float((1 + extreme) / (1 + SIGN_FLIPS))
+    return float(extreme / draws.size) if exact else float((1 + extreme) / (1 + SIGN_FLIPS))
 
 
 def tost_p(d: Sequence[Sequence[float]], margin: float) -> float:

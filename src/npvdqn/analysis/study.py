@@ -22,6 +22,7 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from npvdqn.analysis import measures, stats
+from npvdqn.analysis.markdown import interval, number, p_value, table
 from npvdqn.analysis.plots import FIGURES_DIR, _save
 from npvdqn.presets import AGENTS, STUDY_MANIFEST, SUITES
 from npvdqn.results import RunResult, is_complete, read_run
@@ -105,8 +106,8 @@ def load(out: Path) -> StudyData:
 
 def greedy_curves(run: RunResult) -> tuple[np.ndarray, np.ndarray]:
     """(evaluation steps [P], mean greedy return per seed and evaluation [S, P])."""
-    table = run.evals.groupby(["seed", "step"])["return"].mean().unstack("step")
-    return table.columns.to_numpy(), table.to_numpy()
+    means = run.evals.groupby(["seed", "step"])["return"].mean().unstack("step")
+    return means.columns.to_numpy(), means.to_numpy()
 
 
 def normalise(data: StudyData, env: str, values: np.ndarray) -> np.ndarray:
@@ -178,26 +179,20 @@ def hypothesis_verdicts(rows: list[TestRow]) -> dict[str, str]:
 
 # ---- the report ----
 
-def _f(x: float, digits: int = 2) -> str:
-    return "—" if x is None or not np.isfinite(x) else f"{x:.{digits}f}"
-
-
-def _ci(i: stats.Interval, digits: int = 2) -> str:
-    return f"{_f(i.estimate, digits)} [{_f(i.low, digits)}, {_f(i.high, digits)}]"
-
-
-def _p(p: float) -> str:
-    return "—" if not np.isfinite(p) else ("< 0.001" if p < 0.001 else f"{p:.3f}")
-
-
-def _table(header: list[str], rows: list[list[str]]) -> list[str]:
-    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header),
-            *("| " + " | ".join(row) + " |" for row in rows), ""]
-
-
 def acting_rate(run: RunResult) -> float:
     """The share of training steps on which a short head acted (0 for DQN)."""
     return float(run.summary.get("short_frac", 0.0)) if run.config.algo == "npv" else 0.0
+
+
+def differ_rate(run: RunResult) -> float:
+    """The share of training steps whose action was not argmax Q (ε-random steps excluded):
+    a short head's action, or the hyperbolic sum's, that Q would not have taken."""
+    return float(run.summary.get("short_differ_frac", 0.0)) if run.config.algo == "npv" else 0.0
+
+
+def last_q(run: RunResult) -> float:
+    """Q's mean predicted value of the taken actions in the last training bin, seed mean."""
+    return float(run.train_log.groupby("seed")["q_mean_long"].last().mean())
 
 
 def per_env_poi(data: StudyData, x: str, y: str, metric: str = "final"
@@ -211,30 +206,44 @@ def _names(envs: list[str]) -> str:
     return ", ".join(envs) if envs else "none"
 
 
-def identical_cells(data: StudyData) -> dict[tuple[str, str], list[str]]:
-    """Agent pairs whose runs are the same, episode for episode, and on which environments:
-    e.g. `largest` and DQN with separate networks (Q' has its own network and never acts, so
-    it cannot change Q), or the paper's rule on a 2-action task (it never lets Q' act)."""
-    pairs: dict[tuple[str, str], list[str]] = {}
+def identical_cells(data: StudyData) -> tuple[dict, dict]:
+    """Agent pairs, with the environments where their runs are the same run (byte-identical
+    episodes and evaluations: e.g. `largest` and DQN with separate networks, where Q' has its
+    own network and never acts; or the paper's rule on a 2-action task, where Q' never acts),
+    and those where they are different runs whose outcomes are equal."""
+    same: dict[tuple[str, str], list[str]] = {}
+    equal: dict[tuple[str, str], list[str]] = {}
     for env in data.envs:
-        episodes = {a: data.runs[(env, a)].episodes for a in data.agents if (env, a) in data.runs}
-        for pair in measures.identical_pairs(episodes):
-            pairs.setdefault(pair, []).append(env)
-    return pairs
+        runs = {a: data.runs[(env, a)] for a in data.agents if (env, a) in data.runs}
+        identical = measures.matching_pairs(runs, measures.same_run)
+        for pair in identical:
+            same.setdefault(pair, []).append(env)
+        for pair in measures.matching_pairs(runs, measures.equal_outcomes):
+            if pair not in identical:
+                equal.setdefault(pair, []).append(env)
+    return same, equal
+
+
+def _pair_lines(pairs: dict, count: int) -> list[str]:
+    return [f"- {a} ≡ {b}: {', '.join(envs)}" + (" (all)" if len(envs) == count else "")
+            for (a, b), envs in pairs.items()]
 
 
 def identical_section(data: StudyData) -> list[str]:
-    pairs = identical_cells(data)
-    if not pairs:
-        return []
-    lines = ["## Cells that are the same run", "",
-             "These agents' runs finished the same episodes (returns, lengths, steps) on these "
-             "environments, every seed: their comparison there is zero by construction, not "
-             "by chance.", ""]
-    lines += [f"- {a} ≡ {b}: {', '.join(envs)}"
-              + (" (all)" if len(envs) == len(data.envs) else "") for (a, b), envs in
-              pairs.items()]
-    return [*lines, ""]
+    same, equal = identical_cells(data)
+    lines = []
+    if same:
+        lines += ["## Cells that are the same run", "",
+                  "These agents' runs wrote byte-identical episodes and evaluations on these "
+                  "environments, every seed: their comparison there is zero by construction, "
+                  "not by chance.", "", *_pair_lines(same, len(data.envs)), ""]
+    if equal:
+        lines += ["## Different runs with equal outcomes", "",
+                  "These agents trained differently (their actions, losses or Q-values differ "
+                  "somewhere) but finished the same episodes and evaluations, every seed, on "
+                  "these environments: the task did not separate them at this budget.", "",
+                  *_pair_lines(equal, len(data.envs)), ""]
+    return lines
 
 
 def answer_paragraph(data: StudyData, rows: list[TestRow], verdicts: dict[str, str]) -> list[str]:
@@ -247,21 +256,23 @@ def answer_paragraph(data: StudyData, rows: list[TestRow], verdicts: dict[str, s
     helps = [e for e, i in poi.items() if i.low > 0.5]
     hurts = [e for e, i in poi.items() if i.high < 0.5]
     npv, dqn = (stats.aggregate_iqm_ci(per_task(data, a, "final")) for a in ("npv", "dqn"))
+    others = len(poi) - len(helps) - len(hurts)
     lines = [f"**The answer.** Over {len(data.envs)} environments and "
              f"{len(data.runs[(data.envs[0], 'dqn')].config.seed_list)} seeds, NPV-DQN "
-             f"(intent, gap) against DQN: better on {_names(helps)}; worse on {_names(hurts)}; "
-             f"indistinguishable on the other {len(poi) - len(helps) - len(hurts)} "
-             "(per environment, the 95% interval of the probability of improvement of the "
-             "final score excludes ½; exploratory, uncorrected). On the aggregate IQM of "
-             f"normalised final scores NPV-DQN scores {_ci(npv)} and DQN {_ci(dqn)}: H1 "
+             "(intent, gap) against DQN, per environment (exploratory, uncorrected: the 95% "
+             "interval of the probability that NPV-DQN's final score beats DQN's): the interval "
+             f"lies above ½ on {_names(helps)} and below ½ on {_names(hurts)}; on "
+             + (f"all {others}" if others == len(poi) else f"the other {others}")
+             + " it contains ½, so no difference is detected there. On the aggregate IQM of "
+             f"normalised final scores NPV-DQN scores {interval(npv)} and DQN {interval(dqn)}: H1 "
              f"{verdicts.get('H1', 'untested')}."]
     controls = [a for a in ("largest", "mix") if data.complete(a)]
     if controls:
-        parts = [f"{a} {_ci(stats.aggregate_iqm_ci(per_task(data, a, 'final')))}"
+        parts = [f"{a} {interval(stats.aggregate_iqm_ci(per_task(data, a, 'final')))}"
                  for a in controls]
         lines.append(f"Is it the selector? The controls score {', '.join(parts)}: H2 (NPV "
                      f"beats both controls) {verdicts.get('H2', 'untested')}.")
-    same = identical_cells(data).get(("dqn", "largest"), [])
+    same = identical_cells(data)[0].get(("dqn", "largest"), [])
     if len(same) == len(data.envs):
         lines.append("The `largest` control is DQN episode for episode on every environment: "
                      "with separate networks Q' cannot change Q when it never acts, so this "
@@ -283,18 +294,18 @@ def answer_paragraph(data: StudyData, rows: list[TestRow], verdicts: dict[str, s
 
 
 def tests_section(rows: list[TestRow], verdicts: dict[str, str]) -> list[str]:
-    table = [[r.hypothesis.key, r.hypothesis.claim, METRICS[r.metric],
+    cells = [[r.hypothesis.key, r.hypothesis.claim, METRICS[r.metric],
               f"{r.hypothesis.x} − {r.hypothesis.y}"
               + (f" ({r.hypothesis.env}, means)" if r.hypothesis.env else " (IQMs)"),
-              _ci(r.estimate, 3), _p(r.p), _p(r.p_holm), r.verdict] for r in rows]
+              interval(r.estimate, 3), p_value(r.p), p_value(r.p_holm), r.verdict] for r in rows]
     lines = ["## The pre-registered hypotheses (results/study/PLAN.md)", "",
              "Each hypothesis is tested on both metrics; the tests form one Holm family at "
              "α = 0.05 (two-sided permutation tests: of the difference of aggregate IQMs with "
              "the labels permuted within each environment, or of one environment's means). A "
              "hypothesis holds when all its tests are significant in the claimed direction, is "
              "reversed when one is significant in the other direction.", "",
-             *_table(["", "claim", "metric", "difference", "estimate [95% CI]", "p",
-                      "p (Holm)", "test"], table)]
+             *table(["", "claim", "metric", "difference", "estimate [95% CI]", "p",
+                      "p (Holm)", "test"], cells)]
     lines += [f"- **{key}: {verdict}**" for key, verdict in sorted(verdicts.items())]
     return [*lines, ""]
 
@@ -308,24 +319,31 @@ def aggregate_section(data: StudyData) -> list[str]:
         poi = (stats.aggregate_poi_ci(final, per_task(data, "dqn", "final"))
                if agent != "dqn" and data.complete("dqn") else None)
         rate = np.mean([acting_rate(data.runs[(e, agent)]) for e in data.envs])
-        rows.append([AGENT_LABELS[agent], _ci(stats.aggregate_iqm_ci(final)),
-                     _ci(stats.aggregate_mean_ci(final)), _ci(stats.aggregate_iqm_ci(auc)),
-                     _ci(poi) if poi else "—", f"{100 * rate:.1f}%"])
+        differs = np.mean([differ_rate(data.runs[(e, agent)]) for e in data.envs])
+        rows.append([AGENT_LABELS[agent], interval(stats.aggregate_iqm_ci(final)),
+                     interval(stats.aggregate_mean_ci(final)),
+                     interval(stats.aggregate_iqm_ci(auc)),
+                     interval(poi) if poi else "—", f"{100 * rate:.1f}%",
+                     f"{100 * differs:.1f}%"])
     return ["## Aggregate over the suite", "",
             "Normalised scores (0: uniform random policy, 1: the best known score), every seed "
             "of every environment pooled; 95% stratified-bootstrap intervals. P(> DQN): the "
             "probability of improvement of the final score over DQN, averaged over "
-            "environments. Q' acted: the share of training steps on which a short head acted, "
+            "environments. Q' acted: the share of training steps on which a short head acted; "
+            "differs: the share on which the action taken was not argmax Q (hyperbolic acting "
+            "lets no single head act, so it shows 0% acted but not 0% differing); both "
             "averaged over environments.", "",
-            *_table(["agent", "IQM final", "mean final", "IQM AUC", "P(> DQN)", "Q' acted"],
-                    rows)]
+            *table(["agent", "IQM final", "mean final", "IQM AUC", "P(> DQN)", "Q' acted",
+                    "differs"], rows)]
 
 
 def per_env_section(data: StudyData) -> list[str]:
     lines = ["## Per environment", "",
              "Raw: the mean final greedy return over seeds. Normalised final score: mean, IQM "
-             "and 95% bootstrap interval of the mean over seeds. Q' acted: share of training "
-             "steps.", ""]
+             "and 95% bootstrap interval of the mean over seeds. Q' acted, differs: shares of "
+             "training steps, as above. Q: the mean predicted Q of the taken actions in the last "
+             "training bin (seed mean), beside the best return; ↑ marks a Q above the best "
+             "return, which no return can reach where the rewards are never negative.", ""]
     for env in data.envs:
         entry = data.normalisation[env]
         rows = []
@@ -336,15 +354,17 @@ def per_env_section(data: StudyData) -> list[str]:
             _, curves = greedy_curves(run)
             final = scores(data, env, agent, "final")
             diverged = " (diverged)" if run.summary.get("divergence") else ""
-            rows.append([AGENT_LABELS[agent] + diverged, _f(float(curves[:, -1].mean())),
-                         _ci(stats.mean_ci(final)), _f(float(stats.iqm(final))),
-                         _ci(stats.mean_ci(scores(data, env, agent, "auc"))),
-                         f"{100 * acting_rate(run):.1f}%"])
+            q = last_q(run)
+            rows.append([AGENT_LABELS[agent] + diverged, number(float(curves[:, -1].mean())),
+                         interval(stats.mean_ci(final)), number(float(stats.iqm(final))),
+                         interval(stats.mean_ci(scores(data, env, agent, "auc"))),
+                         f"{100 * acting_rate(run):.1f}%", f"{100 * differ_rate(run):.1f}%",
+                         number(q) + (" ↑" if q > entry["best"] else "")])
         lines += [f"### {env} (`{entry['env']}`, {entry['steps']:,} steps)", "",
                   f"Random {entry['random']:.3f}, best {entry['best']:.3f}. "
                   f"{entry['why'][:1].upper()}{entry['why'][1:]}.", "",
-                  *_table(["agent", "raw final", "final (mean [95% CI])", "final IQM",
-                           "AUC (mean [95% CI])", "Q' acted"], rows)]
+                  *table(["agent", "raw final", "final (mean [95% CI])", "final IQM",
+                          "AUC (mean [95% CI])", "Q' acted", "differs", "Q"], rows)]
     return lines
 
 
@@ -361,7 +381,7 @@ def settings_section(data: StudyData) -> list[str]:
             "is the Config default (the paper's network, optimiser and replay) for every agent; "
             "each cell's config.json holds its full config. Random: mean ± standard error over "
             "the random-policy episodes of normalisation.json.", "",
-            *_table(["environment", "env", "steps/seed", "random", "best", "best's source"],
+            *table(["environment", "env", "steps/seed", "random", "best", "best's source"],
                     rows),
             f"Commit {manifest.get('git_commit')}, npvdqn "
             f"{manifest.get('versions', {}).get('npvdqn', '?')}, jax "
@@ -449,7 +469,7 @@ def sample_efficiency_figure(data: StudyData, path: Path) -> Path:
 
 def per_env_figure(data: StudyData, path: Path) -> Path:
     """Each environment's mean normalised greedy curve per agent."""
-    columns = 3
+    columns = min(3, len(data.envs))
     rows = -(-len(data.envs) // columns)
     fig = Figure(figsize=(5 * columns, 3.3 * rows))
     axes = fig.subplots(rows, columns, squeeze=False).ravel()
