@@ -9,8 +9,8 @@ import pytest
 from conftest import requires
 
 from npvdqn.cli import main
-from npvdqn.presets import GRID, POWERED_AGENTS, START_SETTINGS, SUITES, powered_config
 from npvdqn.powered import admitted
+from npvdqn.presets import GRID, POWERED_AGENTS, START_SETTINGS, SUITES, powered_config
 
 needs_study = requires("ray", "sweep")
 CATCH = next(e for e in SUITES["powered"] if e.name == "catch")
