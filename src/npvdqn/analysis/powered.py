@@ -14,9 +14,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from matplotlib.figure import Figure
 
 from npvdqn.analysis import stats
 from npvdqn.analysis.markdown import interval, number, p_value, table
+from npvdqn.analysis.plots import FIGURES_DIR, _save
 from npvdqn.presets import POWERED_AGENTS, STUDY_MANIFEST, SUITES, SuiteEnv
 from npvdqn.results import RunResult, is_complete, read_run
 
@@ -268,21 +270,84 @@ def per_env_section(data: StudyData) -> list[str]:
     return lines
 
 
-def build_report(data: StudyData) -> str:
-    rows = tests(data)
+def build_report(data: StudyData, rows: list[TestRow]) -> str:
     quick = bool(data.manifest.get("quick"))
     first = ("**This is a quick study: its verdicts mean nothing; it checks that the pipeline "
              "runs.**" if quick else "# Does a short-horizon selector help? The powered study")
-    lines = [first, "", *answer_section(data, rows), *tests_section(rows),
-             *secondary_section(data), *admission_section(data), *per_env_section(data)]
+    figures = ([f"![differences]({FIGURES_DIR}/differences.png)", ""] if rows else [])
+    lines = [first, "", *answer_section(data, rows), *figures, *tests_section(rows),
+             *secondary_section(data), *admission_section(data), *per_env_section(data),
+             f"![curves]({FIGURES_DIR}/per_env.png)", "", *provenance_section(data)]
     return "\n".join(lines) + "\n"
+
+
+def provenance_section(data: StudyData) -> list[str]:
+    m = data.manifest
+    versions = m.get("versions", {})
+    train = sum(t["train_seconds"] for t in m.get("train_seconds", {}).values())
+    return ["## Provenance", "",
+            f"Commit {m.get('git_commit')}; npvdqn {versions.get('npvdqn')}, jax "
+            f"{versions.get('jax')}, gymnax {versions.get('gymnax')}, gymnasium "
+            f"{versions.get('gymnasium')}; on {m.get('cpu', '?')}. Training time summed over "
+            f"every run (tuning, pilot, cells): {train / 60:.1f} min. Each run's folder holds "
+            "its full config.", ""]
+
+
+# ---- the figures ----
+
+def differences_figure(rows: list[TestRow], path: Path) -> Path:
+    """D with its 95% interval for each hypothesis and metric, against the band ±δ."""
+    fig = Figure(figsize=(11, 0.45 * len(HYPOTHESES) + 1.6))
+    for ax, metric in zip(fig.subplots(1, 2), METRICS, strict=True):
+        chosen = [r for r in rows if r.metric == metric]
+        y = np.arange(len(chosen))[::-1]
+        est = np.array([r.difference.estimate for r in chosen])
+        err = np.array([[r.difference.estimate - r.difference.low,
+                         r.difference.high - r.difference.estimate] for r in chosen]).T
+        ax.axvspan(-MARGIN, MARGIN, color="0.85", label=f"±δ = {MARGIN}")
+        ax.axvline(0, color="k", lw=0.8)
+        ax.errorbar(est, y, xerr=err, fmt="o", capsize=3)
+        ax.set_yticks(y, [f"{r.hypothesis.key}: {r.hypothesis.x} − {r.hypothesis.y}"
+                          for r in chosen] if metric == "final" else [])
+        ax.set(title=f"D, {METRICS[metric]}", xlabel="difference of normalised scores")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="best")
+    return _save(fig, path)
+
+
+def per_env_figure(data: StudyData, path: Path) -> Path:
+    """Each environment's mean normalised greedy curve per agent."""
+    envs = [e for e in data.envs if any((e.name, a) in data.runs for a in POWERED_AGENTS)]
+    columns = max(1, min(3, len(envs)))
+    rows = max(1, -(-len(envs) // columns))
+    fig = Figure(figsize=(5 * columns, 3.3 * rows))
+    axes = fig.subplots(rows, columns, squeeze=False).ravel()
+    for ax, env in zip(axes, envs, strict=False):
+        for agent in POWERED_AGENTS:
+            if (env.name, agent) in data.runs:
+                steps, curves = greedy_curves(data.runs[(env.name, agent)], env)
+                ax.plot(steps, normalise(curves, data.normalisation[env.name]).mean(axis=0),
+                        lw=1.2, label=label(agent))
+        kind = "" if data.tuning[env.name]["admitted"] else " (not admitted)"
+        ax.set(title=env.name + kind, xlabel="steps", ylabel="normalised greedy score")
+        ax.grid(alpha=0.3)
+    for ax in axes[len(envs):]:
+        ax.set_visible(False)
+    axes[0].legend(fontsize=6)
+    return _save(fig, path)
 
 
 def write_report(out: Path) -> Path:
     """report.md of the second study in `out`, from its files alone."""
     data = load(out)
+    rows = tests(data)
+    folder = Path(out) / FIGURES_DIR
+    folder.mkdir(exist_ok=True)
+    if rows:
+        differences_figure(rows, folder / "differences.png")
+    per_env_figure(data, folder / "per_env.png")
     path = Path(out) / REPORT
     tmp = path.with_suffix(".md.tmp")
-    tmp.write_text(build_report(data))
+    tmp.write_text(build_report(data, rows))
     tmp.replace(path)
     return path
