@@ -65,10 +65,12 @@ def test_quick_powered_study_end_to_end(tmp_path, capsys):
     assert main(["study", "--suite", "powered", "--quick", "--out", str(out)]) == 0
     tuning = json.loads((out / "tuning.json").read_text())
     assert set(tuning) == {"catch", "cliffwalking"}
-    for entry in tuning.values():  # the grid runs exactly where the start fails the rule
-        assert bool(entry["grid"]) == (not admitted(entry["start"]))
-        chosen = entry["start"] if entry["chosen"] == "start" else next(
-            g for g in entry["grid"] if g["point"] == entry["chosen"])
+    for entry in tuning.values():
+        start = entry["start"]  # the grid where the final fails, budgets where only the auc
+        assert bool(entry["grid"]) == (start["final"] < 0.5)
+        assert bool(entry["budgets"]) == (start["final"] >= 0.5 and start["auc"] > 0.9)
+        chosen = start if entry["chosen"] == "start" else next(
+            g for g in entry["grid"] + entry["budgets"] if g["point"] == entry["chosen"])
         assert entry["admitted"] == admitted(chosen)
     pilot = json.loads((out / "pilot.json").read_text())
     for rates in pilot.values():
@@ -97,3 +99,20 @@ def test_powered_refuses_agents_and_pilot(tmp_path, capsys):
                  "--out", str(tmp_path / "s")]) == 2
     err = capsys.readouterr().err.strip()
     assert "runs its own agents and pilot" in err and err.count("\n") == 0
+
+
+def test_the_chosen_point_follows_the_plans_order():
+    from npvdqn.powered import _chosen
+
+    ok, early, weak = {"final": 0.8, "auc": 0.5}, {"final": 0.9, "auc": 0.95}, {
+        "final": 0.1, "auc": 0.1}
+    assert _chosen({"start": ok, "budgets": [], "grid": []})[0] == "start"
+    budgets = [{"point": "steps-50000", "settings": {"steps": 50_000}, **early},
+               {"point": "steps-20000", "settings": {"steps": 20_000}, **ok}]
+    assert _chosen({"start": early, "budgets": budgets, "grid": []})[:2] == (
+        "steps-20000", {"steps": 20_000})
+    grid = [{"point": "grid-0", "settings": {"lr": 1}, **weak},
+            {"point": "grid-1", "settings": {"lr": 2}, **ok},
+            {"point": "grid-2", "settings": {"lr": 3}, **ok}]  # a tie: the first wins
+    assert _chosen({"start": weak, "budgets": [], "grid": grid})[0] == "grid-1"
+    assert _chosen({"start": weak, "budgets": [], "grid": grid[:1]})[0] == "start"

@@ -9,8 +9,10 @@ skipped once finished, so the same command goes on where it stopped:
 
 1. random scores (`normalisation.json`), as the core study;
 2. tuning: DQN with the start configuration on the tuning seeds (`tuning/<env>/start`); where
-   it fails the admission rule, the grid's points (`tuning/<env>/grid-<i>`); the chosen
-   settings and the admitted environments in `tuning.json`;
+   it fails the admission rule by learning too early (auc), shorter budgets
+   (`tuning/<env>/steps-<N>`); where it fails by its final score, the grid's points
+   (`tuning/<env>/grid-<i>`); the chosen settings and the admitted environments in
+   `tuning.json`;
 3. pilot: `npv` on the pilot seeds with those settings (`pilot/<env>/npv`); the controls'
    rates in `pilot.json`;
 4. power: the number of seeds from the pilot's and the tuning's variances (`power.json`);
@@ -32,6 +34,7 @@ from npvdqn.errors import Interrupted, RunFolderError
 from npvdqn.presets import (
     ADMIT_AUC,
     ADMIT_FINAL,
+    BUDGETS,
     EXPLORATORY_SEEDS,
     GRID,
     POWERED_AGENTS,
@@ -92,10 +95,27 @@ def admitted(means: dict) -> bool:
     return means["final"] >= ADMIT_FINAL and means["auc"] <= ADMIT_AUC
 
 
+def _chosen(entry: dict) -> tuple[str, dict, dict]:
+    """(name, settings, means) of the tried point chosen by the plan's rules: the start
+    configuration if it is admitted; else the largest admitted shorter budget; else the grid's
+    best point by final score (ties: auc, then order) if it is admitted; else the start."""
+    if admitted(entry["start"]):
+        return "start", {}, entry["start"]
+    for trial in entry["budgets"]:  # largest first
+        if admitted(trial):
+            return trial["point"], trial["settings"], trial
+    if entry["grid"]:
+        best = max(entry["grid"], key=lambda g: (g["final"], g["auc"]))  # first on ties
+        if admitted(best):
+            return best["point"], best["settings"], best
+    return "start", {}, entry["start"]
+
+
 def tune(envs: list[SuiteEnv], out: Path, normalisation: dict, record: dict, *,
          quick: bool) -> dict:
-    """Stage 2: the start configuration on the tuning seeds, the grid where it fails the
-    admission rule; tuning.json."""
+    """Stage 2: the start configuration on the tuning seeds; where it fails the admission rule
+    by its auc alone, shorter budgets; where it fails by its final score, the grid;
+    tuning.json."""
     seeds = QUICK_SEEDS if quick else TUNING_SEEDS
     grid = GRID[:2] if quick else GRID
 
@@ -105,22 +125,26 @@ def tune(envs: list[SuiteEnv], out: Path, normalisation: dict, record: dict, *,
 
     start = {e.name: cell(e, "start", {}) for e in envs}
     _run(list(start.values()), out, record)
-    table = {}
-    failing = [e for e in envs if not admitted(_means(start[e.name], out, normalisation))]
-    points = {e.name: [cell(e, f"grid-{i}", p) for i, p in enumerate(grid)] for e in failing}
-    _run([c for cells in points.values() for c in cells], out, record)
+    first = {e.name: _means(start[e.name], out, normalisation) for e in envs}
+    trials: dict[str, list[tuple[Cell, dict]]] = {}
     for env in envs:
-        entry = {"start": _means(start[env.name], out, normalisation), "grid": []}
-        chosen, settings = "start", {}
-        for i, point in enumerate(points.get(env.name, [])):
-            entry["grid"].append({"point": f"grid-{i}", "settings": grid[i],
-                                  **_means(point, out, normalisation)})
-        if entry["grid"]:
-            best = max(entry["grid"], key=lambda g: (g["final"], g["auc"]))  # first on ties
-            if admitted(best):
-                chosen, settings = best["point"], best["settings"]
-        means = entry["start"] if chosen == "start" else next(
-            g for g in entry["grid"] if g["point"] == chosen)
+        if admitted(first[env.name]):
+            continue
+        if first[env.name]["final"] >= ADMIT_FINAL:  # too early: shorter budgets
+            shorter = [b for b in BUDGETS if b < env.steps][::-1][:1 if quick else None]
+            points = [(f"steps-{b}", {"steps": b}) for b in shorter]
+        else:
+            points = [(f"grid-{i}", p) for i, p in enumerate(grid)]
+        trials[env.name] = [(cell(env, name, p), p) for name, p in points]
+    _run([c for tried in trials.values() for c, _ in tried], out, record)
+    table = {}
+    for env in envs:
+        entry = {"start": first[env.name], "budgets": [], "grid": []}
+        for trial, settings in trials.get(env.name, []):
+            kind = "budgets" if "steps" in settings else "grid"
+            entry[kind].append({"point": trial.agent, "settings": settings,
+                                **_means(trial, out, normalisation)})
+        chosen, settings, means = _chosen(entry)
         entry.update(chosen=chosen, settings=settings, admitted=admitted(means),
                      final=means["final"], auc=means["auc"])
         table[env.name] = entry

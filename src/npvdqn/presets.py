@@ -328,6 +328,9 @@ GRID: tuple[dict, ...] = tuple(dict(lr=lr, train_every=every, loss=loss)
                                for lr in (2.5e-4, 1e-3) for every in (1, 4)
                                for loss in ("mse", "huber"))
 """The pre-declared grid, tried only where the start configuration fails the admission rule."""
+BUDGETS = (10_000, 20_000, 50_000, 100_000, 200_000)
+"""Shorter budgets tried where the start configuration fails the rule by its auc alone
+(results/study2/PLAN.md, dated section of 2026-12-15), largest first."""
 ADMIT_FINAL, ADMIT_AUC = 0.5, 0.9
 """Admission: DQN's mean normalised final score >= 0.5 and its auc <= 0.9 (tuning seeds)."""
 TUNING_SEED, TUNING_SEEDS = 1000, 5
@@ -341,13 +344,15 @@ POWERED_QUICK_ENVS = ("catch", "cliffwalking")
 def powered_config(env: SuiteEnv, agent: str, settings: dict, *, seed: int, seeds: int,
                    rates: dict | None = None, quick: bool = False) -> Config:
     """One run of the second study: the environment's frozen DQN settings (`settings`: the
-    start configuration, or a grid point over it), the agent's fields, the controls' rates
+    start configuration, or a grid point or a shorter budget, `steps`, over it; a quick study
+    keeps 2,000 steps), the agent's fields, the controls' rates
     from the pilot (`rates`: p_mix, p_perturb), ten evaluations of 30 episodes."""
     fields = dict(POWERED_AGENTS[agent].fields)
     if agent in ("mix", "perturb"):
         fields[f"{agent}_p"] = (rates or {})[f"p_{agent}"]
-    steps = 2_000 if quick else env.steps
     config = dict(START_SETTINGS, **settings)
+    steps = 2_000 if quick else config.pop("steps", env.steps)
+    config.pop("steps", None)
     config["hidden"] = tuple(config["hidden"])
     learning_starts = max(config["batch_size"], steps // 50)
     return Config(env=env.env, steps=steps, seeds=seeds, seed=seed,

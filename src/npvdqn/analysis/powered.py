@@ -236,8 +236,10 @@ def admission_section(data: StudyData) -> list[str]:
                      "yes" if t["admitted"] else "no"])
     return ["## Tuning and admission", "",
             "DQN on the tuning seeds (1000–1004): the start configuration (CleanRL's dqn.py "
-            "defaults), and where it failed the rule (final ≥ 0.5, auc ≤ 0.9) the grid's best "
-            "point. Settings: what the chosen point changes.", "",
+            "defaults) at the plan's budget (steps); where it failed the rule (final ≥ 0.5, "
+            "auc ≤ 0.9) by its auc alone, shorter budgets (the largest admitted is chosen); "
+            "where it failed by its final score, the grid's best point. Settings: what the "
+            "chosen point changes.", "",
             *table(["environment", "env", "steps", "chosen", "settings", "start final",
                      "start auc", "final", "auc", "admitted"], rows)]
 
@@ -263,7 +265,8 @@ def per_env_section(data: StudyData) -> list[str]:
                          f"{100 * float(run.summary.get('short_differ_frac', 0.0)):.1f}%",
                          number(q, 2)])
         kind = "confirmatory" if data.tuning[env.name]["admitted"] else "not admitted"
-        lines += [f"### {env.name} (`{env.env}`, {env.steps:,} steps, {kind})", "",
+        steps = data.tuning[env.name]["settings"].get("steps", env.steps)
+        lines += [f"### {env.name} (`{env.env}`, {steps:,} steps, {kind})", "",
                   f"Random {entry['random']:.3f}, best {entry['best']:.3f} "
                   f"({entry['best_source']}). {env.why[:1].upper()}{env.why[1:]}.", "",
                   *table(["agent", "seeds", "final", "auc", "differs", "Q"], rows)]
