@@ -229,10 +229,12 @@ def admission_section(data: StudyData) -> list[str]:
     rows = []
     for env in data.envs:
         t = data.tuning[env.name]
+        study = ([float(np.mean(data.scores(env, "dqn", m))) for m in METRICS]
+                 if (env.name, "dqn") in data.runs else [float("nan")] * 2)
         rows.append([env.name, f"`{env.env}`", f"{env.steps:,}", t["chosen"],
                      ", ".join(f"{k}={v}" for k, v in t["settings"].items()) or "start",
                      *(number(v, 3) for v in (t["start"]["final"], t["start"]["auc"],
-                                              t["final"], t["auc"])),
+                                              t["final"], t["auc"], *study)),
                      "yes" if t["admitted"] else "no"])
     return ["## Tuning and admission", "",
             "DQN on the tuning seeds (1000–1004): the start configuration (CleanRL's dqn.py "
@@ -240,8 +242,12 @@ def admission_section(data: StudyData) -> list[str]:
             "auc ≤ 0.9) by its auc alone, shorter budgets (the largest admitted is chosen); "
             "where it failed by its final score, the grid's best point. Settings: what the "
             "chosen point changes.", "",
+            "The study's DQN cell (seeds 0 … N−1, the chosen settings) is shown beside: the "
+            "rule is read on the tuning seeds, and the study's own seeds show whether it "
+            "holds there too.", "",
             *table(["environment", "env", "steps", "chosen", "settings", "start final",
-                     "start auc", "final", "auc", "admitted"], rows)]
+                    "start auc", "final", "auc", "study DQN final", "study DQN auc",
+                    "admitted"], rows)]
 
 
 def per_env_section(data: StudyData) -> list[str]:
@@ -249,7 +255,8 @@ def per_env_section(data: StudyData) -> list[str]:
              "Normalised final and auc (mean [95% CI] over seeds); differs: the share of "
              "training steps whose action was not argmax Q (ε-random steps count as not "
              "differing); Q: the mean predicted Q of the taken actions in the last training "
-             "bin, beside the best return (an upper bound for Q where rewards are >= 0).", ""]
+             "bin (seed mean), against the best return: ↑ marks a Q above it, which no return "
+             "can reach where the rewards are never negative.", ""]
     for env in data.envs:
         entry = data.normalisation[env.name]
         rows = []
@@ -263,7 +270,7 @@ def per_env_section(data: StudyData) -> list[str]:
                          interval(stats.mean_ci(data.scores(env, agent, "final")), 3),
                          interval(stats.mean_ci(data.scores(env, agent, "auc")), 3),
                          f"{100 * float(run.summary.get('short_differ_frac', 0.0)):.1f}%",
-                         number(q, 2)])
+                         number(q, 2) + (" ↑" if q > entry["best"] else "")])
         kind = "confirmatory" if data.tuning[env.name]["admitted"] else "not admitted"
         steps = data.tuning[env.name]["settings"].get("steps", env.steps)
         lines += [f"### {env.name} (`{env.env}`, {steps:,} steps, {kind})", "",
