@@ -250,14 +250,29 @@ the core suite: the rate at which NPV intent/gap's Q' acted on greedy steps in t
 MIX_P_DEFAULT = 0.5
 """`mix` on an environment the pilot did not measure (the minatar suite)."""
 
-AGENTS: dict[str, dict] = {
-    "dqn": dict(algo="dqn"),
-    "npv-paper": dict(algo="npv", gamma_short=(0.7,), rule="paper", ambiguity="range"),
-    "npv": dict(algo="npv", gamma_short=(0.7,), rule="intent", ambiguity="gap"),
-    "largest": dict(algo="npv", gamma_short=(0.7,), acting="largest"),
-    "mix": dict(algo="npv", gamma_short=(0.7,), acting="mix"),
-    "heads3": dict(algo="npv", gamma_short=(0.9, 0.7), rule="intent", ambiguity="gap"),
-    "hyperbolic": dict(algo="npv", gamma_short=(0.9, 0.7), acting="hyperbolic"),
+
+@dataclass(frozen=True)
+class Agent:
+    """One agent of a study: its label in the report and its Config fields."""
+
+    label: str
+    fields: dict
+
+
+AGENTS: dict[str, Agent] = {
+    "dqn": Agent("DQN", dict(algo="dqn")),
+    "npv-paper": Agent("NPV-DQN as printed (paper, range)",
+                       dict(algo="npv", gamma_short=(0.7,), rule="paper", ambiguity="range")),
+    "npv": Agent("NPV-DQN (intent, gap)",
+                 dict(algo="npv", gamma_short=(0.7,), rule="intent", ambiguity="gap")),
+    "largest": Agent("control: Q' learns, never acts (largest)",
+                     dict(algo="npv", gamma_short=(0.7,), acting="largest")),
+    "mix": Agent("control: Q' acts at the pilot's rate (mix)",
+                 dict(algo="npv", gamma_short=(0.7,), acting="mix")),
+    "heads3": Agent("NPV-DQN, three heads (0.9, 0.7)",
+                    dict(algo="npv", gamma_short=(0.9, 0.7), rule="intent", ambiguity="gap")),
+    "hyperbolic": Agent("hyperbolic acting (0.9, 0.7)",
+                        dict(algo="npv", gamma_short=(0.9, 0.7), acting="hyperbolic")),
 }
 """The study's agents: DQN; NPV-DQN as printed (paper rule, range, γ' = 0.7); NPV intent/gap;
 its auxiliary-only control (`largest`: Q' learns, never acts); its fixed-mix control (`mix`:
@@ -276,7 +291,7 @@ def study_config(env: SuiteEnv, agent: str, *, quick: bool = False, pilot: bool 
     """The Config of one study cell: the agent's fields on the environment's budget; 10
     greedy evaluations of 10 episodes per seed, train_log in 20 bins; a diverging seed is
     recorded (summary.json) and the cell finishes, since a divergence is a result here."""
-    fields = dict(AGENTS[agent])
+    fields = dict(AGENTS[agent].fields)
     if agent == "mix":
         fields["mix_p"] = MIX_P.get(env.name, MIX_P_DEFAULT)
     steps = env.steps
@@ -293,14 +308,6 @@ def study_config(env: SuiteEnv, agent: str, *, quick: bool = False, pilot: bool 
 
 
 # ---- the second study (`npvdqn study --suite powered`, results/study2/PLAN.md) ----
-
-@dataclass(frozen=True)
-class Agent:
-    """One agent of a study: its label in the report and its Config fields."""
-
-    label: str
-    fields: dict
-
 
 _SHORT = dict(algo="npv", layout="shared")
 POWERED_AGENTS: dict[str, Agent] = {

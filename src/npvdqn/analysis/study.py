@@ -29,15 +29,6 @@ from npvdqn.results import RunResult, is_complete, read_run
 
 REPORT = "report.md"
 METRICS = {"final": "final greedy score", "auc": "area under the greedy curve"}
-AGENT_LABELS = {
-    "dqn": "DQN",
-    "npv-paper": "NPV-DQN as printed (paper, range)",
-    "npv": "NPV-DQN (intent, gap)",
-    "largest": "control: Q' learns, never acts (largest)",
-    "mix": "control: Q' acts at the pilot's rate (mix)",
-    "heads3": "NPV-DQN, three heads (0.9, 0.7)",
-    "hyperbolic": "hyperbolic acting (0.9, 0.7)",
-}
 
 
 @dataclass(frozen=True)
@@ -320,7 +311,7 @@ def aggregate_section(data: StudyData) -> list[str]:
                if agent != "dqn" and data.complete("dqn") else None)
         rate = np.mean([acting_rate(data.runs[(e, agent)]) for e in data.envs])
         differs = np.mean([differ_rate(data.runs[(e, agent)]) for e in data.envs])
-        rows.append([AGENT_LABELS[agent], interval(stats.aggregate_iqm_ci(final)),
+        rows.append([AGENTS[agent].label, interval(stats.aggregate_iqm_ci(final)),
                      interval(stats.aggregate_mean_ci(final)),
                      interval(stats.aggregate_iqm_ci(auc)),
                      interval(poi) if poi else "—", f"{100 * rate:.1f}%",
@@ -355,7 +346,7 @@ def per_env_section(data: StudyData) -> list[str]:
             final = scores(data, env, agent, "final")
             diverged = " (diverged)" if run.summary.get("divergence") else ""
             q = last_q(run)
-            rows.append([AGENT_LABELS[agent] + diverged, number(float(curves[:, -1].mean())),
+            rows.append([AGENTS[agent].label + diverged, number(float(curves[:, -1].mean())),
                          interval(stats.mean_ci(final)), number(float(stats.iqm(final))),
                          interval(stats.mean_ci(scores(data, env, agent, "auc"))),
                          f"{100 * acting_rate(run):.1f}%", f"{100 * differ_rate(run):.1f}%",
@@ -427,7 +418,7 @@ def aggregate_figure(data: StudyData, path: Path) -> Path:
         est = np.array([i.estimate for i in intervals])
         err = np.array([[i.estimate - i.low, i.high - i.estimate] for i in intervals]).T
         ax.errorbar(est, y, xerr=err, fmt="o", capsize=3)
-        ax.set_yticks(y, [AGENT_LABELS[a] for a in agents] if metric == "final" else [])
+        ax.set_yticks(y, [AGENTS[a].label for a in agents] if metric == "final" else [])
         _labelled(ax, f"IQM of the {METRICS[metric]}", "normalised score", "")
     return _save(fig, path)
 
@@ -440,7 +431,7 @@ def profiles_figure(data: StudyData, path: Path) -> Path:
     ax = Figure(figsize=(7, 4.2)).subplots()
     for agent in agents:
         fraction, low, high = stats.performance_profile(per_task(data, agent, "final"), taus)
-        (line,) = ax.plot(taus, fraction, label=AGENT_LABELS[agent], lw=1.3)
+        (line,) = ax.plot(taus, fraction, label=AGENTS[agent].label, lw=1.3)
         ax.fill_between(taus, low, high, color=line.get_color(), alpha=0.15, lw=0)
     _labelled(ax, "Performance profiles (final score, all environments)", "normalised score τ",
               "fraction of runs > τ")
@@ -458,7 +449,7 @@ def sample_efficiency_figure(data: StudyData, path: Path) -> Path:
         points = min(c.shape[1] for c in curves)
         x = np.arange(1, points + 1) / points
         intervals = [stats.aggregate_iqm_ci([c[:, p] for c in curves]) for p in range(points)]
-        (line,) = ax.plot(x, [i.estimate for i in intervals], label=AGENT_LABELS[agent], lw=1.3)
+        (line,) = ax.plot(x, [i.estimate for i in intervals], label=AGENTS[agent].label, lw=1.3)
         ax.fill_between(x, [i.low for i in intervals], [i.high for i in intervals],
                         color=line.get_color(), alpha=0.15, lw=0)
     _labelled(ax, "Sample efficiency: IQM over the budget", "fraction of the budget",
@@ -478,7 +469,7 @@ def per_env_figure(data: StudyData, path: Path) -> Path:
             if (env, agent) in data.runs:
                 steps, curves = greedy_curves(data.runs[(env, agent)])
                 ax.plot(steps, normalise(data, env, curves).mean(axis=0), lw=1.2,
-                        label=AGENT_LABELS[agent])
+                        label=AGENTS[agent].label)
         _labelled(ax, env, "steps", "normalised greedy score")
     for ax in axes[len(data.envs):]:
         ax.set_visible(False)
