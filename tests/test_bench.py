@@ -1,4 +1,5 @@
-"""`npvdqn bench --quick --json`: one JSON object with the documented keys (not the timings)."""
+"""`npvdqn bench`: the FLOP count, the JSON keys of `--quick --json` (not the timings), and a
+small full run, whose rows and summary look-ups must agree on the processes."""
 
 from __future__ import annotations
 
@@ -23,7 +24,8 @@ def test_quick_json_has_the_keys(capsys):
     result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     for key in ("npv_sps_10seeds", "dqn_sps_10seeds", "flops_fraction"):
         assert isinstance(result[key], float) and result[key] > 0, key
-    assert "sb3_sps" in result and result["sb3_sps"] is None  # --quick skips SB3
+    assert result["sb3_sps"] is None  # --quick skips SB3, and says so, installed or not
+    assert result["sb3_status"] == "not asked (--sb3-repeats 0)"
     assert {r["variant"] for r in result["rows"]} == {"dqn", "npv", "H=3 separate"}
 
 
@@ -49,3 +51,15 @@ def test_same_round_ratios_divide_this_rounds_rows():
         "npv_10seeds_workers / purejaxrl_10seeds": 2.5, "npv_10seeds_workers / sb3": 60.0}
     # Without PureJaxRL and SB3 only NPV / DQN is left; on one core, 10 seeds in 1 process.
     assert same_round_ratios(rows, [], None, processes=1) == {"npv_1seed / dqn_1seed": 0.5}
+
+
+def test_a_small_run_without_the_family_finds_its_rows(capsys):
+    # 10 seeds x 2,000 steps is below runners.parallel.AUTO_MIN_TOTAL_STEPS: every row trains
+    # in one process, and the summary must look its rows up with that count (it once asked
+    # for the two processes of a full-size run and found no row: a TypeError after the timing).
+    argv = ["bench", "--steps", "2000", "--repeats", "1", "--sb3-repeats", "0", "--no-family"]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out
+    assert "SB3: not asked (--sb3-repeats 0)" in printed
+    assert "| gridworld | npv-shared | 10 | 1 |" in printed
+    assert "same-round ratio npv_1seed / dqn_1seed:" in printed

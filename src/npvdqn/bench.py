@@ -255,7 +255,9 @@ def bench(json: bool = False, quick: bool = False, steps: int = 20_000, repeats:
         family_cases = ("H=3 separate",) if family else ()
     hidden = (120, 84)
     load_before = _load()
-    processes = resolve_workers(workers, 10)
+    # The processes of a 10-seed run over the workers, as time_project records it in each row
+    # (a run of few steps in all trains in one process, runners.parallel.AUTO_MIN_TOTAL_STEPS).
+    processes = resolve_workers(workers, 10, 10 * steps)
     peak_one = matmul_rate(4, hidden, 2, iterations=iterations)
     peak_all = (matmul_rate_processes(processes, 4, hidden, 2, iterations)
                 if processes > 1 else peak_one)
@@ -287,6 +289,9 @@ def bench(json: bool = False, quick: bool = False, steps: int = 20_000, repeats:
                      for seeds in (1, 10)]
     sb3 = time_sb3(steps, learning_starts=learning_starts, repeats=sb3_repeats) \
         if sb3_repeats else None
+    sb3_status = ("timed" if sb3 is not None else
+                  "not asked (--sb3-repeats 0)" if not sb3_repeats else
+                  "not installed (pip install -e '.[bench]')")
 
     def find(variant, seeds=10):
         return find_row(rows, variant, seeds, procs=processes)
@@ -295,6 +300,7 @@ def bench(json: bool = False, quick: bool = False, steps: int = 20_000, repeats:
         "npv_sps_10seeds": find("npv")["sps"],
         "dqn_sps_10seeds": find("dqn")["sps"],
         "sb3_sps": sb3,
+        "sb3_status": sb3_status,
         "purejaxrl": reference,
         "ratios": same_round_ratios(rows, reference, sb3, processes=processes),
         "flops_fraction": find("npv")["flops_fraction"],
@@ -362,7 +368,7 @@ def _print_table(summary: dict, sb3: float | None) -> None:
     if sb3:
         print(f"| cartpole | SB3 DQN (PyTorch) | 1 | 1 | {sb3:,.0f} | - | - | - | 1x |")
     else:
-        print("SB3: not installed (pip install 'npvdqn[bench]')")
+        print(f"SB3: {summary['sb3_status']}")
     if not summary["purejaxrl"]:
         print("PureJaxRL: not timed (--purejaxrl PATH/TO/purejaxrl/dqn.py)")
     for name, ratio in summary["ratios"].items():
