@@ -7,6 +7,7 @@ import time
 import matplotlib.image
 import pytest
 
+import npvdqn.reproduce as reproducing
 from npvdqn.cli import main
 from npvdqn.presets import EXPERIMENTS, quick, read_experiments
 
@@ -64,7 +65,15 @@ def test_report_has_quick_banner_every_claim_and_links(quick_out):
     assert re.search(r"\bnan\b", text, flags=re.IGNORECASE) is None
 
 
-def test_second_call_skips_finished_runs(quick_out, capsys):
+def test_second_call_skips_finished_runs(quick_out, capsys, monkeypatch):
+    """... and records the commit as it was before the call wrote its own files."""
+    before = (quick_out / "reproduce.json").read_bytes()
+
+    def provenance():  # as git_commit sees a checkout that holds OUT
+        written = (quick_out / "reproduce.json").read_bytes() != before
+        return {"git_commit": "abc" + ("+dirty" if written else "")}
+
+    monkeypatch.setattr(reproducing, "provenance", provenance)
     capsys.readouterr()
     start = time.perf_counter()
     assert main(["reproduce", "--out", str(quick_out), "--quick"]) == 0
@@ -74,6 +83,7 @@ def test_second_call_skips_finished_runs(quick_out, capsys):
     assert printed.count("already done") == total_runs
     assert "training " not in printed
     assert elapsed < 30  # plotting and the report only
+    assert json.loads((quick_out / "reproduce.json").read_text())["git_commit"] == "abc"
 
 
 def test_plot_and_report_rebuild_from_disk(quick_out):

@@ -16,6 +16,9 @@ from __future__ import annotations
 import shutil
 import time
 from pathlib import Path
+from typing import Annotated
+
+import tyro
 
 from npvdqn.config import Config
 from npvdqn.presets import (
@@ -84,20 +87,26 @@ def _run_experiment(out: Path, name: str, quick: bool, overwrite: bool, record: 
         record.setdefault(name, {})[run] = {"train_seconds": _train_run(path, config, workers)}
 
 
+ALL = tyro.conf.arg(help_behavior_hint="(default: all)")  # not tyro's "(default: )"
+
+
 def reproduce(out: Path = Path("results/paper"), quick: bool = False,
-              only: tuple[str, ...] = (), overwrite: bool = False, workers: int = 0) -> Path:
+              only: Annotated[tuple[str, ...], ALL] = (), overwrite: bool = False,
+              workers: int = 0) -> Path:
     """Train every preset run (or those of `only`), then write the figures and the report.
 
     Args:
         out: Folder of the reproduction: OUT/<experiment>/<run>/, figures/, report.md.
         quick: 2 seeds and 4,000 steps per run: checks the pipeline, says nothing of the paper.
-        only: Experiments to run (default: all): cartpole, gridworld, cartpole-literal,
-            selectors.
+        only: Experiments to run: cartpole, gridworld, cartpole-literal, selectors.
         overwrite: Retrain finished runs, and replace a reproduction of the other kind.
         workers: Processes to split each run's seeds over (0: one per CPU core); results are
             the same for any number.
     """
     start = time.perf_counter()
+    # Taken before this call writes anything: its own reproduce.json and report.md, written
+    # into a checkout (results/paper), would otherwise mark the commit "+dirty".
+    made_by = provenance()
     out = Path(out)
     names = select(only)
     if out.exists() and not out.is_dir():
@@ -107,7 +116,7 @@ def reproduce(out: Path = Path("results/paper"), quick: bool = False,
     record = manifest["experiments"]
     for name in names:
         _run_experiment(out, name, quick, overwrite, record, workers)
-        manifest.update(provenance())
+        manifest.update(made_by)
         _write_manifest(out, manifest)  # after each experiment, so a crash keeps the times
     manifest["last_call"] = {"experiments": names, "train_and_skip_seconds":
                              time.perf_counter() - start}
