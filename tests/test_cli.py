@@ -12,6 +12,7 @@ import pandas as pd
 import pytest
 from conftest import requires
 
+import npvdqn
 from npvdqn import api
 from npvdqn.cli import main
 
@@ -161,3 +162,49 @@ def test_a_first_short_run_evaluates_once_at_the_end(tmp_path, capsys):
     assert err == ["npvdqn: --steps 1,500 is below the default --eval-every 5,000: one "
                    "evaluation, at the end (give --eval-every for more)"]
     assert pd.read_csv(out / "evals.csv")["step"].unique().tolist() == [1500]
+
+
+@pytest.mark.parametrize("quiet", [True, False])
+def test_the_summary_line_is_printed_with_or_without_the_bar(tmp_path, capsys, quiet):
+    """--quiet drops the progress bar only; off a terminal the bar is one whole line, not cut
+    at 80 columns with "…"."""
+    out = tmp_path / "run"
+    args = ["train", "--env", "gridworld", *TINY[:-1], "--grid-max-steps", "100", "--out",
+            str(out)]
+    assert main(args + (["--quiet"] if quiet else [])) == 0
+    printed = capsys.readouterr().out.strip().splitlines()
+    assert printed[-1].startswith("npv on gridworld, 2 seeds x 1,200 steps: final greedy return")
+    assert printed[-1].endswith(f"-> {out}")
+    bar = [line for line in printed if "steps/s" in line and "recent return" in line]
+    assert bar == [] if quiet else len(bar) == 1 and "…" not in bar[0]
+
+
+def test_make_train_on_a_gymnasium_env_says_why_not():
+    config = npvdqn.Config(env="gymnasium:CartPole-v1")
+    with pytest.raises(npvdqn.ConfigError) as error:
+        npvdqn.make_train(config)
+    message = str(error.value)
+    assert "steps on the host" in message and "npvdqn.train" in message
+    assert "gymnasium:ID" not in message  # not offered as allowed while refused
+
+
+def test_reproduce_help_names_the_default_of_only(capsys):
+    with pytest.raises(SystemExit):
+        main(["reproduce", "--help"])
+    assert "(default: )" not in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(("argv", "hidden", "extras"), [
+    (["study", "--quick"], "ray", "sweep,gymnax"),
+    (["study", "--quick"], "gymnax", "sweep,gymnax"),
+    (["sweep", "sweep.toml"], "ray", "sweep"),
+])
+def test_a_command_whose_extra_is_missing_says_which_in_one_line(argv, hidden, extras, tmp_path,
+                                                                 capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, hidden, None)  # find_spec: not installed
+    out = tmp_path / "out"
+    assert main([*argv, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and err.startswith("npvdqn: error:")
+    assert f"needs {hidden}" in err and f"pip install -e '.[{extras}]'" in err
+    assert not out.exists()

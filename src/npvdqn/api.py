@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from npvdqn.checkpoint import Checkpoint, Checkpointer, load_for_resume, resume_folders
@@ -32,17 +33,25 @@ from npvdqn.results import (
 )
 from npvdqn.runners import PeriodObserver, PeriodOutput, make_runner
 
+# Where the output is not a terminal (a pipe, a log file) rich draws the bar once, at the end,
+# 80 columns wide, and cuts what does not fit with "…"; this width keeps the whole line.
+LOG_WIDTH = 160
+
 
 class _ProgressBar:
     """A rich progress bar, updated between evaluation periods (never inside the program)."""
 
     def __init__(self, config: Config):
         self.config = config
+        console = Console()
+        if not console.is_terminal:
+            console = Console(width=LOG_WIDTH)
         self.progress = Progress(
             TextColumn(f"{config.algo} {config.env} x{config.seeds} seeds"), BarColumn(),
             TextColumn("{task.completed:,}/{task.total:,} steps"),
             TextColumn("{task.fields[rate]:,.0f} steps/s"),
-            TextColumn("recent return {task.fields[ret]:.1f}"), TimeElapsedColumn())
+            TextColumn("recent return {task.fields[ret]:.1f}"), TimeElapsedColumn(),
+            console=console)
         self.task = self.progress.add_task("train", total=config.steps, rate=0.0,
                                            ret=float("nan"))
         self.start = time.perf_counter()

@@ -216,7 +216,8 @@ def checkpoint_folder(path: str | Path) -> Path:
         if (candidate / STATE_FILE).is_file():
             return candidate
     raise CheckpointError(f"invalid run={str(path)!r}: not a run folder with a checkpoint "
-                          f"(no {CHECKPOINT_DIR}/{STATE_FILE}; train it with `npvdqn train`)")
+                          f"(no {CHECKPOINT_DIR}/{STATE_FILE}): train it with `npvdqn train`, "
+                          "or from Python with npvdqn.train(config, out=DIR, checkpoints=True)")
 
 
 def load(path: str | Path, *, with_outputs: bool = True) -> Checkpoint:

@@ -7,6 +7,7 @@ naming the field, the value and what is allowed, with exit code 2 and nothing wr
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import sys
 import warnings
 from pathlib import Path
@@ -148,6 +149,27 @@ COMMANDS = {"train": train, "reproduce": reproduce, "plot": plot, "report": repo
             "study": study, "eval": evaluate, "render": render, "bench": bench}
 
 
+# The packages a command needs beyond the default install, and the extra that brings each.
+# (`train --env gymnax:…`, `--tensorboard` and `bench`'s SB3 rows say so where they need it.)
+EXTRAS_OF = {"study": (("ray", "sweep"), ("gymnax", "gymnax")), "sweep": (("ray", "sweep"),)}
+
+
+def _missing_extras(argv: list[str]) -> str | None:
+    """One line naming the extras `npvdqn COMMAND` needs that are not installed, or None;
+    checked before the command starts, so that it writes nothing."""
+    if not argv or {"-h", "--help"} & set(argv):
+        return None
+    needed = EXTRAS_OF.get(argv[0], ())
+    missing = [(module, extra) for module, extra in needed
+               if importlib.util.find_spec(module) is None]
+    if not missing:
+        return None
+    modules = " and ".join(module for module, _ in missing)
+    extras = ",".join(extra for _, extra in needed)
+    return (f"`npvdqn {argv[0]}` needs {modules}, not installed here: "
+            f"python -m pip install -e '.[{extras}]' (or pip install 'npvdqn[{extras}]')")
+
+
 def _one_line_warning(message, category, filename, lineno, line=None) -> str:
     if issubclass(category, DivergenceWarning):
         return f"npvdqn: warning: {message}\n"
@@ -186,6 +208,10 @@ def main(argv: list[str] | None = None) -> int:
     enable_compilation_cache()
     warnings.formatwarning = _one_line_warning
     argv = _short_runs_evaluate_at_the_end(sys.argv[1:] if argv is None else list(argv))
+    missing = _missing_extras(argv)
+    if missing:
+        print(f"npvdqn: error: {missing}", file=sys.stderr)
+        return 2
     try:
         tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="npvdqn", args=argv)
     except (ConfigError, OutputDirError, ReproduceError, CheckpointError,

@@ -66,6 +66,11 @@ def make_jax_env(name: str) -> tuple[Any, Any]:
     """`(env, params)` for `gymnax:ID` or a registered name; ConfigError if there is none."""
     if name.startswith(GYMNAX_PREFIX):
         return make_gymnax_env(name.removeprefix(GYMNAX_PREFIX))
+    if name.startswith(GYMNASIUM_PREFIX):
+        raise ConfigError("env", name, "a gymnasium: env steps on the host, outside any "
+                          "compiled program, so it has no JAX train function; train it with "
+                          "npvdqn.train; JAX envs are: cartpole, gridworld, gymnax:ID or a name "
+                          "registered with npvdqn.envs.register_jax_env")
     if name in _REGISTRY:
         return _REGISTRY[name]()
     for entry_point in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP, name=name):
