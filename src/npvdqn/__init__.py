@@ -1,5 +1,12 @@
 """npvdqn: NPV-DQN and DQN in JAX, the paper's two test beds, and tools to test its claims.
 
+    import npvdqn
+    result = npvdqn.train(npvdqn.Config(env="gridworld", seeds=2, steps=10_000),
+                          out="runs/grid", checkpoints=True)   # checkpoints: a saved agent
+    policy = npvdqn.load_agent("runs/grid")                    # seed 0's greedy policy
+    returns, lengths = npvdqn.greedy_episodes(policy, episodes=5)
+    npvdqn.render_gif(policy.config, npvdqn.greedy_rollout(policy), "grid.gif")
+
 Importing the package registers the patrol gridworld with Gymnasium as `npvdqn/PatrolGrid-v0`.
 """
 
@@ -7,10 +14,12 @@ from npvdqn import envs  # noqa: F401  (registers npvdqn/PatrolGrid-v0)
 from npvdqn.api import resume, train
 from npvdqn.config import Config
 from npvdqn.errors import CheckpointError, ConfigError
-from npvdqn.policy import load_agent
+from npvdqn.policy import Policy, greedy_episodes, greedy_rollout, load_agent
+from npvdqn.render import render_gif
 from npvdqn.results import RunResult, read_run, write_run
 from npvdqn.runners import make_train
 
-__all__ = ["CheckpointError", "Config", "ConfigError", "RunResult", "load_agent", "make_train",
-           "read_run", "resume", "train", "write_run"]
+__all__ = ["CheckpointError", "Config", "ConfigError", "Policy", "RunResult", "greedy_episodes",
+           "greedy_rollout", "load_agent", "make_train", "read_run", "render_gif", "resume",
+           "train", "write_run"]
 __version__ = "0.1.0"
