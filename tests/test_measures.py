@@ -49,7 +49,7 @@ def test_identical_runs_by_hand():
 
 
 def test_final_state_lines_of_the_paper_grid():
-    # SPEC.md §3: random −5072.13, γ=0.99-optimal −1006.08, optimum −296.08.
+    # docs/decisions.md: random −5072.13, γ=0.99-optimal −1006.08, optimum −296.08.
     config = npvdqn.Config(env="gridworld", algo="dqn")
     plateau = measures.final_state_line(config, "plateau", 0.95)
     assert plateau.target_return == pytest.approx(-1006.08, abs=0.01)

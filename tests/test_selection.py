@@ -223,7 +223,7 @@ def test_gap_measure_probability_is_finite_and_bounded(q_long, q_short):
 
 
 def test_range_measure_two_distinct_actions_is_dqn():
-    # SPEC.md section 2: with two actions and distinct values, both ratios are 0, so r' < r
+    # docs/decisions.md: with two actions and distinct values, both ratios are 0, so r' < r
     # never holds and P = 0 for both rules.
     for rule in RULES:
         p = short_probability(jnp.array([0.3, 0.2]), jnp.array([-5.0, 9.0]), rule=rule)

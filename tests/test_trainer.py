@@ -72,7 +72,7 @@ def test_tables_have_the_promised_columns(grid_npv):
 
 
 def test_cartpole_paper_rule_never_takes_the_short_action(cartpole_npv):
-    # Two actions: `second` is `min`, so ratio is 0 for both networks (SPEC.md §2).
+    # Two actions: `second` is `min`, so ratio is 0 for both networks (docs/decisions.md).
     _, result = cartpole_npv
     assert (result.episodes["short_frac"] == 0).all()
     assert result.summary["short_frac"] == 0

@@ -1,6 +1,6 @@
 """The one typed, frozen configuration of a training run, and its validation.
 
-Every hyperparameter of SPEC.md §2 is a field here with the paper-faithful default. The
+Every hyperparameter of docs/decisions.md is a field here with the paper-faithful default. The
 dataclass doubles as the CLI (tyro reads the field docstrings as `--help` text). Nothing writes
 into a Config after it is built; derived values are properties.
 """
@@ -34,7 +34,7 @@ __all__ = ["Config", "ConfigError", "validate"]
 
 @dataclass(frozen=True)
 class Config:
-    """NPV-DQN / DQN training configuration (defaults: the paper's settings, SPEC.md §2)."""
+    """NPV-DQN / DQN training configuration (defaults: the paper's settings, docs/decisions.md)."""
 
     env: str = "cartpole"
     """`cartpole` (CartPole-v1 dynamics in JAX), `gridworld` (the patrol grid), `gymnasium:ID`
@@ -48,7 +48,9 @@ class Config:
     seed: int = 0
     """First seed; the runs use seeds `seed, seed+1, …, seed+seeds-1`. >= 0."""
     steps: int = 100_000
-    """Environment steps per run. A multiple of `eval_every`, > `learning_starts`."""
+    """Environment steps per run. A multiple of `eval_every`, > `learning_starts`. (On the
+    command line a `--steps` below the default `--eval-every`, with no `--eval-every` given,
+    sets `eval_every` to it: one evaluation, at the end.)"""
     envs_per_seed: int = 1
     """`gymnasium:` envs only: environments per seed, stepped together in Gymnasium's vector
     env; `steps` counts all their transitions (the same gradient steps per transition as
@@ -62,7 +64,8 @@ class Config:
     k: float = 2.0
     """Exponent k of eq. 10 in the probability of taking Q''s action. > 0."""
     rule: Rule = "paper"
-    """Selector rule: `paper` = eq. 10 as printed, `intent` = the text's intent (SPEC.md §2)."""
+    """Selector rule: `paper` = eq. 10 as printed, `intent` = the text's intent
+    (docs/decisions.md)."""
     ambiguity: Ambiguity = "range"
     """Ambiguity measure: `range` = eq. 11's ratio, `gap` = exp(-(1-γ)(max-second)/tau)."""
     tau: float = 1.0
@@ -117,7 +120,7 @@ class Config:
     truncation_is_termination: bool = False
     """Paper-literal time-limit semantics: a truncation is stored as a termination, so the TD
     target does not bootstrap through a time limit, as the paper's Algorithm 2 and PureJaxRL
-    do; off by default (SPEC §2: a time limit is a truncation)."""
+    do; off by default (docs/decisions.md: a time limit is a truncation)."""
 
     eps_start: float = 1.0
     """Initial ε of ε-greedy exploration, in [0, 1]."""

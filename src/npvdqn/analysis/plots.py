@@ -229,7 +229,8 @@ def short_selection(runs: Runs, path: Path, title: str) -> Path:
     ax = _axes()
     draw_short_selection(ax, runs)
     if any(r.config.env == "cartpole" and r.config.ambiguity == "range" for r in runs.values()):
-        # SPEC.md §2: with two actions eq. 11's ratio is 0 for both nets whenever values differ.
+        # With two actions eq. 11's ratio is 0 for both nets whenever values differ
+        # (docs/decisions.md).
         title += "\n(CartPole with the range ambiguity: Q' never acts, so its curve is flat 0)"
     _style(ax, title, "training episode", "fraction of steps acting on Q'")
     return _save(ax.figure, path)

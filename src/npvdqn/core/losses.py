@@ -5,7 +5,7 @@ Algorithm 1 (and Algorithm 2, once per discount) trains Q(s, a) towards
     y = r + γ · max_a' Q̂(s', a')   otherwise,
 by a gradient step on the squared TD error (y − Q(s, a))². NPV-DQN calls the same functions
 twice: with `gamma` for Q and with `gamma_short` for Q'. Only a true termination cuts the
-bootstrap; a time limit (truncation) does not (SPEC.md section 2), which is why no function
+bootstrap; a time limit (truncation) does not (docs/decisions.md), which is why no function
 here takes a `truncated` argument.
 """
 

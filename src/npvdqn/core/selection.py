@@ -3,7 +3,7 @@
 The paper (Algorithm 2) keeps a long-horizon action-value function Q (discount `gamma`) and a
 short-horizon one Q' (discount `gamma_short`). When Q' has the clearer maximum, the agent
 takes `argmax Q'` with a probability P (eq. 10), built from an ambiguity measure of each
-Q-vector (eq. 11). The decisions of SPEC.md section 2 are implemented here:
+Q-vector (eq. 11). The decisions of docs/decisions.md are implemented here:
 
 - ratio with all values equal (0/0 in the paper) is 1: every action ties;
 - with one action, every ambiguity measure is 1 (there is nothing to choose between);
@@ -57,7 +57,7 @@ def ratio(q: jax.Array) -> jax.Array:
 
     `second` is the second-highest value counted with multiplicity, so a tie at the top
     gives `second == max` and ratio 1; a clear maximum gives a ratio near 0. Where all
-    values are equal (0/0 in the paper) the ratio is 1 (SPEC.md section 2), computed with
+    values are equal (0/0 in the paper) the ratio is 1 (docs/decisions.md), computed with
     a safe denominator so that no NaN appears in either branch. With two actions
     `second == min`, so the ratio is 0 whenever the two values differ. With one action the
     ratio is defined as 1.
@@ -80,7 +80,7 @@ def ratio(q: jax.Array) -> jax.Array:
 
 
 def gap_ambiguity(q: jax.Array, *, gamma: float, tau: float = 1.0) -> jax.Array:
-    """The `gap` measure (SPEC.md section 2): `exp(-(1 - gamma) * (max(q) - second(q)) / tau)`.
+    """The `gap` measure (docs/decisions.md): `exp(-(1 - gamma) * (max(q) - second(q)) / tau)`.
 
     1 at a tie at the top, towards 0 for a clear maximum. The factor `(1 - gamma)` turns a
     gap between discounted returns into per-step reward units, so that Q (`gamma`) and Q'
@@ -252,8 +252,8 @@ def select_action(
 def candidate_head(q_short: jax.Array, short_gammas: Sequence[float], *, measure: str,
                    tau: float = 1.0) -> jax.Array:
     """Among the short heads `q_short` [K, A] (discounts `short_gammas`, longest first), the
-    one whose maximum is least ambiguous (SPEC §5): the argmin of each head's ambiguity, ties to
-    the longer horizon. An int32 index into the K short heads."""
+    one whose maximum is least ambiguous (docs/family.md): the argmin of each head's ambiguity,
+    ties to the longer horizon. An int32 index into the K short heads."""
     ambiguity_of = ambiguity_function(measure)
     values = jnp.stack([ambiguity_of(q_short[i], gamma=g, tau=tau)
                         for i, g in enumerate(short_gammas)])

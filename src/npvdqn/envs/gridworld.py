@@ -1,11 +1,12 @@
 """The paper's patrol gridworld as a pure JAX environment, with its exact reference returns.
 
 An agent on the integer grid [-hw, hw]² chases a goal that starts in the top-left corner and,
-each time it is reached, moves clockwise to the next corner (SPEC.md §3). ``optimal_return`` and
-``random_policy_return`` compute, by finite-horizon dynamic programming in numpy, the best
-achievable return and the uniform-random policy's expected return: the reference lines for
-learning curves. ``discounted_optimal_return`` computes what a learner that maximises the
-discounted return (and bootstraps through time-limit truncations) can at best score.
+each time it is reached, moves clockwise to the next corner (docs/decisions.md).
+``optimal_return`` and ``random_policy_return`` compute, by finite-horizon dynamic
+programming in numpy, the best achievable return and the uniform-random policy's expected
+return: the reference lines for learning curves. ``discounted_optimal_return`` computes what
+a learner that maximises the discounted return (and bootstraps through time-limit
+truncations) can at best score.
 """
 
 import functools
