@@ -1,4 +1,5 @@
-"""report.md: each claim of SPEC.md §4 against the data, with intervals, tests and a verdict.
+"""report.md: each of the paper's claims (docs/decisions.md lists them) against the data, with
+intervals, tests and a verdict.
 
 Every number in the report is computed here from the run folders and reproduce.json; the only
 numbers in the text are the paper's own words and the claims' definitions (episodes 15, 60 and
@@ -453,8 +454,8 @@ def identical_section(experiments: Experiments) -> list[str]:
             never = [f"{name}/{r}" for r in (a, b) if runs[r].config.algo == "npv"
                      and runs[r].summary["short_frac"] == 0]
             why = (f" Q' never acted in {', '.join(never)}: with two actions eq. 11's ratio is 0 "
-                   "for both networks whenever the values differ (SPEC.md §2), so the selector "
-                   "cannot fire." if never else "")
+                   "for both networks whenever the values differ (docs/decisions.md), so the "
+                   "selector cannot fire." if never else "")
             lines.append(f"- {identical_note(f'{name}/{a}', f'{name}/{b}')}: their curves lie on "
                          f"top of each other in every figure (the second one drawn dashed).{why}")
     return ["## Identical runs", ""] + lines + [""] if lines else []
@@ -475,6 +476,13 @@ def selector_table(experiments: Experiments) -> list[str]:
                    "mean over seeds of the episodes' share"], lines)
 
 
+def _setting(value) -> str:
+    """A config value as the command line takes it: a sequence as its items, `0.9, 0.7`."""
+    if isinstance(value, list | tuple):
+        return f"`{', '.join(str(v) for v in value)}`"
+    return f"`{value}`"
+
+
 def settings_section(experiments: Experiments) -> list[str]:
     """Fields equal in every run once, then each run's own values of the others."""
     configs = {f"{e}/{r}": res.config.to_dict() for e, runs in experiments.items()
@@ -484,9 +492,9 @@ def settings_section(experiments: Experiments) -> list[str]:
     varying = [f for f in fields if f not in shared]
     first = next(iter(configs.values()))
     lines = ["Settings shared by every run:", ""]
-    lines += _table(["field", "value"], [[f, f"`{first[f]}`"] for f in shared])
+    lines += _table(["field", "value"], [[f, _setting(first[f])] for f in shared])
     lines += ["", "Settings that differ between runs:", ""]
-    lines += _table(["run", *varying], [[name, *(f"`{c[f]}`" for f in varying)]
+    lines += _table(["run", *varying], [[name, *(_setting(c[f]) for f in varying)]
                                         for name, c in configs.items()])
     seeds = {name: res.config.seed_list for runs in experiments.values()
              for name, res in runs.items()}
