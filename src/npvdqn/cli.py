@@ -45,7 +45,7 @@ def train(config: Annotated[Config, tyro.conf.OmitArgPrefixes], out: Path = Path
         config: The run's settings (defaults: the paper's).
         out: Results folder (config.json, episodes.csv, evals.csv, train_log.csv, summary.json).
         overwrite: Replace `out` if it exists and is not empty.
-        quiet: No progress bar.
+        quiet: No progress bar (the summary line is printed either way).
         tensorboard: Also log to TensorBoard in this folder, one run per seed (off by default).
         resume: Continue the stopped run in this folder from its last checkpoint (saved in
             DIR/checkpoint every --checkpoint-every steps and at the end), with the config
