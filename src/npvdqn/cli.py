@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import importlib.util
 import sys
 import warnings
 from pathlib import Path
@@ -30,7 +31,6 @@ from npvdqn.errors import (
     RunFolderError,
 )
 from npvdqn.policy import greedy_episodes, greedy_rollout, load_agent
-from npvdqn.powered import powered_study
 from npvdqn.reproduce import ReproduceError, plot, report, reproduce
 from npvdqn.results import OutputDirError
 from npvdqn.study import study as run_study
@@ -46,7 +46,7 @@ def train(config: Annotated[Config, tyro.conf.OmitArgPrefixes], out: Path = Path
         config: The run's settings (defaults: the paper's).
         out: Results folder (config.json, episodes.csv, evals.csv, train_log.csv, summary.json).
         overwrite: Replace `out` if it exists and is not empty.
-        quiet: No progress bar.
+        quiet: No progress bar (the summary line is printed either way).
         tensorboard: Also log to TensorBoard in this folder, one run per seed (off by default).
         resume: Continue the stopped run in this folder from its last checkpoint (saved in
             DIR/checkpoint every --checkpoint-every steps and at the end), with the config
@@ -153,6 +153,8 @@ def study(*args, **kwargs) -> Path:
         if unused:
             raise ConfigError("suite", "powered", f"runs its own agents and pilot; drop "
                               f"{' '.join(unused)}")
+        from npvdqn.powered import powered_study  # SciPy and matplotlib only when it runs
+
         return powered_study(kwargs["out"], quick=kwargs["quick"], address=kwargs["address"],
                              overwrite=kwargs["overwrite"])
     return run_study(*args, **kwargs)
@@ -160,6 +162,27 @@ def study(*args, **kwargs) -> Path:
 
 COMMANDS = {"train": train, "reproduce": reproduce, "plot": plot, "report": report, "sweep": sweep,
             "study": study, "eval": evaluate, "render": render, "bench": bench}
+
+
+# The packages a command needs beyond the default install, and the extra that brings each.
+# (`train --env gymnax:…`, `--tensorboard` and `bench`'s SB3 rows say so where they need it.)
+EXTRAS_OF = {"study": (("ray", "sweep"), ("gymnax", "gymnax")), "sweep": (("ray", "sweep"),)}
+
+
+def _missing_extras(argv: list[str]) -> str | None:
+    """One line naming the extras `npvdqn COMMAND` needs that are not installed, or None;
+    checked before the command starts, so that it writes nothing."""
+    if not argv or {"-h", "--help"} & set(argv):
+        return None
+    needed = EXTRAS_OF.get(argv[0], ())
+    missing = [(module, extra) for module, extra in needed
+               if importlib.util.find_spec(module) is None]
+    if not missing:
+        return None
+    modules = " and ".join(module for module, _ in missing)
+    extras = ",".join(extra for _, extra in needed)
+    return (f"`npvdqn {argv[0]}` needs {modules}, not installed here: "
+            f"python -m pip install -e '.[{extras}]' (or pip install 'npvdqn[{extras}]')")
 
 
 def _one_line_warning(message, category, filename, lineno, line=None) -> str:
@@ -200,6 +223,10 @@ def main(argv: list[str] | None = None) -> int:
     enable_compilation_cache()
     warnings.formatwarning = _one_line_warning
     argv = _short_runs_evaluate_at_the_end(sys.argv[1:] if argv is None else list(argv))
+    missing = _missing_extras(argv)
+    if missing:
+        print(f"npvdqn: error: {missing}", file=sys.stderr)
+        return 2
     try:
         tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="npvdqn", args=argv)
     except (ConfigError, OutputDirError, ReproduceError, CheckpointError,

@@ -57,7 +57,7 @@ EXPERIMENTS: dict[str, Experiment] = {
          "npv": _npv("cartpole", gamma_short=0.7, rule="paper", ambiguity="range",
                      truncation_is_termination=True)}),
     "selectors": Experiment(
-        "selectors", "The alternative selectors of SPEC.md §2 (γ' = 0.7) on both test beds",
+        "selectors", "The alternative selectors of docs/decisions.md (γ' = 0.7) on both test beds",
         {f"{env}-{variant}": _npv(env, gamma_short=0.7, **fields)
          for env in ("cartpole", "gridworld")
          for variant, fields in (("intent", {"rule": "intent", "ambiguity": "range"}),

@@ -70,6 +70,11 @@ def make_jax_env(name: str) -> tuple[Any, Any]:
         return make_gymnax_env(name.removeprefix(GYMNAX_PREFIX))
     if name.startswith(TOYTEXT_PREFIX):
         return make_toytext_env(name.removeprefix(TOYTEXT_PREFIX))
+    if name.startswith(GYMNASIUM_PREFIX):
+        raise ConfigError("env", name, "a gymnasium: env steps on the host, outside any "
+                          "compiled program, so it has no JAX train function; train it with "
+                          "npvdqn.train; JAX envs are: cartpole, gridworld, gymnax:ID, "
+                          "toytext:ID or a name registered with npvdqn.envs.register_jax_env")
     if name in _REGISTRY:
         return _REGISTRY[name]()
     for entry_point in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP, name=name):
