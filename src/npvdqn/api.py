@@ -17,9 +17,16 @@ from typing import Any
 
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from npvdqn.checkpoint import Checkpoint, Checkpointer, load_for_resume, resume_folders
+from npvdqn.checkpoint import (
+    Checkpoint,
+    Checkpointer,
+    load_for_resume,
+    resume_folders,
+    run_folder,
+)
 from npvdqn.config import Config
 from npvdqn.errors import DivergenceError, DivergenceWarning, Interrupted
+from npvdqn.lock import hold
 from npvdqn.results import (
     RunResult,
     check_output_dir,
@@ -117,12 +124,13 @@ def train(config: Config, *, out: str | Path | None = None, overwrite: bool = Fa
         return _train(config, None, None, progress=progress, observers=observers,
                       workers=workers)
     out = Path(out)
-    check_output_dir(out, overwrite=overwrite)
-    work = staging_folder(out) if holds_files(out) else out
-    if work != out:
-        shutil.rmtree(work, ignore_errors=True)  # a replacing run stopped before: start afresh
-    return _train(config, out, work, progress=progress, observers=observers, workers=workers,
-                  checkpoints=checkpoints)
+    with hold(out):  # one process per folder (npvdqn.lock): its staging folder is this one's
+        check_output_dir(out, overwrite=overwrite)
+        work = staging_folder(out) if holds_files(out) else out
+        if work != out:
+            shutil.rmtree(work, ignore_errors=True)  # a replacing run stopped before: afresh
+        return _train(config, out, work, progress=progress, observers=observers,
+                      workers=workers, checkpoints=checkpoints)
 
 
 def resume(run: str | Path, *, progress: bool = False,
@@ -135,10 +143,11 @@ def resume(run: str | Path, *, progress: bool = False,
     is written as if the run had never stopped (the timings in summary.json are those of the
     resumed part), and checkpoints go on at the stored `checkpoint_every`.
     """
-    out, work = resume_folders(run)
-    checkpoint = load_for_resume(work)
-    return _train(checkpoint.config, out, work, progress=progress, observers=observers,
-                  workers=1, checkpoints=True, start_from=checkpoint)
+    with hold(run_folder(run)):
+        out, work = resume_folders(run)
+        checkpoint = load_for_resume(work)
+        return _train(checkpoint.config, out, work, progress=progress, observers=observers,
+                      workers=1, checkpoints=True, start_from=checkpoint)
 
 
 def _train(config: Config, out: Path | None, work: Path | None, *, progress: bool,

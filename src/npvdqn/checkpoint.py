@@ -265,6 +265,19 @@ class Checkpointer:
         self.saved = periods_done
 
 
+def run_folder(path: str | Path) -> Path:
+    """The run folder of `npvdqn train --resume PATH` (see `resume_folders`), found without
+    changing anything (the folder whose lock a resume holds)."""
+    path = Path(path)
+    if (path / STATE_FILE).is_file() or path.name == STATE_FILE:
+        folder = path if path.is_dir() else path.parent
+        if folder.name != CHECKPOINT_DIR:
+            raise CheckpointError(f"invalid resume={str(path)!r}: a checkpoint outside a run "
+                                  f"folder; give the folder that holds {CHECKPOINT_DIR}/")
+        return folder.parent
+    return path
+
+
 def resume_folders(path: str | Path) -> tuple[Path, Path]:
     """`(out, work)` for `npvdqn train --resume PATH`: the run folder the resumed run is
     written to, and the folder whose checkpoint it continues.
@@ -276,14 +289,7 @@ def resume_folders(path: str | Path) -> tuple[Path, Path]:
     replaces `out` when it finishes. A staging folder whose run had finished is left-over
     debris of the final swap and is removed.
     """
-    path = Path(path)
-    out = path
-    if (path / STATE_FILE).is_file() or path.name == STATE_FILE:
-        folder = path if path.is_dir() else path.parent
-        if folder.name != CHECKPOINT_DIR:
-            raise CheckpointError(f"invalid resume={str(path)!r}: a checkpoint outside a run "
-                                  f"folder; give the folder that holds {CHECKPOINT_DIR}/")
-        out = folder.parent
+    out = run_folder(path)
     staging = staging_folder(out)
     if (staging / CHECKPOINT_DIR / STATE_FILE).is_file():
         pending = load(staging, with_outputs=False)

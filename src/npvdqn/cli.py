@@ -18,7 +18,7 @@ from npvdqn.api import resume as resume_run
 from npvdqn.api import train as run_training
 from npvdqn.bench import bench
 from npvdqn.cache import enable_compilation_cache
-from npvdqn.checkpoint import load, resume_folders
+from npvdqn.checkpoint import load, resume_folders, run_folder
 from npvdqn.config import Config
 from npvdqn.errors import (
     CheckpointError,
@@ -28,6 +28,7 @@ from npvdqn.errors import (
     Interrupted,
     RunFolderError,
 )
+from npvdqn.lock import hold
 from npvdqn.policy import greedy_episodes, greedy_rollout, load_agent
 from npvdqn.reproduce import ReproduceError, plot, report, reproduce
 from npvdqn.results import OutputDirError
@@ -57,9 +58,11 @@ def train(config: Annotated[Config, tyro.conf.OmitArgPrefixes], out: Path = Path
     """
     if resume is not None:
         _refuse_flags_with_resume(config, out)
-        out, work = resume_folders(resume)  # a checkpoint folder given: its run folder
-        stored = load(work, with_outputs=False).config if tensorboard is not None else None
-        result = resume_run(out, progress=not quiet, observers=_loggers(tensorboard, stored))
+        with hold(run_folder(resume)):  # one process per run folder (npvdqn.lock)
+            out, work = resume_folders(resume)  # a checkpoint folder given: its run folder
+            stored = load(work, with_outputs=False).config if tensorboard is not None else None
+            result = resume_run(out, progress=not quiet,
+                                observers=_loggers(tensorboard, stored))
         config = result.config
     else:
         result = run_training(config, out=out, overwrite=overwrite, progress=not quiet,

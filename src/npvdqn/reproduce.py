@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 from npvdqn.config import Config
+from npvdqn.lock import holds_folder
 from npvdqn.presets import (
     EXPERIMENTS,
     MANIFEST,
@@ -84,6 +85,7 @@ def _run_experiment(out: Path, name: str, quick: bool, overwrite: bool, record: 
         record.setdefault(name, {})[run] = {"train_seconds": _train_run(path, config, workers)}
 
 
+@holds_folder("out")  # one process per folder (npvdqn.lock)
 def reproduce(out: Path = Path("results/paper"), quick: bool = False,
               only: tuple[str, ...] = (), overwrite: bool = False, workers: int = 0) -> Path:
     """Train every preset run (or those of `only`), then write the figures and the report.

@@ -29,6 +29,7 @@ from typing import Literal
 
 from npvdqn.config import Config, ConfigError
 from npvdqn.errors import Interrupted, RunFolderError
+from npvdqn.lock import holds_folder
 from npvdqn.presets import (
     AGENTS,
     PILOT_SEED,
@@ -210,6 +211,7 @@ def _check_kind(out: Path, manifest: dict | None, kind: dict, *, overwrite: bool
     return {**kind, "cells": {}}
 
 
+@holds_folder("out")  # one process per folder (npvdqn.lock)
 def study(suite: Suite = "core", agents: tuple[str, ...] = (),
           out: Path = Path("results/study"), quick: bool = False, pilot: bool = False,
           address: str | None = None, overwrite: bool = False) -> Path:

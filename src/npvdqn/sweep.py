@@ -54,6 +54,7 @@ import pandas as pd
 import tyro
 
 from npvdqn.config import Config, ConfigError
+from npvdqn.lock import holds_folder
 from npvdqn.results import RUN_FILES, check_output_dir, read_run
 
 SECTIONS = ("base", "grid", "random", "sweep")
@@ -356,6 +357,7 @@ def write_ranking(table: pd.DataFrame, out: Path) -> tuple[Path, Path]:
 
 
 # ---- the command ----
+@holds_folder("out")  # one process per folder (npvdqn.lock)
 def sweep(config: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="CONFIG")],
           out: Path = Path("runs/sweep"), address: str | None = None, max_concurrent: int = 0,
           overwrite: bool = False) -> pd.DataFrame:

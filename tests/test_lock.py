@@ -1,0 +1,139 @@
+"""One process per results folder (npvdqn.lock): a second one stops in one line naming the
+holder; a lock left by a killed process is taken over; the holder's run stays whole."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from npvdqn import lock
+from npvdqn.checkpoint import load
+from npvdqn.results import read_run
+
+NPVDQN = [sys.executable, "-m", "npvdqn.cli"]
+HOLD = ("import sys, time; from npvdqn.lock import hold\n"
+        "with hold(sys.argv[1]):\n"
+        "    print('held', flush=True); time.sleep(600)\n")
+
+
+def _holding_process(folder: Path) -> subprocess.Popen:
+    """A process that holds `folder`'s lock until killed (it says so first)."""
+    child = subprocess.Popen([sys.executable, "-c", HOLD, str(folder)], stdout=subprocess.PIPE,
+                             text=True)
+    assert child.stdout.readline().strip() == "held"
+    return child
+
+
+def test_the_lock_names_its_holder_and_is_released(tmp_path):
+    folder = tmp_path / "a" / "run"
+    with lock.hold(folder) as path:
+        assert path == tmp_path / "a" / ".run.lock"
+        info = lock.holder(folder)
+        assert info["pid"] == os.getpid() and info["started"] and info["host"]
+        with lock.hold(folder):  # re-entrant within the process
+            pass
+        assert path.exists()
+    assert not path.exists() and not (tmp_path / "a").exists()  # parents it made: removed
+    assert not folder.exists()
+
+
+def test_a_second_process_is_refused_while_the_first_holds(tmp_path):
+    folder = tmp_path / "run"
+    child = _holding_process(folder)
+    try:
+        with (pytest.raises(lock.FolderInUse, match=rf"in use by pid {child.pid} on "),
+              lock.hold(folder)):
+            pass
+    finally:
+        child.kill()
+        child.wait()
+
+
+def test_a_lock_left_by_a_killed_process_is_taken_over(tmp_path):
+    folder = tmp_path / "run"
+    child = _holding_process(folder)
+    child.send_signal(signal.SIGKILL)
+    child.wait()
+    assert lock.holder(folder)["pid"] == child.pid  # its file is still there, stale
+    with lock.hold(folder):
+        assert lock.holder(folder)["pid"] == os.getpid()
+    assert not lock.lock_path(folder).exists()
+
+
+@pytest.mark.parametrize("command", ["study", "sweep", "reproduce"])
+def test_the_jobs_hold_their_folder_while_they_work(tmp_path, monkeypatch, command):
+    """study, sweep and reproduce hold OUT's lock from their first step (checked where each
+    starts its work; a stand-in stops the job there)."""
+    import npvdqn.reproduce
+    import npvdqn.study
+    import npvdqn.sweep
+
+    out = tmp_path / "job"
+    seen = []
+
+    def first_step(*args, **kwargs):
+        seen.append(lock.holder(out))
+        raise RuntimeError("stop here")
+
+    module, name, call = {
+        "study": (npvdqn.study, "plan", lambda: npvdqn.study.study(out=out, quick=True)),
+        "sweep": (npvdqn.sweep, "read_sweep",
+                  lambda: npvdqn.sweep.sweep(tmp_path / "s.toml", out=out)),
+        "reproduce": (npvdqn.reproduce, "select",
+                      lambda: npvdqn.reproduce.reproduce(out=out, quick=True)),
+    }[command]
+    monkeypatch.setattr(module, name, first_step)
+    with pytest.raises(RuntimeError, match="stop here"):
+        call()
+    assert seen[0]["pid"] == os.getpid()
+    assert not lock.lock_path(out).exists()
+
+
+def test_two_processes_on_one_folder_one_refuses_every_command(tmp_path):
+    """A real `npvdqn train` holds the folder; `train`, `train --overwrite`, `train --resume`,
+    `study`, `sweep` and `reproduce` on it each stop in one line (exit 2) naming its pid,
+    and its run is whole when it ends."""
+    out = tmp_path / "run"
+    sweep_file = tmp_path / "s.toml"
+    sweep_file.write_text('[base]\nenv = "cartpole"\nseeds = 1\nsteps = 2000\n'
+                          'eval_every = 1000\nlearning_starts = 500\n')
+    first = subprocess.Popen([*NPVDQN, "train", "--env", "cartpole", "--seeds", "1",
+                              "--steps", "60000", "--quiet", "--out", str(out)],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while (lock.holder(out) or {}).get("pid") != first.pid:
+        assert first.poll() is None, first.communicate()
+        assert time.monotonic() < deadline, "the first run never took the lock"
+        time.sleep(0.05)
+    seconds = [*NPVDQN, "train", "--env", "cartpole", "--seeds", "1", "--seed", "7",
+               "--steps", "2000", "--eval-every", "1000", "--learning-starts", "500",
+               "--quiet", "--out", str(out)]
+    others = {
+        "train": seconds,
+        "overwrite": [*seconds, "--overwrite"],
+        "resume": [*NPVDQN, "train", "--resume", str(out)],
+        "study": [*NPVDQN, "study", "--quick", "--out", str(out)],
+        "sweep": [*NPVDQN, "sweep", str(sweep_file), "--out", str(out)],
+        "reproduce": [*NPVDQN, "reproduce", "--quick", "--out", str(out)],
+    }
+    started = {name: subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                      text=True) for name, argv in others.items()}
+    ended = {name: (p.wait(timeout=120), *p.communicate()) for name, p in started.items()}
+    assert first.poll() is None, "the first run ended before the others tried: lengthen it"
+    for name, (code, stdout, stderr) in ended.items():
+        lines = stderr.strip().splitlines()
+        assert code == 2 and len(lines) == 1, (name, code, stderr)
+        assert f"in use by pid {first.pid} on " in lines[0], (name, lines)
+        assert "Traceback" not in stderr and stdout == "", name
+    assert first.wait(timeout=300) == 0, first.communicate()
+    run = read_run(out)  # every file checked against summary.json
+    assert run.config.seeds == 1 and run.config.steps == 60_000
+    assert load(out).periods_done == run.config.num_evals  # its checkpoint whole too
+    assert not lock.lock_path(out).exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run", "s.toml"]
