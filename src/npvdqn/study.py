@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
+from npvdqn.cluster import reach
 from npvdqn.config import Config, ConfigError
 from npvdqn.errors import Interrupted, RunFolderError
 from npvdqn.lock import holds_folder
@@ -44,6 +45,7 @@ from npvdqn.presets import (
 from npvdqn.results import holds_this_run, provenance, read_run, write_json
 
 NORMALISATION = "normalisation.json"
+CELL_RETRIES = 3  # Ray task retries of a cell whose worker process or node died
 RUNS_DIR = "runs"
 Suite = Literal["core", "minatar"]
 
@@ -146,14 +148,16 @@ def _remaining(done_work: int, left_work: int, elapsed: float) -> str:
     return f"about {seconds / 60:.0f} min left" if seconds >= 90 else f"about {seconds:.0f} s left"
 
 
-def start_ray(address: str | None) -> None:
-    """Ray for the cells, before this process imports JAX (Ray forks its daemons)."""
+def start_ray(address: str | None, out: Path | None = None) -> None:
+    """Ray for the cells, before this process imports JAX (Ray forks its daemons); Ray's own
+    messages go to OUT/ray.log."""
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     from npvdqn.runners.parallel import WORKER_XLA_FLAGS
     from npvdqn.sweep import start_ray as start
 
     # One single-threaded XLA per task: the tasks share the cores.
-    start(address, None, env_vars={"XLA_FLAGS": WORKER_XLA_FLAGS})
+    start(address, None, env_vars={"XLA_FLAGS": WORKER_XLA_FLAGS},
+          log_file=Path(out) / "ray.log" if out is not None else None)
 
 
 def run_cells(cells: list[Cell], out: Path, *, record: dict) -> list[str]:
@@ -163,7 +167,9 @@ def run_cells(cells: list[Cell], out: Path, *, record: dict) -> list[str]:
     import ray
 
     failed: list[str] = []
-    task = ray.remote(num_cpus=1, max_retries=0)(_train_cell)
+    # A cell whose worker or node dies is trained again (it is deterministic and written
+    # atomically); one that raises is not (retry_exceptions=False): it is reported FAILED.
+    task = ray.remote(num_cpus=1, max_retries=CELL_RETRIES, retry_exceptions=False)(_train_cell)
     pending = {task.remote(c.config.to_dict(), str(c.path(out).resolve())): c for c in cells}
     start, done_work, left_work = time.perf_counter(), 0, sum(c.work for c in cells)
     while pending:
@@ -239,11 +245,13 @@ def study(suite: Suite = "core", agents: tuple[str, ...] = (),
     kind = {"suite": suite, "quick": quick, "pilot": pilot}
     manifest = _check_kind(out, _read_manifest(out), kind, overwrite=overwrite)
     todo = [c for c in cells if not is_finished(c, out, overwrite=overwrite)]
+    if address and todo:
+        reach(address)  # within 30 s, or one line, and nothing created (npvdqn.cluster)
     out.mkdir(parents=True, exist_ok=True)
     print(f"study: {suite} suite, {len(cells)} cells ({len(cells) - len(todo)} finished "
           f"already) -> {out}", flush=True)
     if todo:
-        start_ray(address)
+        start_ray(address, out)
     try:
         measure_random(cells, out)
     except BaseException:

@@ -53,6 +53,7 @@ import numpy as np
 import pandas as pd
 import tyro
 
+from npvdqn.cluster import reach
 from npvdqn.config import Config, ConfigError
 from npvdqn.lock import holds_folder
 from npvdqn.results import RUN_FILES, check_output_dir, read_run
@@ -261,11 +262,16 @@ def _progress_callback(total: int):
 
 
 def start_ray(address: str | None, num_cpus: int | None, *,
-              env_vars: dict[str, str] | None = None) -> None:
+              env_vars: dict[str, str] | None = None, log_file: Path | None = None) -> None:
     """Ray on a cluster (`address`) or on this machine's cores, quiet; `env_vars` are set in
-    every worker process."""
+    every worker process. `log_file`: where Ray's own messages to this process go (a worker
+    that died, a task retried; its Python warnings), instead of this command's output."""
     import ray
 
+    if log_file is not None:
+        from npvdqn.cluster import ray_messages_to
+
+        ray_messages_to(log_file)
     light = dict(include_dashboard=False, log_to_driver=False, configure_logging=False,
                  runtime_env={"env_vars": env_vars} if env_vars else None)
     if address:
@@ -283,7 +289,7 @@ def run_trials(trials: list[Trial], out: Path, *, address: str | None = None,
     import ray
     from ray import tune
 
-    start_ray(address, num_cpus)
+    start_ray(address, num_cpus, log_file=out / "ray.log")
     try:
         points = [{"name": t.name, "config": t.config.to_dict(),
                    "out": str((out / "trials" / t.name).resolve())} for t in trials]
@@ -377,6 +383,8 @@ def sweep(config: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="C
     if isinstance(max_concurrent, bool) or max_concurrent < 0:
         raise SweepError("max_concurrent", max_concurrent, "must be an integer >= 0")
     out = Path(out)
+    if address:
+        reach(address)  # within 30 s, or one line, and nothing created (npvdqn.cluster)
     check_output_dir(out, overwrite=overwrite)
     if out.exists():
         shutil.rmtree(out)
