@@ -38,6 +38,7 @@ from npvdqn.results import (
     write_run,
 )
 from npvdqn.runners import PeriodObserver, PeriodOutput, make_runner
+from npvdqn.sizes import check_fits
 
 
 class _ProgressBar:
@@ -159,6 +160,7 @@ def _train(config: Config, out: Path | None, work: Path | None, *, progress: boo
     so that the joined run is still the uninterrupted one (one process).
     """
     runner = make_runner(config, workers=workers)  # an unsupported env: ConfigError here
+    check_fits(config)  # a run that cannot fit in memory: ConfigError before compiling
     watch = _DivergenceWatch(config, start_from.periods_done if start_from else 0)
     saver = Checkpointer(config, work, resumed=start_from) if checkpoints else None
     bar = _ProgressBar(config) if progress else None

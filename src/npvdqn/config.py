@@ -313,3 +313,7 @@ def validate(cfg: Config) -> None:
                   "target_update_every", "eval_every", "eval_episodes", "log_every",
                   "checkpoint_every", "grid_max_steps", "seed", "seeds"):
         _at_most(cfg, field, INT32_MAX, " (the compiled program's int32 counters)")
+    if cfg.seed + cfg.seeds - 1 > INT32_MAX:
+        raise ConfigError("seeds", cfg.seeds, f"must be <= {INT32_MAX - cfg.seed + 1:,} with "
+                          f"seed={cfg.seed:,}: the last seed, seed + seeds - 1, must be <= "
+                          f"{INT32_MAX:,} (the seed keys' int32)")

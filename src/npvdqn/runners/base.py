@@ -109,8 +109,12 @@ def join_periods(outputs: PeriodOutput, final: Any) -> TrainOutput:
 
 
 def seed_keys(config: Config) -> jax.Array:
-    """One key per seed, from the seed number alone (seed i is the same run in any batch)."""
-    return jnp.stack([jax.random.key(s) for s in config.seed_list])
+    """One key per seed, from the seed number alone (seed i is the same run in any batch).
+
+    Built in one vectorised call, the same keys as `jnp.stack([jax.random.key(s) ...])`
+    (whose cost grew with the square of the seeds: 30 s for 4,000); config.validate keeps the
+    last seed within int32, where the two agree bit for bit."""
+    return jax.vmap(jax.random.key)(jnp.asarray(config.seed_list, dtype=jnp.int32))
 
 
 def loop_periods(period: Callable, runners: Any, keys: jax.Array, *, first: int, last: int,
