@@ -25,15 +25,23 @@ from npvdqn.checkpoint import (
     run_folder,
 )
 from npvdqn.config import Config
-from npvdqn.errors import DivergenceError, DivergenceWarning, Interrupted
+from npvdqn.errors import (
+    DivergenceError,
+    DivergenceWarning,
+    Interrupted,
+    RunFolderError,
+    WorkerLost,
+)
 from npvdqn.lock import hold
 from npvdqn.results import (
+    CHECKPOINT_DIR,
     RunResult,
     check_output_dir,
     describe_bad_value,
     first_bad_value,
     from_output,
     holds_files,
+    is_complete,
     staging_folder,
     write_run,
 )
@@ -176,17 +184,49 @@ def _train(config: Config, out: Path | None, work: Path | None, *, progress: boo
         if work != out:
             shutil.rmtree(work, ignore_errors=True)  # the old run stays the folder's one run
         raise
+    except WorkerLost as error:
+        if work != out and (saver is None or saver.saved == 0):
+            shutil.rmtree(work, ignore_errors=True)
+        stopped = _interrupted(config, out, watch.periods_done, saver, "stopped")
+        raise WorkerLost(f"{error}; {stopped}") from None
+    except OSError as error:  # a checkpoint could not be written (disk full, ...)
+        raise _cannot_write(config, out, work, error, saver) from None
     result = from_output(config, output, timings)
     if out is not None:
         # Observers that write into `work` while training (checkpoints) name what they wrote.
         keep = tuple(entry for observe in observers for entry in getattr(observe, "writes", ()))
-        write_run(result, out, overwrite=True, keep=keep, kept_in=work)
+        try:
+            write_run(result, out, overwrite=True, keep=keep, kept_in=work)
+        except OSError as error:  # disk full, ...: write_run removed its temporary folder
+            raise _cannot_write(config, out, work, error, None) from None
     return result
 
 
+def _cannot_write(config: Config, out: Path | None, work: Path | None, error: OSError,
+                  saver: Checkpointer | None) -> RunFolderError:
+    """One line for a run whose files could not be written (disk full, ...). A checkpoint
+    saved before (`saver`) is kept, to resume from once there is room; otherwise what the run
+    wrote goes (its staging folder, or its checkpoint in a folder it had to itself), so the
+    folder is as it was before the run."""
+    where = f" {error.filename}" if error.filename else ""
+    head = f"invalid out={str(out)!r}: cannot write{where} ({error.strerror or error})"
+    if saver is not None and saver.saved > 0:
+        return RunFolderError(f"{head}; checkpoint at step {saver.saved * config.eval_every:,}"
+                              f": free space and resume with `npvdqn train --resume {out}`")
+    if work is not None and work != out:
+        shutil.rmtree(work, ignore_errors=True)
+        kept = ", the run it replaces is whole"
+    else:
+        kept = ""
+        if work is not None and not is_complete(work):  # it was empty when this run took it
+            shutil.rmtree(work / CHECKPOINT_DIR, ignore_errors=True)
+    return RunFolderError(f"{head}: this run is lost{kept}; free space or give another folder, "
+                          "and train again")
+
+
 def _interrupted(config: Config, out: Path | None, periods_done: int,
-                 saver: Checkpointer | None) -> str:
-    reached = f"interrupted at step {periods_done * config.eval_every:,} of {config.steps:,}"
+                 saver: Checkpointer | None, what: str = "interrupted") -> str:
+    reached = f"{what} at step {periods_done * config.eval_every:,} of {config.steps:,}"
     if out is None:
         return reached
     if saver is None or saver.saved == 0:

@@ -27,6 +27,7 @@ from npvdqn.errors import (
     DivergenceWarning,
     Interrupted,
     RunFolderError,
+    WorkerLost,
 )
 from npvdqn.lock import hold
 from npvdqn.policy import greedy_episodes, greedy_rollout, load_agent
@@ -192,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="npvdqn", args=argv)
     except (ConfigError, OutputDirError, ReproduceError, CheckpointError,
-            RunFolderError) as error:
+            RunFolderError, WorkerLost) as error:
         print(f"npvdqn: error: {error}", file=sys.stderr)
         return 2
     except DivergenceError as error:

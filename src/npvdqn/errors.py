@@ -29,6 +29,11 @@ class DivergenceError(Exception):
     """Training produced a non-finite loss or Q value; the message names seed, step, metric."""
 
 
+class WorkerLost(RuntimeError):
+    """A process that trained some of the run's seeds ended or failed; the message says which
+    and, from `npvdqn.train`, what was saved and how to resume."""
+
+
 class Interrupted(KeyboardInterrupt):
     """Training was stopped by Ctrl-C; the message says what was saved and how to resume (a
     KeyboardInterrupt still, so that `except Exception` does not swallow it)."""

@@ -155,6 +155,9 @@ def report(out: Path = Path("results/paper")) -> Path:
 
     if (Path(out) / STUDY_MANIFEST).is_file():
         from npvdqn.analysis.study import write_report
+        from npvdqn.study import check_readable
+
+        check_readable(Path(out))  # a damaged study.json or normalisation.json: one line
 
         path = write_report(Path(out))
         print(f"report: {path}")

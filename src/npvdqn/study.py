@@ -103,7 +103,7 @@ def measure_random(cells: list[Cell], out: Path, episodes: int = RANDOM_EPISODES
     from npvdqn.runners.greedy import random_returns
 
     path = Path(out) / NORMALISATION
-    table = json.loads(path.read_text()) if path.is_file() else {}
+    table = _read_normalisation(path) if path.is_file() else {}
     for cell in cells:
         entry = table.get(cell.env.name, {})
         if entry.get("env") == cell.config.env and entry.get("episodes") == episodes:
@@ -197,10 +197,52 @@ def _read_manifest(out: Path) -> dict | None:
     if not path.is_file():
         return None
     try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError:
-        raise RunFolderError(f"{path} is damaged (not JSON); remove it or give another "
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        why = "empty" if isinstance(error, json.JSONDecodeError) and not error.doc.strip() \
+            else "not JSON" if isinstance(error, ValueError) else error.strerror
+        raise RunFolderError(f"{path} is damaged ({why}); remove it or give another "
                              "--out") from None
+    if not isinstance(data, dict) or not isinstance(data.get("cells", {}), dict):
+        found = (f"a JSON {type(data).__name__}, not a map" if not isinstance(data, dict)
+                 else "its cells are not a map")
+        raise RunFolderError(f"{path} is damaged ({found}); remove it or give another "
+                             "--out") from None
+    return data
+
+
+def _read_normalisation(path: Path) -> dict:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        data = None
+    if not isinstance(data, dict) or not all(isinstance(v, dict) for v in data.values()):
+        raise RunFolderError(f"{path} is damaged (not a JSON map of environments); remove it "
+                             "(the study measures it again) or give another --out")
+    return data
+
+
+def check_readable(out: Path) -> dict:
+    """The study record of `out`, checked (a JSON map whose cells name env, agent and path,
+    of a known suite) with its normalisation.json; RunFolderError (one line) otherwise."""
+    path = Path(out) / STUDY_MANIFEST
+    manifest = _read_manifest(out)
+    if manifest is None:
+        raise RunFolderError(f"invalid out={str(out)!r}: no {STUDY_MANIFEST}; run `npvdqn "
+                             "study` first")
+    cells = manifest.get("cells", {})
+    bad = [label for label, cell in cells.items() if not isinstance(cell, dict)
+           or not all(isinstance(cell.get(k), str) for k in ("env", "agent", "path"))]
+    if manifest.get("suite") not in SUITES or bad:
+        what = f"cell {bad[0]!r} lacks env, agent or path" if bad else \
+            f"suite {manifest.get('suite')!r} is not one of {', '.join(SUITES)}"
+        raise RunFolderError(f"{path} is damaged ({what}); remove it and run the study again")
+    if (Path(out) / NORMALISATION).is_file():
+        _read_normalisation(Path(out) / NORMALISATION)
+    else:
+        raise RunFolderError(f"invalid out={str(out)!r}: no {NORMALISATION}; run the study "
+                             "again to measure it")
+    return manifest
 
 
 def _check_kind(out: Path, manifest: dict | None, kind: dict, *, overwrite: bool) -> dict:

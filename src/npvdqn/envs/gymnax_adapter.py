@@ -142,6 +142,29 @@ def parse_gymnax_id(spec: str) -> tuple[str, dict[str, int | float | bool]]:
     return match["id"].strip(), arguments
 
 
+INT32_RANGE = (-(2**31), 2**31 - 1)  # what the compiled program holds of an integer
+
+
+def _check_argument(name: str, key: str, value: int | float | bool, default) -> None:
+    """A constructor argument of the type of its default (true/false for a flag, a number
+    for a number; an integer within int32, a finite float); ConfigError otherwise."""
+    number = isinstance(default, int | float) and not isinstance(default, bool)
+    if isinstance(default, bool) and not isinstance(value, bool):
+        raise ConfigError("env", name, f"argument {key}={value!r}: give true or false")
+    if number and isinstance(value, bool):
+        raise ConfigError("env", name, f"argument {key}={str(value).lower()}: give a number "
+                                       f"like its default {default!r}, not true/false")
+    if isinstance(default, int) and not isinstance(default, bool) and isinstance(value, float):
+        raise ConfigError("env", name, f"argument {key}={value!r}: give an integer like its "
+                                       f"default {default!r}")
+    if isinstance(value, int) and not isinstance(value, bool) and not (
+            INT32_RANGE[0] <= value <= INT32_RANGE[1]):
+        raise ConfigError("env", name, f"argument {key}={value}: must be within int32 "
+                                       f"({INT32_RANGE[0]:,} to {INT32_RANGE[1]:,})")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ConfigError("env", name, f"argument {key}={value}: must be a finite number")
+
+
 def _number(text: str) -> int | float | bool | None:
     if text in ("true", "false"):
         return text == "true"
@@ -164,11 +187,18 @@ def make_gymnax_env(spec: str) -> tuple[GymnaxEnv, GymnaxParams]:
         raise ConfigError("env", name, f"not a gymnax id; known: {known}")
     if arguments:
         env_class = type(gymnax.make(env_id)[0])
-        accepted = [p for p in inspect.signature(env_class).parameters if p != "self"]
-        unknown = sorted(set(arguments) - set(accepted))
+        parameters = {p: v for p, v in inspect.signature(env_class).parameters.items()
+                      if p != "self"}
+        unknown = sorted(set(arguments) - set(parameters))
         if unknown:
             raise ConfigError("env", name, f"{env_id} takes no argument {unknown[0]!r}; it "
-                                           f"takes: {', '.join(accepted) or 'none'}")
-    env, env_params = gymnax.make(env_id, **arguments)
+                                           f"takes: {', '.join(parameters) or 'none'}")
+        for key, value in arguments.items():
+            _check_argument(name, key, value, parameters[key].default)
+    try:
+        env, env_params = gymnax.make(env_id, **arguments)
+    except (OverflowError, TypeError, ValueError) as error:
+        raise ConfigError("env", name, f"gymnax cannot build {env_id} with these arguments "
+                                       f"({type(error).__name__}: {error})") from None
     adapter = GymnaxEnv(env, env_params, name)
     return adapter, adapter.default_params()

@@ -37,7 +37,7 @@ import numpy as np
 
 from npvdqn.cache import enable_compilation_cache
 from npvdqn.config import Config
-from npvdqn.errors import ConfigError
+from npvdqn.errors import ConfigError, WorkerLost
 from npvdqn.runners.base import PeriodObserver, TrainOutput, loop_periods, seed_keys, stack_periods
 from npvdqn.runners.compiled import CompiledRunner, compile_period, init_runners, make_trainer
 from npvdqn.runners.threads import ONE_THREAD_XLA_FLAGS, one_xla_thread, pin_threads
@@ -136,9 +136,13 @@ def _worker_environment() -> dict:
 
 
 def _receive(conn, expected: str):
-    message = conn.recv()
+    try:
+        message = conn.recv()
+    except (EOFError, OSError):  # the worker's end closed: it was killed or ran out of memory
+        raise WorkerLost("a training worker ended without a word (killed, or out of "
+                         "memory)") from None
     if message[0] == "error":
-        raise RuntimeError(f"a training worker failed: {message[1]}")
+        raise WorkerLost(f"a training worker failed: {message[1]}")
     assert message[0] == expected, message[0]
     return message[1:]
 

@@ -1,0 +1,142 @@
+"""Faults that were tracebacks are one line with exit code 2 (issue 23): a full disk, a
+read-only folder, a damaged study.json, a killed worker, bad gymnax arguments."""
+
+from __future__ import annotations
+
+import errno
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from conftest import requires
+
+from npvdqn.cli import main
+from npvdqn.config import Config, ConfigError
+from npvdqn.results import read_run
+
+TINY = ["--env", "cartpole", "--seeds", "1", "--steps", "2000", "--eval-every", "1000",
+        "--learning-starts", "500", "--quiet"]
+
+
+def _one_line(capsys) -> str:
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "Traceback" not in err, err
+    return err
+
+
+def _full_disk(monkeypatch, name: str) -> None:
+    """Writing the file `name` fails as on a full disk."""
+    write_bytes = pathlib.Path.write_bytes
+
+    def full(self, data):
+        if self.name == name:
+            raise OSError(errno.ENOSPC, "No space left on device", str(self))
+        return write_bytes(self, data)
+
+    monkeypatch.setattr(pathlib.Path, "write_bytes", full)
+
+
+def test_a_full_disk_keeps_the_old_run_and_removes_the_staging_folder(tmp_path, monkeypatch,
+                                                                      capsys):
+    out = tmp_path / "run"
+    assert main(["train", *TINY, "--out", str(out)]) == 0
+    before = read_run(out)
+    capsys.readouterr()
+    _full_disk(monkeypatch, "evals.csv")
+    assert main(["train", *TINY, "--seed", "5", "--overwrite", "--out", str(out)]) == 2
+    err = _one_line(capsys)
+    assert "No space left on device" in err and "the run it replaces is whole" in err
+    after = read_run(out)
+    assert after.config == before.config and after.episodes.equals(before.episodes)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # no .run.incoming, no temp
+
+
+def test_a_full_disk_in_a_new_folder_leaves_it_empty(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "run"
+    _full_disk(monkeypatch, "episodes.csv")
+    assert main(["train", *TINY, "--out", str(out)]) == 2
+    assert "this run is lost; free space" in _one_line(capsys)
+    assert list(out.iterdir()) == [] and sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+    monkeypatch.undo()  # room again: the folder takes the run
+    assert main(["train", *TINY, "--out", str(out)]) == 0
+
+
+def test_a_study_out_that_cannot_be_written_is_one_line_before_ray(tmp_path, monkeypatch,
+                                                                   capsys):
+    """A read-only file system (as root, chmod does not stop writes: the failure is made)."""
+    import os
+
+    import npvdqn.lock
+
+    def read_only(path, *args, **kwargs):
+        raise OSError(errno.EROFS, "Read-only file system", str(path))
+
+    monkeypatch.setattr(npvdqn.lock.os, "open", read_only)
+    try:
+        assert main(["study", "--quick", "--out", str(tmp_path / "s")]) == 2
+    finally:
+        monkeypatch.setattr(npvdqn.lock.os, "open", os.open)
+    err = _one_line(capsys)
+    assert "cannot write its lock file" in err and "Read-only file system" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("text, why", [("", "empty"), ("{not json", "not JSON"),
+                                       ("[1, 2]", "a JSON list"),
+                                       ('{"suite": "core", "cells": [1]}', "not a map")])
+@pytest.mark.parametrize("command", ["study", "report"])
+def test_a_damaged_study_json_is_one_line(tmp_path, capsys, command, text, why):
+    out = tmp_path / "s"
+    out.mkdir()
+    (out / "study.json").write_text(text)
+    argv = ["study", "--quick"] if command == "study" else ["report"]
+    assert main([*argv, "--out", str(out)]) == 2
+    err = _one_line(capsys)
+    assert "study.json is damaged" in err and why in err, err
+
+
+def test_a_killed_worker_is_one_line_and_the_run_resumes(tmp_path):
+    out = tmp_path / "run"
+    argv = [sys.executable, "-m", "npvdqn.cli", "train", "--env", "cartpole", "--seeds", "2",
+            "--steps", "30000", "--eval-every", "1000", "--checkpoint-every", "1000",
+            "--learning-starts", "500", "--workers", "2", "--quiet", "--out", str(out)]
+    first = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    state = out / "checkpoint" / "state.msgpack"
+    deadline = time.monotonic() + 120
+    while not state.exists():
+        assert first.poll() is None, first.communicate()
+        assert time.monotonic() < deadline, "no checkpoint in 2 minutes"
+        time.sleep(0.1)
+    children = pathlib.Path(f"/proc/{first.pid}/task/{first.pid}/children").read_text().split()
+    assert len(children) == 2, children
+    import os
+
+    os.kill(int(children[0]), signal.SIGKILL)
+    _, stderr = first.communicate(timeout=120)
+    lines = stderr.strip().splitlines()
+    assert first.returncode == 2 and len(lines) == 1, stderr
+    assert "a training worker ended without a word" in lines[0]
+    assert f"resume with `npvdqn train --resume {out}`" in lines[0]
+    resumed = subprocess.run([sys.executable, "-m", "npvdqn.cli", "train", "--resume", str(out),
+                              "--quiet"], capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    assert read_run(out).config.steps == 30_000
+
+
+needs_gymnax = requires("gymnax", "gymnax")
+
+
+@needs_gymnax
+@pytest.mark.parametrize("argument, words", [
+    ("mapping_seed=12345678901234567890", "must be within int32"),
+    ("mapping_seed=true", "give a number like its default 0, not true/false"),
+    ("mapping_seed=1.5", "give an integer like its default 0"),
+])
+def test_bad_gymnax_arguments_are_refused(argument, words):
+    from npvdqn.runners.compiled import env_for
+
+    with pytest.raises(ConfigError, match=words):
+        env_for(Config(env=f"gymnax:DiscountingChain-bsuite({argument})"))
