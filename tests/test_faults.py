@@ -1,9 +1,11 @@
 """Faults that were tracebacks are one line with exit code 2 (issue 23): a full disk, a
-read-only folder, a damaged study.json, a killed worker, bad gymnax arguments."""
+read-only folder, a damaged study.json, a killed worker, bad gymnax arguments; config.json's
+checksum; a study report that names its missing cells."""
 
 from __future__ import annotations
 
 import errno
+import json
 import pathlib
 import signal
 import subprocess
@@ -140,3 +142,33 @@ def test_bad_gymnax_arguments_are_refused(argument, words):
 
     with pytest.raises(ConfigError, match=words):
         env_for(Config(env=f"gymnax:DiscountingChain-bsuite({argument})"))
+
+
+def test_an_edited_config_json_is_detected(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["train", *TINY, "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert len(summary["files"]["config.json"]["sha256"]) == 64
+    path = out / "config.json"
+    path.write_text(path.read_text().replace("\"lr\": 0.0001", "\"lr\": 0.0002", 1))
+    with pytest.raises(Exception, match=r"config.json is damaged .*SHA-256 differs"):
+        read_run(out)
+
+
+def test_the_study_report_names_a_missing_cell(tmp_path, capsys):
+    """The committed study with one cell's summary.json gone: the report says which cell
+    (before, the cell and its agent's aggregate row vanished without a word)."""
+    import shutil
+
+    from npvdqn.analysis.study import _with_missing_cells, build_report, load
+
+    out = tmp_path / "study"
+    source = pathlib.Path(__file__).resolve().parents[1] / "results" / "study"
+    shutil.copytree(source, out, ignore=shutil.ignore_patterns("figures", "pilot"))
+    (out / "runs" / "catch" / "mix" / "summary.json").unlink()
+    data = load(out)
+    report = _with_missing_cells(data, build_report(data))
+    first, second = report.split("\n\n")[:2]
+    assert "catch/mix" in second and "1 of 63 cells have no finished run" in second
+    assert "catch/mix" not in first
+    assert "report: 1 of 63 cells have no finished run" in capsys.readouterr().out

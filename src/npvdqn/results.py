@@ -4,9 +4,10 @@ A run folder holds `config.json` (the full config, package versions, git commit,
 `episodes.csv` (one row per finished training episode), `evals.csv` (one row per greedy
 evaluation episode), `train_log.csv` (losses and TD-target variances, averaged per
 `log_every` steps) and `summary.json`, which also holds the row count and SHA-256 of each
-CSV. Folders are written to a temporary sibling and swapped into place in one rename, so a
-crash never leaves half a run behind; `read_run` checks every file against `config.json` and
-`summary.json` and refuses a damaged or incomplete folder, naming the file.
+CSV and the SHA-256 of config.json. Folders are written to a temporary sibling and swapped
+into place in one rename, so a crash never leaves half a run behind; `read_run` checks every
+file against `config.json` and `summary.json` and refuses a damaged or incomplete folder,
+naming the file.
 """
 
 from __future__ import annotations
@@ -345,7 +346,8 @@ def write_run(result: RunResult, out: Path, *, overwrite: bool = False,
     `kept_in` (default `out`; a staging folder when the run replaces another): they are
     hard-linked (or copied) into the new folder before the swap, so they are never absent
     from both; anything else already in `out` is replaced, and `kept_in` is removed after.
-    summary.json records each CSV's row count and SHA-256, which `read_run` checks.
+    summary.json records each CSV's row count and SHA-256 and config.json's SHA-256, which
+    `read_run` checks.
     """
     out = Path(out)
     kept_in = Path(kept_in) if kept_in is not None else out
@@ -354,8 +356,9 @@ def write_run(result: RunResult, out: Path, *, overwrite: bool = False,
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
         meta = {"config": result.config.to_dict(), **result.meta}
-        (tmp / "config.json").write_text(json.dumps(meta, indent=2) + "\n")
-        files = {}
+        config_bytes = (json.dumps(meta, indent=2) + "\n").encode()
+        (tmp / "config.json").write_bytes(config_bytes)
+        files = {"config.json": {"sha256": hashlib.sha256(config_bytes).hexdigest()}}
         for name, table in zip(CSV_FILES, (result.episodes, result.evals, result.train_log),
                                strict=True):
             data = table.to_csv(index=False).encode()
@@ -428,6 +431,12 @@ def read_run(path: Path) -> RunResult:
     except (KeyError, TypeError, ConfigError) as error:
         raise _damaged(path, "config.json", f"no valid config: {error}") from None
     summary = _read_json(path, "summary.json")
+    record = summary.get("files", {}).get("config.json") if isinstance(
+        summary.get("files"), dict) else None
+    if record is not None and hashlib.sha256((path / "config.json").read_bytes()).hexdigest() \
+            != record.get("sha256"):
+        raise _damaged(path, "config.json", "its SHA-256 differs from the one in summary.json "
+                       "(edited after the run?)")
     num_bins = -(-config.steps // config.log_every)
     per_seed = config.num_evals * config.eval_episodes
     episodes = _read_csv(path, "episodes.csv", summary, EPISODE_COLUMNS, config)

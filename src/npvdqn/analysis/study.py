@@ -477,6 +477,26 @@ def write_report(out: Path) -> Path:
     per_env_figure(data, folder / "per_env.png")
     path = Path(out) / REPORT
     tmp = path.with_suffix(".md.tmp")
-    tmp.write_text(build_report(data))
+    tmp.write_text(_with_missing_cells(data, build_report(data)))
     tmp.replace(path)
     return path
+
+
+def missing_cells(data: StudyData) -> list[str]:
+    """The labels of the study record's cells that hold no finished run."""
+    return [label for label, cell in data.manifest.get("cells", {}).items()
+            if (cell["env"], cell["agent"]) not in data.runs]
+
+
+def _with_missing_cells(data: StudyData, report: str) -> str:
+    """The report with a line after its first paragraph naming the cells it lacks (each
+    left out of every table and test; an agent short of one is left out of the aggregate)."""
+    missing = missing_cells(data)
+    if not missing:
+        return report
+    line = (f"**{len(missing)} of {len(data.manifest['cells'])} cells have no finished run "
+            f"and are left out of every table** (an agent without all its cells is left out "
+            f"of the aggregate): {', '.join(missing)}. Run the study again to train them.")
+    print(f"report: {line.replace('**', '')}", flush=True)
+    head, sep, rest = report.partition("\n\n")
+    return f"{head}\n\n{line}\n\n{rest}" if sep else f"{report}\n\n{line}\n"
