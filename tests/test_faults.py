@@ -82,7 +82,7 @@ def test_a_study_out_that_cannot_be_written_is_one_line_before_ray(tmp_path, mon
     finally:
         monkeypatch.setattr(npvdqn.lock.os, "open", os.open)
     err = _one_line(capsys)
-    assert "cannot write its lock file" in err and "Read-only file system" in err
+    assert f"cannot write in {tmp_path} (Read-only file system: its lock file" in err
     assert list(tmp_path.iterdir()) == []
 
 

@@ -112,8 +112,9 @@ def _acquire(path: Path, folder: Path) -> tuple[int, list[Path]]:
 
 
 def _cannot_write(folder: Path, path: Path, error: OSError) -> RunFolderError:
-    return RunFolderError(f"invalid out={str(folder)!r}: cannot write its lock file {path} "
-                          f"({error.strerror or error}); give a folder you can write")
+    return RunFolderError(f"invalid out={str(folder)!r}: cannot write in {path.parent} "
+                          f"({error.strerror or error}: its lock file {path.name}); give a "
+                          "folder you can write")
 
 
 def _read_holder(path: Path) -> dict | None:
