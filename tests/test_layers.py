@@ -6,12 +6,12 @@ Layers, lowest first (a module may import its own layer and the layers below it)
 
 | layer | modules | what |
 | --- | --- | --- |
-| 0 | errors, cache | leaf helpers |
+| 0 | errors, cache, lock, cluster | leaf helpers (a folder's lock, reaching a Ray cluster) |
 | 1 | envs | JAX environments, the env-name registry |
 | 2 | config | the frozen Config |
 | 3 | core | the maths: losses, selection, networks, replay, schedules, agent |
 | 4 | runners | one training step, the greedy loop, compiled / parallel / host runners |
-| 5 | results, checkpoint | run folders and saved training states |
+| 5 | results, checkpoint, sizes | run folders, saved training states, a run's memory |
 | 6 | api, policy, render, tensorboard | train / resume, saved agents, logging |
 | 7 | presets | the paper's experiments |
 | 8 | analysis | statistics, report, figures: they read run folders and never train |
@@ -29,12 +29,12 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "src" / "npvdqn"
 
 LAYERS = [
-    ("errors", "cache"),
+    ("errors", "cache", "lock", "cluster"),
     ("envs",),
     ("config",),
     ("core",),
     ("runners",),
-    ("results", "checkpoint"),
+    ("results", "checkpoint", "sizes"),
     ("api", "policy", "render", "tensorboard"),
     ("presets",),
     ("analysis",),
