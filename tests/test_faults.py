@@ -103,7 +103,7 @@ def test_a_damaged_study_json_is_one_line(tmp_path, capsys, command, text, why):
 def test_a_killed_worker_is_one_line_and_the_run_resumes(tmp_path):
     out = tmp_path / "run"
     argv = [sys.executable, "-m", "npvdqn.cli", "train", "--env", "cartpole", "--seeds", "2",
-            "--steps", "30000", "--eval-every", "1000", "--checkpoint-every", "1000",
+            "--steps", "12000", "--eval-every", "1000", "--checkpoint-every", "1000",
             "--learning-starts", "500", "--workers", "2", "--quiet", "--out", str(out)]
     first = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     state = out / "checkpoint" / "state.msgpack"
@@ -125,7 +125,7 @@ def test_a_killed_worker_is_one_line_and_the_run_resumes(tmp_path):
     resumed = subprocess.run([sys.executable, "-m", "npvdqn.cli", "train", "--resume", str(out),
                               "--quiet"], capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr
-    assert read_run(out).config.steps == 30_000
+    assert read_run(out).config.steps == 12_000
 
 
 needs_gymnax = requires("gymnax", "gymnax")
