@@ -55,6 +55,19 @@ def test_a_second_process_is_refused_while_the_first_holds(tmp_path):
         child.wait()
 
 
+def test_two_spellings_of_one_folder_share_its_lock(tmp_path):
+    (tmp_path / "real").mkdir()
+    (tmp_path / "link").symlink_to(tmp_path / "real")
+    child = _holding_process(tmp_path / "real" / "run")
+    try:
+        with (pytest.raises(lock.FolderInUse, match=rf"in use by pid {child.pid} on "),
+              lock.hold(tmp_path / "link" / "sub" / ".." / "run")):
+            pass
+    finally:
+        child.kill()
+        child.wait()
+
+
 def test_a_lock_left_by_a_killed_process_is_taken_over(tmp_path):
     folder = tmp_path / "run"
     child = _holding_process(folder)

@@ -43,8 +43,9 @@ class FolderInUse(RunFolderError):
 
 
 def lock_path(folder: str | Path) -> Path:
-    """The lock file of `folder`: `.NAME.lock` beside it."""
-    where = Path(os.path.abspath(folder))
+    """The lock file of `folder`: `.NAME.lock` beside it, symbolic links resolved (two
+    spellings of one folder share one lock)."""
+    where = Path(folder).resolve()
     return where.parent / f".{where.name}.lock"
 
 
@@ -145,7 +146,7 @@ def hold(folder: str | Path) -> Iterator[Path]:
     the lock is released); never creates `folder` itself."""
     folder = Path(folder)
     path = lock_path(folder)
-    if path.parent == Path(os.path.abspath(folder)):  # the file system's root: no lock
+    if path.parent == Path(folder).resolve():  # the file system's root: no lock
         yield path
         return
     entry = _held.get(path)
