@@ -18,20 +18,36 @@ from typing import Any
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from npvdqn.checkpoint import Checkpoint, Checkpointer, load_for_resume, resume_folders
+from npvdqn.checkpoint import (
+    Checkpoint,
+    Checkpointer,
+    load_for_resume,
+    resume_folders,
+    run_folder,
+)
 from npvdqn.config import Config
-from npvdqn.errors import DivergenceError, DivergenceWarning, Interrupted
+from npvdqn.errors import (
+    DivergenceError,
+    DivergenceWarning,
+    Interrupted,
+    RunFolderError,
+    WorkerLost,
+)
+from npvdqn.lock import hold
 from npvdqn.results import (
+    CHECKPOINT_DIR,
     RunResult,
     check_output_dir,
     describe_bad_value,
     first_bad_value,
     from_output,
     holds_files,
+    is_complete,
     staging_folder,
     write_run,
 )
 from npvdqn.runners import PeriodObserver, PeriodOutput, make_runner
+from npvdqn.sizes import check_fits
 
 # Where the output is not a terminal (a pipe, a log file) rich draws the bar once, at the end,
 # 80 columns wide, and cuts what does not fit with "…"; this width keeps the whole line.
@@ -126,12 +142,13 @@ def train(config: Config, *, out: str | Path | None = None, overwrite: bool = Fa
         return _train(config, None, None, progress=progress, observers=observers,
                       workers=workers)
     out = Path(out)
-    check_output_dir(out, overwrite=overwrite)
-    work = staging_folder(out) if holds_files(out) else out
-    if work != out:
-        shutil.rmtree(work, ignore_errors=True)  # a replacing run stopped before: start afresh
-    return _train(config, out, work, progress=progress, observers=observers, workers=workers,
-                  checkpoints=checkpoints)
+    with hold(out):  # one process per folder (npvdqn.lock): its staging folder is this one's
+        check_output_dir(out, overwrite=overwrite)
+        work = staging_folder(out) if holds_files(out) else out
+        if work != out:
+            shutil.rmtree(work, ignore_errors=True)  # a replacing run stopped before: afresh
+        return _train(config, out, work, progress=progress, observers=observers,
+                      workers=workers, checkpoints=checkpoints)
 
 
 def resume(run: str | Path, *, progress: bool = False,
@@ -144,10 +161,11 @@ def resume(run: str | Path, *, progress: bool = False,
     is written as if the run had never stopped (the timings in summary.json are those of the
     resumed part), and checkpoints go on at the stored `checkpoint_every`.
     """
-    out, work = resume_folders(run)
-    checkpoint = load_for_resume(work)
-    return _train(checkpoint.config, out, work, progress=progress, observers=observers,
-                  workers=1, checkpoints=True, start_from=checkpoint)
+    with hold(run_folder(run)):
+        out, work = resume_folders(run)
+        checkpoint = load_for_resume(work)
+        return _train(checkpoint.config, out, work, progress=progress, observers=observers,
+                      workers=1, checkpoints=True, start_from=checkpoint)
 
 
 def _train(config: Config, out: Path | None, work: Path | None, *, progress: bool,
@@ -159,6 +177,7 @@ def _train(config: Config, out: Path | None, work: Path | None, *, progress: boo
     so that the joined run is still the uninterrupted one (one process).
     """
     runner = make_runner(config, workers=workers)  # an unsupported env: ConfigError here
+    check_fits(config)  # a run that cannot fit in memory: ConfigError before compiling
     watch = _DivergenceWatch(config, start_from.periods_done if start_from else 0)
     saver = Checkpointer(config, work, resumed=start_from) if checkpoints else None
     bar = _ProgressBar(config) if progress else None
@@ -174,17 +193,49 @@ def _train(config: Config, out: Path | None, work: Path | None, *, progress: boo
         if work != out:
             shutil.rmtree(work, ignore_errors=True)  # the old run stays the folder's one run
         raise
+    except WorkerLost as error:
+        if work != out and (saver is None or saver.saved == 0):
+            shutil.rmtree(work, ignore_errors=True)
+        stopped = _interrupted(config, out, watch.periods_done, saver, "stopped")
+        raise WorkerLost(f"{error}; {stopped}") from None
+    except OSError as error:  # a checkpoint could not be written (disk full, ...)
+        raise _cannot_write(config, out, work, error, saver) from None
     result = from_output(config, output, timings)
     if out is not None:
         # Observers that write into `work` while training (checkpoints) name what they wrote.
         keep = tuple(entry for observe in observers for entry in getattr(observe, "writes", ()))
-        write_run(result, out, overwrite=True, keep=keep, kept_in=work)
+        try:
+            write_run(result, out, overwrite=True, keep=keep, kept_in=work)
+        except OSError as error:  # disk full, ...: write_run removed its temporary folder
+            raise _cannot_write(config, out, work, error, None) from None
     return result
 
 
+def _cannot_write(config: Config, out: Path | None, work: Path | None, error: OSError,
+                  saver: Checkpointer | None) -> RunFolderError:
+    """One line for a run whose files could not be written (disk full, ...). A checkpoint
+    saved before (`saver`) is kept, to resume from once there is room; otherwise what the run
+    wrote goes (its staging folder, or its checkpoint in a folder it had to itself), so the
+    folder is as it was before the run."""
+    where = f" {error.filename}" if error.filename else ""
+    head = f"invalid out={str(out)!r}: cannot write{where} ({error.strerror or error})"
+    if saver is not None and saver.saved > 0:
+        return RunFolderError(f"{head}; checkpoint at step {saver.saved * config.eval_every:,}"
+                              f": free space and resume with `npvdqn train --resume {out}`")
+    if work is not None and work != out:
+        shutil.rmtree(work, ignore_errors=True)
+        kept = ", the run it replaces is whole"
+    else:
+        kept = ""
+        if work is not None and not is_complete(work):  # it was empty when this run took it
+            shutil.rmtree(work / CHECKPOINT_DIR, ignore_errors=True)
+    return RunFolderError(f"{head}: this run is lost{kept}; free space or give another folder, "
+                          "and train again")
+
+
 def _interrupted(config: Config, out: Path | None, periods_done: int,
-                 saver: Checkpointer | None) -> str:
-    reached = f"interrupted at step {periods_done * config.eval_every:,} of {config.steps:,}"
+                 saver: Checkpointer | None, what: str = "interrupted") -> str:
+    reached = f"{what} at step {periods_done * config.eval_every:,} of {config.steps:,}"
     if out is None:
         return reached
     if saver is None or saver.saved == 0:

@@ -30,7 +30,10 @@ import numpy as np
 
 from npvdqn.analysis import powered as analysis
 from npvdqn.analysis import stats
+from npvdqn.cluster import reach
+from npvdqn.config import ConfigError
 from npvdqn.errors import Interrupted, RunFolderError
+from npvdqn.lock import holds_folder
 from npvdqn.presets import (
     ADMIT_AUC,
     ADMIT_FINAL,
@@ -226,17 +229,22 @@ def study_cells(envs: list[SuiteEnv], tuning: dict, rates: dict, seeds: int, *,
     return sorted(cells, key=lambda c: -c.work)
 
 
+@holds_folder("out")  # one process per folder (npvdqn.lock)
 def powered_study(out: Path, *, quick: bool = False, address: str | None = None,
                   overwrite: bool = False) -> Path:
     """Every stage of the second study in `out` (see the module's docstring)."""
     start = time.perf_counter()
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError("out", str(out), "is a file; give a folder path")
     envs = suite(quick)
     kind = {"suite": "powered", "quick": quick, "pilot": False}
     manifest = _check_kind(out, _read_manifest(out), kind, overwrite=overwrite)
+    if address:
+        reach(address)  # within 30 s, or one line, and nothing created (npvdqn.cluster)
     out.mkdir(parents=True, exist_ok=True)
     print(f"study: powered suite, {len(envs)} candidate environments -> {out}", flush=True)
-    start_ray(address)
+    start_ray(address, out)
     record = manifest.setdefault("train_seconds", {})
     manifest.update(provenance())
     try:

@@ -21,6 +21,7 @@ from typing import Annotated
 import tyro
 
 from npvdqn.config import Config
+from npvdqn.lock import holds_folder
 from npvdqn.presets import (
     EXPERIMENTS,
     MANIFEST,
@@ -90,6 +91,7 @@ def _run_experiment(out: Path, name: str, quick: bool, overwrite: bool, record: 
 ALL = tyro.conf.arg(help_behavior_hint="(default: all)")  # not tyro's "(default: )"
 
 
+@holds_folder("out")  # one process per folder (npvdqn.lock)
 def reproduce(out: Path = Path("results/paper"), quick: bool = False,
               only: Annotated[tuple[str, ...], ALL] = (), overwrite: bool = False,
               workers: int = 0) -> Path:
@@ -161,6 +163,9 @@ def report(out: Path = Path("results/paper")) -> Path:
     from npvdqn.analysis import report as reporting
 
     if (Path(out) / STUDY_MANIFEST).is_file():
+        from npvdqn.study import check_readable
+
+        check_readable(Path(out))  # a damaged study.json or normalisation.json: one line
         if (Path(out) / "tuning.json").is_file():  # the second, powered study
             from npvdqn.analysis.powered import write_report
         else:

@@ -27,8 +27,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
+from npvdqn.cluster import reach
 from npvdqn.config import Config, ConfigError
 from npvdqn.errors import Interrupted, RunFolderError
+from npvdqn.lock import holds_folder
 from npvdqn.presets import (
     AGENTS,
     PILOT_SEED,
@@ -43,6 +45,7 @@ from npvdqn.presets import (
 from npvdqn.results import holds_this_run, provenance, read_run, write_json
 
 NORMALISATION = "normalisation.json"
+CELL_RETRIES = 3  # Ray task retries of a cell whose worker process or node died
 RUNS_DIR = "runs"
 Suite = Literal["core", "minatar", "powered"]
 
@@ -104,7 +107,7 @@ def measure_random(cells: list[Cell], out: Path, episodes: int = RANDOM_EPISODES
     from npvdqn.runners.greedy import random_episodes
 
     path = Path(out) / NORMALISATION
-    table = json.loads(path.read_text()) if path.is_file() else {}
+    table = _read_normalisation(path) if path.is_file() else {}
     for cell in cells:
         entry = table.get(cell.env.name, {})
         if entry.get("env") == cell.config.env and entry.get("episodes") == episodes:
@@ -167,14 +170,16 @@ def _remaining(done_work: int, left_work: int, elapsed: float) -> str:
     return f"about {seconds / 60:.0f} min left" if seconds >= 90 else f"about {seconds:.0f} s left"
 
 
-def start_ray(address: str | None) -> None:
-    """Ray for the cells, before this process imports JAX (Ray forks its daemons)."""
+def start_ray(address: str | None, out: Path | None = None) -> None:
+    """Ray for the cells, before this process imports JAX (Ray forks its daemons); Ray's own
+    messages go to OUT/ray.log."""
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     from npvdqn.runners.parallel import WORKER_XLA_FLAGS
     from npvdqn.sweep import start_ray as start
 
     # One single-threaded XLA per task: the tasks share the cores.
-    start(address, None, env_vars={"XLA_FLAGS": WORKER_XLA_FLAGS})
+    start(address, None, env_vars={"XLA_FLAGS": WORKER_XLA_FLAGS},
+          log_file=Path(out) / "ray.log" if out is not None else None)
 
 
 def run_cells(cells: list[Cell], out: Path, *, record: dict) -> list[str]:
@@ -184,7 +189,9 @@ def run_cells(cells: list[Cell], out: Path, *, record: dict) -> list[str]:
     import ray
 
     failed: list[str] = []
-    task = ray.remote(num_cpus=1, max_retries=0)(_train_cell)
+    # A cell whose worker or node dies is trained again (it is deterministic and written
+    # atomically); one that raises is not (retry_exceptions=False): it is reported FAILED.
+    task = ray.remote(num_cpus=1, max_retries=CELL_RETRIES, retry_exceptions=False)(_train_cell)
     pending = {task.remote(c.config.to_dict(), str(c.path(out).resolve())): c for c in cells}
     start, done_work, left_work = time.perf_counter(), 0, sum(c.work for c in cells)
     while pending:
@@ -212,10 +219,52 @@ def _read_manifest(out: Path) -> dict | None:
     if not path.is_file():
         return None
     try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError:
-        raise RunFolderError(f"{path} is damaged (not JSON); remove it or give another "
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        why = "empty" if isinstance(error, json.JSONDecodeError) and not error.doc.strip() \
+            else "not JSON" if isinstance(error, ValueError) else error.strerror
+        raise RunFolderError(f"{path} is damaged ({why}); remove it or give another "
                              "--out") from None
+    if not isinstance(data, dict) or not isinstance(data.get("cells", {}), dict):
+        found = (f"a JSON {type(data).__name__}, not a map" if not isinstance(data, dict)
+                 else "its cells are not a map")
+        raise RunFolderError(f"{path} is damaged ({found}); remove it or give another "
+                             "--out") from None
+    return data
+
+
+def _read_normalisation(path: Path) -> dict:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        data = None
+    if not isinstance(data, dict) or not all(isinstance(v, dict) for v in data.values()):
+        raise RunFolderError(f"{path} is damaged (not a JSON map of environments); remove it "
+                             "(the study measures it again) or give another --out")
+    return data
+
+
+def check_readable(out: Path) -> dict:
+    """The study record of `out`, checked (a JSON map whose cells name env, agent and path,
+    of a known suite) with its normalisation.json; RunFolderError (one line) otherwise."""
+    path = Path(out) / STUDY_MANIFEST
+    manifest = _read_manifest(out)
+    if manifest is None:
+        raise RunFolderError(f"invalid out={str(out)!r}: no {STUDY_MANIFEST}; run `npvdqn "
+                             "study` first")
+    cells = manifest.get("cells", {})
+    bad = [label for label, cell in cells.items() if not isinstance(cell, dict)
+           or not all(isinstance(cell.get(k), str) for k in ("env", "agent", "path"))]
+    if manifest.get("suite") not in SUITES or bad:
+        what = f"cell {bad[0]!r} lacks env, agent or path" if bad else \
+            f"suite {manifest.get('suite')!r} is not one of {', '.join(SUITES)}"
+        raise RunFolderError(f"{path} is damaged ({what}); remove it and run the study again")
+    if (Path(out) / NORMALISATION).is_file():
+        _read_normalisation(Path(out) / NORMALISATION)
+    else:
+        raise RunFolderError(f"invalid out={str(out)!r}: no {NORMALISATION}; run the study "
+                             "again to measure it")
+    return manifest
 
 
 def _check_kind(out: Path, manifest: dict | None, kind: dict, *, overwrite: bool) -> dict:
@@ -232,6 +281,7 @@ def _check_kind(out: Path, manifest: dict | None, kind: dict, *, overwrite: bool
     return {**kind, "cells": {}}
 
 
+@holds_folder("out")  # one process per folder (npvdqn.lock)
 def study(suite: Suite = "core", agents: tuple[str, ...] = (),
           out: Path = Path("results/study"), quick: bool = False, pilot: bool = False,
           address: str | None = None, overwrite: bool = False) -> Path:
@@ -264,11 +314,13 @@ def study(suite: Suite = "core", agents: tuple[str, ...] = (),
     kind = {"suite": suite, "quick": quick, "pilot": pilot}
     manifest = _check_kind(out, _read_manifest(out), kind, overwrite=overwrite)
     todo = [c for c in cells if not is_finished(c, out, overwrite=overwrite)]
+    if address and todo:
+        reach(address)  # within 30 s, or one line, and nothing created (npvdqn.cluster)
     out.mkdir(parents=True, exist_ok=True)
     print(f"study: {suite} suite, {len(cells)} cells ({len(cells) - len(todo)} finished "
           f"already) -> {out}", flush=True)
     if todo:
-        start_ray(address)
+        start_ray(address, out)
     try:
         measure_random(cells, out)
     except BaseException:
