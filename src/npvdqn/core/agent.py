@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import optax
 
 from npvdqn.config import Config
-from npvdqn.core import losses, replay, selection
+from npvdqn.core import losses, replay, selection, targets
 from npvdqn.core.networks import QNetwork, make_q_network
 from npvdqn.core.replay import Transition
 
@@ -56,7 +56,6 @@ def make_agent(config: Config, num_actions: int) -> Agent:
     network = make_q_network(num_actions, config.hidden, num_horizons=config.num_horizons,
                              layout=config.layout, dueling=config.dueling)
     optimizer = optax.adam(config.lr)
-    gammas = jnp.asarray(config.gammas, jnp.float32)  # [H]
     # Every variant is chosen here, once: the functions below never look at a name.
     short_probability = selection.make_short_probability(
         k=config.k, rule=config.rule, ambiguity=config.ambiguity, gamma=config.gamma,
@@ -65,7 +64,8 @@ def make_agent(config: Config, num_actions: int) -> Agent:
         acting=config.acting, gammas=config.gammas, probability=short_probability,
         measure=config.ambiguity, tau=config.tau, mix_p=config.mix_p,
         perturb_p=config.perturb_p, hyperbolic_k=config.hyperbolic_k)
-    td_loss = losses.loss_function(config.loss, huber_delta=config.huber_delta)
+    td_targets = make_td_targets(config, network)
+    learn = make_learn(config, network, optimizer, td_targets)
 
     def init(key, obs) -> AgentState:
         params = network.init(key, obs)
@@ -75,87 +75,6 @@ def make_agent(config: Config, num_actions: int) -> Agent:
         """(action, head that acted, differed from argmax Q) for one observation [D]."""
         return select(key, network.apply(params, obs), epsilon)  # q: [H, A]
 
-    def next_values(q_next, q_next_online):
-        """Each head's bootstrap value [H, B]: max_a Q̂(s', a), or Double DQN's
-        Q̂(s', argmax_a Q(s', a))."""
-        if q_next_online is None:
-            return q_next.max(axis=-1)
-        chosen = jnp.argmax(q_next_online, axis=-1)[..., None]
-        return jnp.take_along_axis(q_next, chosen, axis=-1)[..., 0]
-
-    def q_targets(batch: Transition, target_params, params):
-        """Each head's target r + γᵢ max Q̂ᵢ(s'), [H, B], and the target values [H, B, A]."""
-        q_next = network.apply(target_params, batch.next_obs)  # [H, B, A]
-        per_transition = jax.vmap(
-            lambda r, d, qt, g: losses.q_learning_target(r, d, qt, gamma=g),
-            in_axes=(0, 0, 0, None))
-        per_head = jax.vmap(per_transition, in_axes=(None, None, 0, 0))
-        return per_head(batch.reward, batch.terminated, q_next, gammas), q_next  # [H, B]
-
-    def double_q_targets(batch: Transition, target_params, params):
-        """Double DQN: each head's action by its online network, its value by its target."""
-        q_next = network.apply(target_params, batch.next_obs)  # [H, B, A]
-        q_next_online = network.apply(params, batch.next_obs)  # [H, B, A]
-        per_transition = jax.vmap(
-            lambda r, d, qt, qo, g: losses.double_q_learning_target(r, d, qt, qo, gamma=g),
-            in_axes=(0, 0, 0, 0, None))
-        per_head = jax.vmap(per_transition, in_axes=(None, None, 0, 0, 0))
-        return per_head(batch.reward, batch.terminated, q_next, q_next_online, gammas), q_next
-
-    def n_step_targets(batch: replay.Window, target_params, params):
-        """Each head's n-step target with its own γᵢ (`losses.n_step_target`), [H, B],
-        bootstrapped at the window's last counted step."""
-        last = jax.vmap(losses.window_end)(batch.terminated, batch.truncated)  # [B]
-        boot_obs = jnp.take_along_axis(batch.next_obs, last[:, None, None], axis=1)[:, 0]
-        q_next = network.apply(target_params, boot_obs)  # [H, B, A]
-        online = network.apply(params, boot_obs) if config.double_q else None
-        values = next_values(q_next, online)  # [H, B]
-        per_transition = jax.vmap(
-            lambda r, d, c, v, g: losses.n_step_target(r, d, c, v, gamma=g),
-            in_axes=(0, 0, 0, 0, None))
-        per_head = jax.vmap(per_transition, in_axes=(None, None, None, 0, 0))
-        return per_head(batch.reward, batch.terminated, batch.truncated, values, gammas), q_next
-
-    if config.n_step > 1:
-        td_targets = n_step_targets
-    else:
-        td_targets = double_q_targets if config.double_q else q_targets
-
-    def learn(agent: AgentState, batch, weights=None
-              ) -> tuple[AgentState, UpdateMetrics, jax.Array]:
-        """One gradient step of every horizon on the same minibatch, each towards its own γ;
-        with importance `weights` [B] (prioritized replay) each transition's loss is weighed."""
-        targets, q_next = td_targets(batch, agent.target_params, agent.params)
-
-        def loss_fn(params):
-            q = network.apply(params, batch.obs)  # [H, B, A]
-            q_taken = jnp.take_along_axis(q, batch.action[None, :, None], axis=-1)[..., 0]
-            elementwise = td_loss(q_taken, targets)  # [H, B]
-            if weights is not None:
-                elementwise = elementwise * weights
-            per_head = elementwise.mean(axis=1)  # [H]
-            # Separate networks share no parameter, so the summed loss trains each on its own
-            # loss; Adam is elementwise, so one Adam over all is independent Adams.
-            return per_head.sum(), (per_head, q_taken.mean(axis=1), targets - q_taken)
-
-        grads, (per_head, q_mean, td_error) = jax.grad(loss_fn, has_aux=True)(agent.params)
-        updates, opt_state = optimizer.update(grads, agent.opt_state, agent.params)
-        params = optax.apply_updates(agent.params, updates)
-        metrics = UpdateMetrics(jnp.bool_(True), per_head, targets.var(axis=1),
-                                same_q_short_variance(batch, q_next), q_mean)
-        return (agent.replace(params=params, opt_state=opt_state), metrics,
-                jnp.abs(jax.lax.stop_gradient(td_error)))
-
-    def same_q_short_variance(batch, q_next) -> jax.Array:
-        """Var[r + γ'₁ max Q̂(s')] with the long head's target values (Propositions 1-2); with
-        n-step windows, of the first reward plus γ'₁ times the bootstrap at the window's end
-        (a proxy, not the propositions' 1-step quantity)."""
-        reward, terminated = ((batch.reward, batch.terminated) if config.n_step == 1 else
-                              (batch.reward[:, 0], batch.terminated[:, 0]))
-        not_done = 1.0 - terminated.astype(jnp.float32)
-        same_q_short = reward + config.gamma_short[0] * not_done * q_next[0].max(axis=-1)
-        return same_q_short.var()
-
     def skip_learn(agent: AgentState) -> tuple[AgentState, UpdateMetrics]:
         zeros = jnp.zeros((config.num_horizons,), jnp.float32)
         return agent, UpdateMetrics(jnp.bool_(False), zeros, zeros, jnp.float32(0), zeros)
@@ -164,3 +83,81 @@ def make_agent(config: Config, num_actions: int) -> Agent:
         return agent.replace(target_params=agent.params)
 
     return Agent(network, init, act, learn, skip_learn, copy_targets)
+
+
+# (batch, target params, online params) -> (targets [H, B], target-network values [H, B, A])
+TDTargets = Callable[[Any, Any, Any], tuple[jax.Array, jax.Array]]
+
+
+def make_td_targets(config: Config, network: QNetwork) -> TDTargets:
+    """The config's TD targets of every head (`core.targets`), from a `Transition` batch
+    (1-step) or a `replay.Window` batch (config.n_step > 1), chosen once."""
+    gammas = jnp.asarray(config.gammas, jnp.float32)  # [H]
+
+    def one_step(batch: Transition, target_params, params):
+        q_next = network.apply(target_params, batch.next_obs)  # [H, B, A]
+        return targets.one_step_targets(batch.reward, batch.terminated, q_next,
+                                        gammas=gammas), q_next
+
+    def double_q(batch: Transition, target_params, params):
+        q_next = network.apply(target_params, batch.next_obs)  # [H, B, A]
+        q_next_online = network.apply(params, batch.next_obs)  # [H, B, A]
+        return targets.double_q_targets(batch.reward, batch.terminated, q_next, q_next_online,
+                                        gammas=gammas), q_next
+
+    def n_step(batch: replay.Window, target_params, params):
+        boot_obs = targets.window_end_observations(batch.next_obs, batch.terminated,
+                                                   batch.truncated)  # [B, D]
+        q_next = network.apply(target_params, boot_obs)  # [H, B, A]
+        online = network.apply(params, boot_obs) if config.double_q else None
+        values = targets.bootstrap_values(q_next, online)  # [H, B]
+        return targets.n_step_targets(batch.reward, batch.terminated, batch.truncated, values,
+                                      gammas=gammas), q_next
+
+    if config.n_step > 1:
+        return n_step
+    return double_q if config.double_q else one_step
+
+
+def make_learn(config: Config, network: QNetwork, optimizer: optax.GradientTransformation,
+               td_targets: TDTargets) -> Callable[..., tuple[AgentState, UpdateMetrics, jax.Array]]:
+    """The agent's gradient step (`Agent.learn`) towards `td_targets`, with the config's loss."""
+    td_loss = losses.loss_function(config.loss, huber_delta=config.huber_delta)
+
+    def learn(agent: AgentState, batch, weights=None
+              ) -> tuple[AgentState, UpdateMetrics, jax.Array]:
+        """One gradient step of every horizon on the same minibatch, each towards its own γ;
+        with importance `weights` [B] (prioritized replay) each transition's loss is weighed."""
+        y, q_next = td_targets(batch, agent.target_params, agent.params)  # [H, B], [H, B, A]
+
+        def loss_fn(params):
+            q = network.apply(params, batch.obs)  # [H, B, A]
+            q_taken = jnp.take_along_axis(q, batch.action[None, :, None], axis=-1)[..., 0]
+            elementwise = td_loss(q_taken, y)  # [H, B]
+            if weights is not None:
+                elementwise = elementwise * weights
+            per_head = elementwise.mean(axis=1)  # [H]
+            # Separate networks share no parameter, so the summed loss trains each on its own
+            # loss; Adam is elementwise, so one Adam over all is independent Adams.
+            return per_head.sum(), (per_head, q_taken.mean(axis=1), y - q_taken)
+
+        grads, (per_head, q_mean, td_error) = jax.grad(loss_fn, has_aux=True)(agent.params)
+        updates, opt_state = optimizer.update(grads, agent.opt_state, agent.params)
+        params = optax.apply_updates(agent.params, updates)
+        metrics = UpdateMetrics(jnp.bool_(True), per_head, y.var(axis=1),
+                                same_q_short_variance(config, batch, q_next), q_mean)
+        return (agent.replace(params=params, opt_state=opt_state), metrics,
+                jnp.abs(jax.lax.stop_gradient(td_error)))
+
+    return learn
+
+
+def same_q_short_variance(config: Config, batch, q_next: jax.Array) -> jax.Array:
+    """Var[r + γ'₁ max Q̂(s')] with the long head's target values (Propositions 1-2); with
+    n-step windows, of the first reward plus γ'₁ times the bootstrap at the window's end
+    (a proxy, not the propositions' 1-step quantity)."""
+    reward, terminated = ((batch.reward, batch.terminated) if config.n_step == 1 else
+                          (batch.reward[:, 0], batch.terminated[:, 0]))
+    not_done = 1.0 - terminated.astype(jnp.float32)
+    same_q_short = reward + config.gamma_short[0] * not_done * q_next[0].max(axis=-1)
+    return same_q_short.var()
