@@ -17,6 +17,7 @@ Functions reduce the last (action) axis and accept any leading batch shape, exce
 `select_action`, which acts in one state and is meant to be `jax.vmap`-ed.
 """
 
+import functools
 from collections.abc import Callable, Sequence
 
 import jax
@@ -281,6 +282,47 @@ def hyperbolic_weights(gammas: Sequence[float], *, k: float) -> np.ndarray:
     return weights
 
 
+def candidate(q: jax.Array, gammas: Sequence[float], *, measure: str, tau: float
+              ) -> tuple[jax.Array, jax.Array, jax.Array | float]:
+    """The candidate short head of q [H, A] (`candidate_head`): (its index among the short
+    heads, its values [A], its discount)."""
+    if len(gammas) == 2:  # the paper's case, with the discount as a Python number
+        return jnp.int32(0), q[1], gammas[1]
+    index = candidate_head(q[1:], gammas[1:], measure=measure, tau=tau)
+    return index, q[1:][index], jnp.asarray(gammas[1:], jnp.float32)[index]
+
+
+def perturbed(choice_key: jax.Array, long_action: jax.Array, num_actions: int, *, p: float
+              ) -> jax.Array:
+    """`long_action`, except with probability `p` one of the other actions, uniformly."""
+    if num_actions < 2:
+        return long_action
+    takes_key, other_key = jax.random.split(choice_key)
+    takes = jax.random.bernoulli(takes_key, p)
+    # One of the A − 1 other actions, uniformly: draw from 0..A−2, skip argmax Q.
+    other = jax.random.randint(other_key, (), 0, num_actions - 1, dtype=jnp.int32)
+    other = other + (other >= long_action).astype(jnp.int32)
+    return jnp.where(takes, other, long_action)
+
+
+def epsilon_greedy(key: jax.Array, q: jax.Array, epsilon: jax.Array, *,
+                   greedy: Callable[[jax.Array, jax.Array], tuple[jax.Array, jax.Array]]
+                   ) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """`make_head_selector`'s `select`: a uniformly random action with probability `epsilon`,
+    else `greedy(choice key, q)`'s; the key is split (explore, random action, choice)."""
+    q = _as_float(q)
+    if q.ndim != 2:
+        raise ValueError(f"q must have shape [H, A] (one state), got {q.shape}.")
+    explore_key, action_key, choice_key = jax.random.split(key, 3)
+    explores = jax.random.uniform(explore_key) < epsilon
+    random_action = jax.random.randint(action_key, (), 0, q.shape[1], dtype=jnp.int32)
+    greedy_action, head = greedy(choice_key, q)
+    action = jnp.where(explores, random_action, greedy_action)
+    head = jnp.where(explores, 0, head).astype(jnp.int32)
+    differed = ~explores & (greedy_action != jnp.argmax(q[0]))
+    return action, head, differed
+
+
 def make_head_selector(*, acting: str, gammas: Sequence[float],
                        probability: Callable[..., jax.Array] | None = None,
                        measure: str = "range", tau: float = 1.0, mix_p: float = 0.0,
@@ -308,47 +350,28 @@ def make_head_selector(*, acting: str, gammas: Sequence[float],
     if acting == "hyperbolic":
         weights = jnp.asarray(hyperbolic_weights(gammas, k=hyperbolic_k), jnp.float32)
 
-    def candidate(q):
-        if num_short == 1:  # the paper's case, with the discount as a Python number
-            return jnp.int32(0), q[1], gammas[1]
-        index = candidate_head(q[1:], gammas[1:], measure=measure, tau=tau)
-        return index, q[1:][index], jnp.asarray(gammas[1:], jnp.float32)[index]
+    def largest(choice_key, q):
+        return jnp.argmax(q[0]).astype(jnp.int32), jnp.int32(0)
 
-    def greedy(choice_key, q):
+    def perturb(choice_key, q):
         long_action = jnp.argmax(q[0]).astype(jnp.int32)
-        if acting == "perturb":
-            return perturbed(choice_key, long_action, q.shape[1]), jnp.int32(0)
-        if acting == "largest" or num_short == 0:
-            return long_action, jnp.int32(0)
-        if acting == "hyperbolic":
-            return jnp.argmax(jnp.tensordot(weights, q, axes=1)).astype(jnp.int32), jnp.int32(-1)
-        index, q_candidate, candidate_gamma = candidate(q)
+        return perturbed(choice_key, long_action, q.shape[1], p=perturb_p), jnp.int32(0)
+
+    def hyperbolic(choice_key, q):
+        return jnp.argmax(jnp.tensordot(weights, q, axes=1)).astype(jnp.int32), jnp.int32(-1)
+
+    def candidate_or_long(choice_key, q):
+        """`npv` and `mix`: the candidate short head's argmax, with probability p, else Q's."""
+        long_action = jnp.argmax(q[0]).astype(jnp.int32)
+        index, q_candidate, candidate_gamma = candidate(q, gammas, measure=measure, tau=tau)
         p = probability(q[0], q_candidate, candidate_gamma) if acting == "npv" else mix_p
         takes = jax.random.bernoulli(choice_key, p)
         action = jnp.where(takes, jnp.argmax(q_candidate).astype(jnp.int32), long_action)
         return action, jnp.where(takes, index + 1, 0).astype(jnp.int32)
 
-    def perturbed(choice_key, long_action, num_actions):
-        if num_actions < 2:
-            return long_action
-        takes_key, other_key = jax.random.split(choice_key)
-        takes = jax.random.bernoulli(takes_key, perturb_p)
-        # One of the A − 1 other actions, uniformly: draw from 0..A−2, skip argmax Q.
-        other = jax.random.randint(other_key, (), 0, num_actions - 1, dtype=jnp.int32)
-        other = other + (other >= long_action).astype(jnp.int32)
-        return jnp.where(takes, other, long_action)
+    greedy_of = {"npv": candidate_or_long, "largest": largest, "mix": candidate_or_long,
+                 "hyperbolic": hyperbolic, "perturb": perturb}
+    # (choice key, q [H, A]) -> (greedy action, head); with no short head only Q can act.
+    greedy = greedy_of[acting] if acting == "perturb" or num_short > 0 else largest
 
-    def select(key, q, epsilon):
-        q = _as_float(q)
-        if q.ndim != 2:
-            raise ValueError(f"q must have shape [H, A] (one state), got {q.shape}.")
-        explore_key, action_key, choice_key = jax.random.split(key, 3)
-        explores = jax.random.uniform(explore_key) < epsilon
-        random_action = jax.random.randint(action_key, (), 0, q.shape[1], dtype=jnp.int32)
-        greedy_action, head = greedy(choice_key, q)
-        action = jnp.where(explores, random_action, greedy_action)
-        head = jnp.where(explores, 0, head).astype(jnp.int32)
-        differed = ~explores & (greedy_action != jnp.argmax(q[0]))
-        return action, head, differed
-
-    return select
+    return functools.partial(epsilon_greedy, greedy=greedy)
