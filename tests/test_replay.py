@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import stats
 
+from npvdqn.config import PRIORITIES, Config
 from npvdqn.core import replay
 
 
@@ -90,3 +91,61 @@ def test_prioritized_windows_never_start_at_the_newest():
     buffer = filled(5, 7, prioritized=True)
     index, _ = replay.sample_prioritized(buffer, jax.random.key(3), 3000, 3, jnp.float32(0.4))
     assert set(np.asarray(index).tolist()) == {2, 3, 4}
+
+
+# ---------------------------------------------------------------- make_sampler
+
+
+def test_per_beta_rises_linearly_to_one_over_the_run():
+    # 0.4 + 0.6 * min(1, step / 100): 0.4, 0.55, 0.7, 1 at the end and after it
+    for step, beta in ((0, 0.4), (25, 0.55), (50, 0.7), (100, 1.0), (200, 1.0)):
+        np.testing.assert_allclose(replay.per_beta_at(jnp.int32(step), beta_start=0.4,
+                                                      steps=100), beta, rtol=1e-6)
+
+
+def test_priority_of_each_rule_by_hand():
+    td_abs = jnp.array([[1.0, 4.0], [3.0, 2.0]])  # [H = 2, B = 2]
+    np.testing.assert_array_equal(replay.PRIORITY_OF["long"](td_abs), [1.0, 4.0])
+    np.testing.assert_array_equal(replay.PRIORITY_OF["max"](td_abs), [3.0, 4.0])
+    np.testing.assert_array_equal(replay.PRIORITY_OF["mean"](td_abs), [2.0, 3.0])
+    assert set(replay.PRIORITY_OF) == set(PRIORITIES)
+
+
+def test_the_uniform_sampler_draws_transitions_and_keeps_the_buffer():
+    buffer = filled(5, 7)
+    sampler = replay.make_sampler(Config(batch_size=4))
+    key = jax.random.key(5)
+    drawn = sampler.sample(buffer, key, jnp.int32(0))
+    assert drawn.weights is None and drawn.starts is None
+    expected = replay.sample_uniform(buffer, key, 4)
+    np.testing.assert_array_equal(drawn.batch.reward, expected.reward)
+    assert sampler.reprioritize(buffer, drawn, jnp.ones((2, 4))) is buffer
+
+
+def test_the_window_sampler_draws_n_step_windows_from_startable_slots():
+    buffer = filled(5, 7)  # slots hold t = 5, 6, 2, 3, 4; t = 2, 3, 4 can start a window
+    drawn = replay.make_sampler(Config(batch_size=64, n_step=3)).sample(
+        buffer, jax.random.key(6), jnp.int32(0))
+    assert drawn.weights is None
+    assert set(np.asarray(drawn.starts).tolist()) <= {2, 3, 4}
+    # Each window's rewards are t, t + 1, t + 2 from its start's t (= its reward).
+    start_t = np.asarray(buffer.data.reward)[np.asarray(drawn.starts)]
+    np.testing.assert_array_equal(drawn.batch.reward, start_t[:, None] + np.arange(3))
+
+
+def test_the_prioritized_sampler_by_hand():
+    # Only slot 3 has a priority: every draw is slot 3, its weight (N P)^-β / max = 1.
+    buffer = filled(5, 5, prioritized=True).replace(
+        priority=jnp.array([0.0, 0.0, 0.0, 2.0, 0.0]))
+    sampler = replay.make_sampler(Config(batch_size=3, per=True, per_priority="max",
+                                         per_alpha=1.0))
+    drawn = sampler.sample(buffer, jax.random.key(7), jnp.int32(10))
+    np.testing.assert_array_equal(drawn.starts, [3, 3, 3])
+    np.testing.assert_array_equal(drawn.weights, [1.0, 1.0, 1.0])
+    np.testing.assert_array_equal(drawn.batch.reward, [3.0, 3.0, 3.0])  # 1-step: transitions
+    # "max" over the heads' |δ| [H = 2, B = 3]: max(0.5, 1.5) = 1.5, p = (1.5 + 1e-6)^1
+    buffer = sampler.reprioritize(buffer, drawn, jnp.array([[0.5, 0.5, 0.5],
+                                                            [1.5, 1.5, 1.5]]))
+    np.testing.assert_allclose(buffer.priority, [0.0, 0.0, 0.0, 1.500001, 0.0], rtol=1e-6)
+    # New transitions now get 1.500001, the largest so far (it was 1, a new slot's start).
+    np.testing.assert_allclose(buffer.max_priority, 1.500001, rtol=1e-6)

@@ -1,5 +1,6 @@
 """The replay memory: a fixed-size ring buffer of arrays (one per seed under vmap), sampled
-uniformly, as n-step windows, or in proportion to priorities.
+uniformly, as n-step windows, or in proportion to priorities; `make_sampler(config)` picks the
+config's way of drawing a minibatch (and of updating priorities after it) once.
 
 The next observation is stored with each transition, so the true final observation of a
 truncated episode is kept (the environment's reset observation never leaks into a target);
@@ -22,9 +23,14 @@ priorities and a `searchsorted` are exact and a few lines.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import NamedTuple
+
 import flax.struct
 import jax
 import jax.numpy as jnp
+
+from npvdqn.config import Config
 
 PRIORITY_EPS = 1e-6  # added to |δ| so that no transition's priority is 0
 
@@ -93,7 +99,7 @@ def add(buffer: ReplayBuffer, transition: Transition) -> ReplayBuffer:
     )
 
 
-def sample(buffer: ReplayBuffer, key: jax.Array, batch_size: int) -> Transition:
+def sample_uniform(buffer: ReplayBuffer, key: jax.Array, batch_size: int) -> Transition:
     """Uniformly sample `batch_size` stored transitions, with replacement."""
     index = jax.random.randint(key, (batch_size,), 0, buffer.size)
     return jax.tree.map(lambda store: store[index], buffer.data)
@@ -153,3 +159,66 @@ def update_priorities(buffer: ReplayBuffer, index: jax.Array, td_abs: jax.Array,
     new = (td_abs + PRIORITY_EPS) ** alpha
     return buffer.replace(priority=buffer.priority.at[index].set(new),
                           max_priority=jnp.maximum(buffer.max_priority, new.max()))
+
+
+# Whose |TD error| [H, B] sets a transition's priority (config.per_priority), to [B].
+PRIORITY_OF: dict[str, Callable[[jax.Array], jax.Array]] = {
+    "long": lambda td_abs: td_abs[0],
+    "max": lambda td_abs: td_abs.max(axis=0),
+    "mean": lambda td_abs: td_abs.mean(axis=0),
+}
+
+
+def per_beta_at(step: jax.Array, *, beta_start: float, steps: int) -> jax.Array:
+    """Prioritized replay's importance exponent β after step `step` of `steps`: from
+    `beta_start` linearly up to 1 at the run's end, then 1."""
+    return beta_start + (1.0 - beta_start) * jnp.minimum(1.0, step / steps)
+
+
+class Drawn(NamedTuple):
+    """One minibatch from the memory."""
+
+    batch: Transition | Window  # [B] transitions (1-step), or [B, n] windows
+    weights: jax.Array | None  # [B] importance weights (prioritized replay), else None
+    starts: jax.Array | None  # [B] the slots drawn (windows, prioritized), else None
+
+
+class Sampler(NamedTuple):
+    """The config's way of drawing minibatches (`make_sampler`)."""
+
+    sample: Callable[[ReplayBuffer, jax.Array, jax.Array], Drawn]  # (buffer, key, step)
+    # (buffer, what was drawn, |TD error| [H, B]) -> buffer with its priorities updated
+    reprioritize: Callable[[ReplayBuffer, Drawn, jax.Array], ReplayBuffer]
+
+
+def make_sampler(config: Config) -> Sampler:
+    """Uniform 1-step transitions (DQN's), uniform n-step windows (config.n_step > 1), or
+    windows (1-step ones as transitions) drawn by priority with importance weights
+    (config.per), β rising linearly from per_beta to 1 over the run; chosen once."""
+    batch_size, n = config.batch_size, config.n_step
+    priority_of = PRIORITY_OF[config.per_priority]
+
+    def uniform(buffer, key, step) -> Drawn:
+        return Drawn(sample_uniform(buffer, key, batch_size), None, None)
+
+    def windows(buffer, key, step) -> Drawn:
+        starts = sample_uniform_starts(buffer, key, batch_size, n)
+        return Drawn(gather_windows(buffer, starts, n), None, starts)
+
+    def prioritized(buffer, key, step) -> Drawn:
+        beta = per_beta_at(step, beta_start=config.per_beta, steps=config.steps)
+        starts, weights = sample_prioritized(buffer, key, batch_size, n, beta)
+        if n == 1:
+            return Drawn(jax.tree.map(lambda x: x[starts], buffer.data), weights, starts)
+        return Drawn(gather_windows(buffer, starts, n), weights, starts)
+
+    def keep_priorities(buffer, drawn, td_abs) -> ReplayBuffer:
+        return buffer
+
+    def reprioritize(buffer, drawn, td_abs) -> ReplayBuffer:
+        return update_priorities(buffer, drawn.starts, priority_of(td_abs),
+                                 alpha=config.per_alpha)
+
+    if config.per:
+        return Sampler(prioritized, reprioritize)
+    return Sampler(windows if n > 1 else uniform, keep_priorities)

@@ -97,8 +97,23 @@ def zero_episode() -> EpisodeStats:
     return EpisodeStats(jnp.float32(0), jnp.int32(0), jnp.int32(0), jnp.int32(0))
 
 
+def add_to_episode(episode: EpisodeStats, action: Action, reward, terminated, truncated
+                   ) -> tuple[EpisodeStats, StepRecord]:
+    """The episode's totals with one more step, restarted at zero where the episode ended
+    (`terminated | truncated`), and the step's record (the episode's totals up to here)."""
+    ep = EpisodeStats(episode.ret + reward, episode.length + 1,
+                      episode.short_steps + action.took_short,
+                      episode.differ_steps + action.differed)
+    done = terminated | truncated
+    record = StepRecord(done, terminated, ep.ret, ep.length, ep.short_steps / ep.length,
+                        ep.differ_steps / ep.length, action.took_short, action.differed,
+                        action.head)
+    return jax.tree.map(lambda x: jnp.where(done, jnp.zeros_like(x), x), ep), record
+
+
 def make_step(config: Config, agent: Agent, obs_shape: tuple[int, ...]) -> TrainStep:
     """The training step of `config` for the agent `make_agent(config, …)` gave."""
+    sampler = replay.make_sampler(config)
 
     def init(key) -> tuple[Learner, jax.Array]:
         """A seed's learner from its seed key, and the key its environment resets with (the
@@ -123,49 +138,14 @@ def make_step(config: Config, agent: Agent, obs_shape: tuple[int, ...]) -> Train
         cuts_bootstrap = terminated | (truncated & config.truncation_is_termination)
         buffer = replay.add(learner.buffer, replay.Transition(
             obs, action.action, reward, next_obs, cuts_bootstrap, truncated))
-        ep = EpisodeStats(episode.ret + reward, episode.length + 1,
-                          episode.short_steps + action.took_short,
-                          episode.differ_steps + action.differed)
-        done = terminated | truncated
-        record = StepRecord(done, terminated, ep.ret, ep.length, ep.short_steps / ep.length,
-                            ep.differ_steps / ep.length, action.took_short, action.differed,
-                            action.head)
-        ep = jax.tree.map(lambda x: jnp.where(done, jnp.zeros_like(x), x), ep)
-        return learner.replace(buffer=buffer), ep, record
-
-    def uniform_batch(buffer, key, step):
-        """DQN's minibatch: uniform 1-step transitions (no weights)."""
-        return replay.sample(buffer, key, config.batch_size), None, None
-
-    def window_batch(buffer, key, step):
-        """Uniform n-step windows."""
-        starts = replay.sample_uniform_starts(buffer, key, config.batch_size, config.n_step)
-        return replay.gather_windows(buffer, starts, config.n_step), None, starts
-
-    def prioritized_batch(buffer, key, step):
-        """Windows (1-step ones as transitions) drawn by priority, with importance weights;
-        β rises linearly from per_beta to 1 over the run."""
-        beta = config.per_beta + (1.0 - config.per_beta) * jnp.minimum(1.0, step / config.steps)
-        starts, weights = replay.sample_prioritized(buffer, key, config.batch_size,
-                                                    config.n_step, beta)
-        if config.n_step == 1:
-            return jax.tree.map(lambda x: x[starts], buffer.data), weights, starts
-        return replay.gather_windows(buffer, starts, config.n_step), weights, starts
-
-    draw = (prioritized_batch if config.per else
-            window_batch if config.n_step > 1 else uniform_batch)
-    # Whose |TD error| [H, B] sets a transition's priority (config.per_priority).
-    priority_of = {"long": lambda td: td[0], "max": lambda td: td.max(axis=0),
-                   "mean": lambda td: td.mean(axis=0)}[config.per_priority]
+        episode, record = add_to_episode(episode, action, reward, terminated, truncated)
+        return learner.replace(buffer=buffer), episode, record
 
     def learn(learner: Learner, step) -> tuple[Learner, UpdateMetrics]:
         key, sample_key = jax.random.split(learner.key)
-        batch, weights, starts = draw(learner.buffer, sample_key, step)
-        state, metrics, td_abs = agent.learn(learner.agent, batch, weights)
-        buffer = learner.buffer
-        if config.per:
-            buffer = replay.update_priorities(buffer, starts, priority_of(td_abs),
-                                              alpha=config.per_alpha)
+        drawn = sampler.sample(learner.buffer, sample_key, step)
+        state, metrics, td_abs = agent.learn(learner.agent, drawn.batch, drawn.weights)
+        buffer = sampler.reprioritize(learner.buffer, drawn, td_abs)
         return learner.replace(agent=state, buffer=buffer, key=key), metrics
 
     def skip_learn(learner: Learner, step) -> tuple[Learner, UpdateMetrics]:
