@@ -192,6 +192,50 @@ def _report_early_exits(processes, address, authkey: bytes, connected: threading
         time.sleep(0.2)
 
 
+def _accept_workers(listener: Listener, count: int) -> list:
+    """The `count` workers' connections, in the order of their indices."""
+    conns = [None] * count
+    for _ in range(count):
+        conn = listener.accept()
+        (index,) = _receive(conn, "hello")
+        conns[index] = conn
+    return conns
+
+
+def _compile_in_waves(conns: list, shares: list[Config], cores: list[int], cache: str, *,
+                      observed: bool) -> None:
+    """Hand each worker its share, core and cache, and wait wave by wave until it compiled."""
+    for wave in compile_waves(shares):
+        for index in wave:
+            conns[index].send((shares[index].to_dict(), cores[index % len(cores)], cache,
+                               observed))
+        for index in wave:
+            _receive(conns[index], "ready")
+
+
+def _collect_periods(conns: list, num_evals: int, like, observers: Sequence[PeriodObserver]
+                     ) -> tuple[list, object]:
+    """Every period's outputs, all seeds joined, and the last state sent (None if none was),
+    handing each period to the observers as it arrives."""
+    outputs, state = [], None
+    for index in range(num_evals):
+        parts = [_receive(conn, "period") for conn in conns]
+        outputs.append(_join_seeds([output for output, _ in parts]))
+        if parts[0][1] is not None:
+            state = _state_from_host(_join_seeds([s for _, s in parts]), like)
+        for observe in observers:
+            observe(index + 1, outputs[-1], state)
+    return outputs, state
+
+
+def _wait_for(processes: list[subprocess.Popen]) -> None:
+    for process in processes:
+        try:
+            process.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            process.kill()
+
+
 def run_parallel(config: Config, *, workers: int, observers: Sequence[PeriodObserver] = ()
                  ) -> tuple[TrainOutput, dict]:
     """`CompiledRunner.run` with the seeds split over `workers` processes; the same output."""
@@ -215,44 +259,24 @@ def run_parallel(config: Config, *, workers: int, observers: Sequence[PeriodObse
                                     args=(processes, listener.address, authkey, connected))
         watchdog.start()
         try:
-            conns = [None] * len(shares)
-            for _ in shares:
-                conn = listener.accept()
-                (index,) = _receive(conn, "hello")
-                conns[index] = conn
+            conns = _accept_workers(listener, len(shares))
             connected.set()
             # Each program is compiled once: the first worker of each share size compiles
             # into the compilation cache (a temporary one if it is off), the rest load it.
             cache = cache_dir or os.path.join(folder, "compiled")
-            for wave in compile_waves(shares):
-                for index in wave:
-                    conns[index].send((shares[index].to_dict(), cores[index % len(cores)],
-                                       cache, bool(observers)))
-                for index in wave:
-                    _receive(conns[index], "ready")
+            _compile_in_waves(conns, shares, cores, cache, observed=bool(observers))
             compile_seconds = time.perf_counter() - start
             start = time.perf_counter()
             for conn in conns:
                 conn.send("go")
-            outputs, state = [], None
-            for index in range(config.num_evals):
-                parts = [_receive(conn, "period") for conn in conns]
-                outputs.append(_join_seeds([output for output, _ in parts]))
-                if parts[0][1] is not None:
-                    state = _state_from_host(_join_seeds([s for _, s in parts]), like)
-                for observe in observers:
-                    observe(index + 1, outputs[-1], state)
+            outputs, state = _collect_periods(conns, config.num_evals, like, observers)
             run_seconds = time.perf_counter() - start
         except BaseException:  # Ctrl-C or a failed observer: the workers' results are moot
             for process in processes:
                 process.kill()
             raise
         finally:
-            for process in processes:
-                try:
-                    process.wait(timeout=30)
-                except subprocess.TimeoutExpired:
-                    process.kill()
+            _wait_for(processes)
     return stack_periods(outputs, state), {"compile_seconds": compile_seconds,
                                            "run_seconds": run_seconds, "workers": workers}
 
