@@ -1,5 +1,6 @@
 """Tests of npvdqn.selection: eq. 11's ratio, the gap measure, eq. 10's P and the selector."""
 
+import inspect
 import math
 
 import jax
@@ -9,6 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from npvdqn.config import Config
 from npvdqn.core.selection import (
     ambiguity,
     candidate_head,
@@ -23,6 +25,14 @@ from npvdqn.core.selection import (
 
 RULES = ("paper", "intent")
 MEASURES = ("range", "gap")
+# The paper's settings (Config's defaults), given explicitly: the selector has no defaults
+# of its own for them.
+PAPER = {"k": 2.0, "rule": "paper", "gamma": 0.99, "gamma_short": 0.7, "tau": 1.0}
+STATIC = ("rule", "ambiguity", "gamma", "gamma_short", "tau")
+
+
+def paper(**overrides):
+    return {**PAPER, **overrides}
 
 
 # ---------------------------------------------------------------- ratio (eq. 11)
@@ -86,11 +96,11 @@ def test_ratio_rejects_empty_action_axis():
 def test_gap_ambiguity_literal():
     # exp(-(1 - 0.99) * (1.1 - 1.0) / 1) = exp(-0.001) = 0.9990004998...
     np.testing.assert_allclose(
-        gap_ambiguity(jnp.array([1.0, 1.1]), gamma=0.99), 0.999000499833375, rtol=1e-6
+        gap_ambiguity(jnp.array([1.0, 1.1]), gamma=0.99, tau=1.0), 0.999000499833375, rtol=1e-6
     )
     # exp(-(1 - 0.7) * (1 - 0) / 1) = exp(-0.3) = 0.7408182206...
     np.testing.assert_allclose(
-        gap_ambiguity(jnp.array([0.0, 1.0]), gamma=0.7), 0.7408182206817179, rtol=1e-6
+        gap_ambiguity(jnp.array([0.0, 1.0]), gamma=0.7, tau=1.0), 0.7408182206817179, rtol=1e-6
     )
     # exp(-(1 - 0.7) * (4 - 1) / 2) = exp(-0.45) = 0.6376281516...
     np.testing.assert_allclose(
@@ -99,15 +109,16 @@ def test_gap_ambiguity_literal():
 
 
 def test_gap_ambiguity_is_one_at_a_tie_and_for_one_action():
-    np.testing.assert_allclose(gap_ambiguity(jnp.array([3.0, 3.0, 1.0]), gamma=0.99), 1.0)
-    np.testing.assert_allclose(gap_ambiguity(jnp.array([2.0, 2.0, 2.0]), gamma=0.99), 1.0)
-    np.testing.assert_allclose(gap_ambiguity(jnp.array([2.0]), gamma=0.99), 1.0)
+    np.testing.assert_allclose(gap_ambiguity(jnp.array([3.0, 3.0, 1.0]), gamma=0.99, tau=1.0), 1.0)
+    np.testing.assert_allclose(gap_ambiguity(jnp.array([2.0, 2.0, 2.0]), gamma=0.99, tau=1.0), 1.0)
+    np.testing.assert_allclose(gap_ambiguity(jnp.array([2.0]), gamma=0.99, tau=1.0), 1.0)
 
 
 def test_ambiguity_dispatches():
     q = jnp.array([0.0, 1.0, 4.0])
-    np.testing.assert_allclose(ambiguity(q, gamma=0.7), ratio(q))  # default "range"
-    np.testing.assert_allclose(ambiguity(q, gamma=0.7, measure="range"), 0.25)  # (1-0)/(4-0)
+    np.testing.assert_allclose(ambiguity(q, gamma=0.7, tau=1.0), ratio(q))  # default "range"
+    # (1 - 0) / (4 - 0)
+    np.testing.assert_allclose(ambiguity(q, gamma=0.7, measure="range", tau=1.0), 0.25)
     np.testing.assert_allclose(
         ambiguity(q, gamma=0.7, measure="gap", tau=2.0), gap_ambiguity(q, gamma=0.7, tau=2.0)
     )
@@ -115,7 +126,7 @@ def test_ambiguity_dispatches():
 
 def test_ambiguity_rejects_unknown_measure():
     with pytest.raises(ValueError, match="range.*gap"):
-        ambiguity(jnp.array([1.0, 2.0]), gamma=0.99, measure="entropy")
+        ambiguity(jnp.array([1.0, 2.0]), gamma=0.99, measure="entropy", tau=1.0)
 
 
 # ---------------------------------------------------------------- P (eq. 10)
@@ -151,20 +162,21 @@ Q_LONG_HALF = [1.0, 2.0, 3.0]  # ratio 0.5
     ],
 )
 def test_short_probability_literal(q_long, q_short, rule, expected):
-    p = short_probability(jnp.array(q_long), jnp.array(q_short), rule=rule)
+    p = short_probability(jnp.array(q_long), jnp.array(q_short), **paper(rule=rule))
     np.testing.assert_allclose(p, expected, rtol=1e-6, atol=1e-7)
 
 
 @pytest.mark.parametrize(("rule", "expected"), [("paper", 1.0 / 3.0), ("intent", 2.0 / 3.0)])
 def test_short_probability_k_one(rule, expected):
     # r = 0.5, r' = 0.25: paper 0.25 / 0.75 = 1/3, intent 0.5 / 0.75 = 2/3
-    p = short_probability(jnp.array(Q_LONG_HALF), jnp.array([0.0, 1.0, 4.0]), k=1.0, rule=rule)
+    p = short_probability(jnp.array(Q_LONG_HALF), jnp.array([0.0, 1.0, 4.0]),
+                          **paper(k=1.0, rule=rule))
     np.testing.assert_allclose(p, expected, rtol=1e-6)
 
 
 def test_paper_rule_equals_eq_10_as_printed():
     # (1 - r / (r + r'))^k with r = 0.5, r' = 0.25, k = 3: (1 - 0.5 / 0.75)^3 = 1/27
-    p = short_probability(jnp.array(Q_LONG_HALF), jnp.array([0.0, 1.0, 4.0]), k=3.0)
+    p = short_probability(jnp.array(Q_LONG_HALF), jnp.array([0.0, 1.0, 4.0]), **paper(k=3.0))
     np.testing.assert_allclose(p, (1.0 - 0.5 / 0.75) ** 3, rtol=1e-6)
 
 
@@ -182,6 +194,7 @@ def test_gap_measure_gives_two_actions_a_chance(rule, expected):
     p = short_probability(
         jnp.array([1.0, 1.1]),
         jnp.array([0.0, 1.0]),
+        k=2.0,
         rule=rule,
         ambiguity="gap",
         gamma=0.99,
@@ -203,9 +216,9 @@ def test_range_measure_never_picks_short_with_two_actions(q_long, q_short):
     # exactly and Q' does not (r = 1, r' = 0): paper (0 / 1)^k = 0, intent (1 / 1)^k = 1.
     # Otherwise P = 0 for both rules.
     q_long, q_short = jnp.array(q_long), jnp.array(q_short)
-    p_paper = short_probability(q_long, q_short, rule="paper")
+    p_paper = short_probability(q_long, q_short, **PAPER)
     assert float(p_paper) == 0.0
-    p_intent = short_probability(q_long, q_short, rule="intent")
+    p_intent = short_probability(q_long, q_short, **paper(rule="intent"))
     long_tied = q_long[0] == q_long[1]
     short_tied = q_short[0] == q_short[1]
     expected_intent = 1.0 if (long_tied and not short_tied) else 0.0
@@ -217,7 +230,8 @@ def test_range_measure_never_picks_short_with_two_actions(q_long, q_short):
 def test_gap_measure_probability_is_finite_and_bounded(q_long, q_short):
     for rule in RULES:
         p = float(
-            short_probability(jnp.array(q_long), jnp.array(q_short), rule=rule, ambiguity="gap")
+            short_probability(jnp.array(q_long), jnp.array(q_short), **paper(rule=rule),
+                              ambiguity="gap")
         )
         assert 0.0 <= p <= 1.0
 
@@ -226,7 +240,7 @@ def test_range_measure_two_distinct_actions_is_dqn():
     # SPEC.md section 2: with two actions and distinct values, both ratios are 0, so r' < r
     # never holds and P = 0 for both rules.
     for rule in RULES:
-        p = short_probability(jnp.array([0.3, 0.2]), jnp.array([-5.0, 9.0]), rule=rule)
+        p = short_probability(jnp.array([0.3, 0.2]), jnp.array([-5.0, 9.0]), **paper(rule=rule))
         assert float(p) == 0.0
 
 
@@ -235,30 +249,32 @@ def test_short_probability_batched_equals_loop():
     q_short = jnp.array([[0.0, 1.0, 4.0], [0.0, 1.0, 4.0], [0.0, 3.0, 4.0]])
     for measure in MEASURES:
         for rule in RULES:
-            batched = short_probability(q_long, q_short, rule=rule, ambiguity=measure)
+            batched = short_probability(q_long, q_short, **paper(rule=rule), ambiguity=measure)
             looped = jnp.stack(
                 [
-                    short_probability(ql, qs, rule=rule, ambiguity=measure)
+                    short_probability(ql, qs, **paper(rule=rule), ambiguity=measure)
                     for ql, qs in zip(q_long, q_short, strict=True)
                 ]
             )
             np.testing.assert_allclose(batched, looped, rtol=1e-6)
     # paper: [1/9, 0.04, 0]
     np.testing.assert_allclose(
-        short_probability(q_long, q_short), [1.0 / 9.0, 0.04, 0.0], rtol=1e-6, atol=1e-7
+        short_probability(q_long, q_short, **PAPER), [1.0 / 9.0, 0.04, 0.0], rtol=1e-6, atol=1e-7
     )
 
 
 def test_short_probability_jit_equals_no_jit_with_traced_k():
     q_long = jax.random.normal(jax.random.key(1), (64, 4))
     q_short = 3.0 * jax.random.normal(jax.random.key(2), (64, 4))
-    jitted = jax.jit(short_probability, static_argnames=("rule", "ambiguity"))
+    jitted = jax.jit(short_probability, static_argnames=STATIC)
     for measure in MEASURES:
         for rule in RULES:
             for k in (1.0, 2.0):
                 np.testing.assert_allclose(
-                    jitted(q_long, q_short, jnp.float32(k), rule=rule, ambiguity=measure),
-                    short_probability(q_long, q_short, k, rule=rule, ambiguity=measure),
+                    jitted(q_long, q_short, **paper(k=jnp.float32(k), rule=rule),
+                           ambiguity=measure),
+                    short_probability(q_long, q_short, **paper(k=k, rule=rule),
+                                      ambiguity=measure),
                     rtol=1e-6,
                 )
 
@@ -268,14 +284,14 @@ def test_short_probability_has_no_nan_on_equal_values():
     for measure in MEASURES:
         for rule in RULES:
             for q_long, q_short in [(equal, equal), (equal, -equal), (jnp.zeros((3, 1)),) * 2]:
-                p = short_probability(q_long, q_short, rule=rule, ambiguity=measure)
+                p = short_probability(q_long, q_short, **paper(rule=rule), ambiguity=measure)
                 assert not np.any(np.isnan(p))
                 np.testing.assert_array_equal(p, 0.0)
 
 
 def test_short_probability_rejects_unknown_rule():
     with pytest.raises(ValueError, match="paper.*intent"):
-        short_probability(jnp.array([1.0, 2.0]), jnp.array([1.0, 2.0]), rule="inverse")
+        short_probability(jnp.array([1.0, 2.0]), jnp.array([1.0, 2.0]), **paper(rule="inverse"))
 
 
 # ---------------------------------------------------------------- select_action
@@ -285,7 +301,7 @@ def _select_many(num_keys, q_long, q_short, epsilon, **kwargs):
     keys = jax.random.split(jax.random.key(42), num_keys)
     q_long = jnp.array(q_long)
     q_short = None if q_short is None else jnp.array(q_short)
-    select = jax.vmap(lambda key: select_action(key, q_long, q_short, epsilon, **kwargs))
+    select = jax.vmap(lambda key: select_action(key, q_long, q_short, epsilon, **paper(**kwargs)))
     return jax.jit(select)(keys)
 
 
@@ -358,27 +374,26 @@ def test_dqn_is_npvdqn_when_p_is_zero():
     # Same key, P = 0 (two distinct-valued actions under "range"): identical actions to DQN.
     keys = jax.random.split(jax.random.key(7), 500)
     q_long, q_short = jnp.array([0.2, 0.1]), jnp.array([-3.0, 4.0])
-    npv = jax.vmap(lambda key: select_action(key, q_long, q_short, 0.3)[0])(keys)
-    dqn = jax.vmap(lambda key: select_action(key, q_long, None, 0.3)[0])(keys)
+    npv = jax.vmap(lambda key: select_action(key, q_long, q_short, 0.3, **PAPER)[0])(keys)
+    dqn = jax.vmap(lambda key: select_action(key, q_long, None, 0.3, **PAPER)[0])(keys)
     np.testing.assert_array_equal(npv, dqn)
 
 
 def test_select_action_jit_equals_no_jit_with_traced_k_and_epsilon():
     key = jax.random.key(3)
     q_long, q_short = jnp.array(Q_LONG_HALF), jnp.array([4.0, 1.0, 0.0])
-    jitted = jax.jit(select_action, static_argnames=("rule", "ambiguity"))
+    jitted = jax.jit(select_action, static_argnames=STATIC)
     for sub_key in jax.random.split(key, 20):
         for measure in MEASURES:
             expected = select_action(
-                sub_key, q_long, q_short, 0.2, k=1.0, rule="intent", ambiguity=measure
+                sub_key, q_long, q_short, 0.2, **paper(k=1.0, rule="intent"), ambiguity=measure
             )
             got = jitted(
                 sub_key,
                 q_long,
                 q_short,
                 jnp.float32(0.2),
-                k=jnp.float32(1.0),
-                rule="intent",
+                **paper(k=jnp.float32(1.0), rule="intent"),
                 ambiguity=measure,
             )
             for e, g in zip(expected, got, strict=True):
@@ -387,20 +402,21 @@ def test_select_action_jit_equals_no_jit_with_traced_k_and_epsilon():
 
 def test_select_action_dtypes_and_shapes():
     action, took_short, differed = select_action(
-        jax.random.key(0), jnp.array(Q_LONG_HALF), jnp.array([4.0, 1.0, 0.0]), 0.1
+        jax.random.key(0), jnp.array(Q_LONG_HALF), jnp.array([4.0, 1.0, 0.0]), 0.1, **PAPER
     )
     assert action.dtype == jnp.int32 and action.shape == ()
     assert took_short.dtype == jnp.bool_ and took_short.shape == ()
     assert differed.dtype == jnp.bool_ and differed.shape == ()
-    action, took_short, _ = select_action(jax.random.key(0), jnp.array(Q_LONG_HALF), None, 0.1)
+    action, took_short, _ = select_action(jax.random.key(0), jnp.array(Q_LONG_HALF), None, 0.1,
+                                      **PAPER)
     assert action.dtype == jnp.int32 and took_short.dtype == jnp.bool_
 
 
 def test_select_action_rejects_batched_or_mismatched_input():
     with pytest.raises(ValueError, match="one state"):
-        select_action(jax.random.key(0), jnp.zeros((2, 3)), None, 0.1)
+        select_action(jax.random.key(0), jnp.zeros((2, 3)), None, 0.1, **PAPER)
     with pytest.raises(ValueError, match="shape"):
-        select_action(jax.random.key(0), jnp.zeros(3), jnp.zeros(4), 0.1)
+        select_action(jax.random.key(0), jnp.zeros(3), jnp.zeros(4), 0.1, **PAPER)
 
 
 # ---------------------------------------------------------------- N heads
@@ -409,9 +425,10 @@ def test_candidate_is_the_least_ambiguous_short_head():
     q_short = jnp.array([[1.0, 2.0, 3.0],    # ratio (2-1)/(3-1) = 0.5
                          [0.0, 1.0, 4.0],    # ratio 1/4 = 0.25: the candidate
                          [4.0, 4.0, 1.0]])   # a tie at the top: 1
-    assert int(candidate_head(q_short, (0.9, 0.8, 0.7), measure="range")) == 1
+    assert int(candidate_head(q_short, (0.9, 0.8, 0.7), measure="range", tau=1.0)) == 1
     # Ties go to the longer horizon (the first).
-    assert int(candidate_head(q_short[jnp.array([1, 1])], (0.9, 0.7), measure="range")) == 0
+    assert int(candidate_head(q_short[jnp.array([1, 1])], (0.9, 0.7), measure="range",
+                              tau=1.0)) == 0
 
 
 def test_hyperbolic_weights_by_hand():
@@ -431,8 +448,9 @@ Q3 = jnp.array([[1.0, 3.0, 0.0],   # Q: argmax 1, ratio (1-0)/(3-0) = 1/3
 
 def _select(acting, q, epsilon=0.0, **options):
     select = make_head_selector(acting=acting, gammas=(0.99, 0.9, 0.7),
-                                probability=make_short_probability(rule="intent", k=1.0),
-                                **options)
+                                probability=make_short_probability(
+                                    **paper(rule="intent", k=1.0)),
+                                tau=1.0, **options)
     keys = jax.random.split(jax.random.key(0), 400)
     return jax.vmap(select, in_axes=(0, None, None))(keys, q, epsilon)
 
@@ -471,13 +489,14 @@ def test_exploring_steps_are_credited_to_no_short_head():
 def test_two_heads_is_select_action():
     q = jnp.array([[1.0, 1.1, 0.5], [0.0, 1.0, 4.0]])
     select = make_head_selector(acting="npv", gammas=(0.99, 0.7),
-                                probability=make_short_probability(rule="intent", k=0.5,
-                                                                   ambiguity="gap"),
-                                measure="gap")
+                                probability=make_short_probability(
+                                    **paper(rule="intent", k=0.5), ambiguity="gap"),
+                                measure="gap", tau=1.0)
     for seed in range(20):
         key = jax.random.key(seed)
         action, head, differed = select(key, q, 0.3)
-        expected = select_action(key, q[0], q[1], 0.3, rule="intent", k=0.5, ambiguity="gap")
+        expected = select_action(key, q[0], q[1], 0.3, **paper(rule="intent", k=0.5),
+                                 ambiguity="gap")
         assert (int(action), bool(head > 0), bool(differed)) == tuple(
             x.item() for x in expected)
 
@@ -504,4 +523,16 @@ def test_perturb_differs_at_its_rate():
 
 def test_a_misspelt_acting_rule_is_refused():
     with pytest.raises(ValueError, match="acting='mixx'; allowed: npv, largest"):
-        make_head_selector(acting="mixx", gammas=(0.99, 0.7))
+        make_head_selector(acting="mixx", gammas=(0.99, 0.7), tau=1.0)
+
+
+def test_the_papers_settings_are_required_keywords_their_defaults_only_in_config():
+    for fn in (gap_ambiguity, ambiguity, make_short_probability, short_probability,
+               select_action, candidate_head, make_head_selector):
+        for name, parameter in inspect.signature(fn).parameters.items():
+            if name in PAPER:
+                assert parameter.default is inspect.Parameter.empty, (fn.__name__, name)
+                assert parameter.kind is inspect.Parameter.KEYWORD_ONLY, (fn.__name__, name)
+    config = Config()
+    assert (config.k, config.rule, config.gamma, config.gamma_short[0], config.tau) == tuple(
+        PAPER.values())

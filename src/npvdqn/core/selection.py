@@ -80,7 +80,7 @@ def ratio(q: jax.Array) -> jax.Array:
     return jnp.where(has_range, (q_second - q_min) / safe_range, 1.0)
 
 
-def gap_ambiguity(q: jax.Array, *, gamma: float, tau: float = 1.0) -> jax.Array:
+def gap_ambiguity(q: jax.Array, *, gamma: float, tau: float) -> jax.Array:
     """The `gap` measure (SPEC.md section 2): `exp(-(1 - gamma) * (max(q) - second(q)) / tau)`.
 
     1 at a tie at the top, towards 0 for a clear maximum. The factor `(1 - gamma)` turns a
@@ -105,7 +105,7 @@ def gap_ambiguity(q: jax.Array, *, gamma: float, tau: float = 1.0) -> jax.Array:
     return jnp.exp(-(1.0 - gamma) * (q_max - q_second) / tau)
 
 
-def range_ambiguity(q: jax.Array, *, gamma: float, tau: float = 1.0) -> jax.Array:
+def range_ambiguity(q: jax.Array, *, gamma: float, tau: float) -> jax.Array:
     """Eq. 11's `ratio(q)`, with the signature every measure shares (`gamma` and `tau` unused)."""
     del gamma, tau
     return ratio(q)
@@ -118,7 +118,7 @@ def ambiguity_function(measure: str) -> Callable[..., jax.Array]:
     return range_ambiguity if measure == "range" else gap_ambiguity
 
 
-def ambiguity(q: jax.Array, *, gamma: float, measure: str = "range", tau: float = 1.0) -> jax.Array:
+def ambiguity(q: jax.Array, *, gamma: float, measure: str = "range", tau: float) -> jax.Array:
     """How ambiguous the maximum of `q` is, by the measure `ambiguity_function(measure)`.
 
     Args:
@@ -133,8 +133,8 @@ def ambiguity(q: jax.Array, *, gamma: float, measure: str = "range", tau: float 
     return ambiguity_function(measure)(q, gamma=gamma, tau=tau)
 
 
-def make_short_probability(*, k: float = 2.0, rule: str = "paper", ambiguity: str = "range",
-                           gamma: float = 0.99, gamma_short: float = 0.7, tau: float = 1.0
+def make_short_probability(*, k: float, rule: str, ambiguity: str = "range", gamma: float,
+                           gamma_short: float, tau: float
                            ) -> Callable[[jax.Array, jax.Array], jax.Array]:
     """`probability(q_long, q_short[, short_gamma])` of `short_probability` with the rule and
     the measure chosen once (the agent builds it in `make_agent`); `k` and the discounts may
@@ -160,13 +160,13 @@ def make_short_probability(*, k: float = 2.0, rule: str = "paper", ambiguity: st
 def short_probability(
     q_long: jax.Array,
     q_short: jax.Array,
-    k: float = 2.0,
-    rule: str = "paper",
-    ambiguity: str = "range",
     *,
-    gamma: float = 0.99,
-    gamma_short: float = 0.7,
-    tau: float = 1.0,
+    k: float,
+    rule: str,
+    ambiguity: str = "range",
+    gamma: float,
+    gamma_short: float,
+    tau: float,
 ) -> jax.Array:
     """Probability of acting with `argmax q_short` (Algorithm 2, eq. 10).
 
@@ -202,12 +202,12 @@ def select_action(
     q_short: jax.Array | None,
     epsilon: float,
     *,
-    k: float = 2.0,
-    rule: str = "paper",
+    k: float,
+    rule: str,
     ambiguity: str = "range",
-    gamma: float = 0.99,
-    gamma_short: float = 0.7,
-    tau: float = 1.0,
+    gamma: float,
+    gamma_short: float,
+    tau: float,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """NPV-DQN's ε-greedy action in one state (Algorithm 2); DQN's when `q_short` is None.
 
@@ -251,7 +251,7 @@ def select_action(
 # ---------------------------------------------------------------- N heads
 
 def candidate_head(q_short: jax.Array, short_gammas: Sequence[float], *, measure: str,
-                   tau: float = 1.0) -> jax.Array:
+                   tau: float) -> jax.Array:
     """Among the short heads `q_short` [K, A] (discounts `short_gammas`, longest first), the
     one whose maximum is least ambiguous (SPEC §5): the argmin of each head's ambiguity, ties to
     the longer horizon. An int32 index into the K short heads."""
@@ -325,7 +325,7 @@ def epsilon_greedy(key: jax.Array, q: jax.Array, epsilon: jax.Array, *,
 
 def make_head_selector(*, acting: str, gammas: Sequence[float],
                        probability: Callable[..., jax.Array] | None = None,
-                       measure: str = "range", tau: float = 1.0, mix_p: float = 0.0,
+                       measure: str = "range", tau: float, mix_p: float = 0.0,
                        perturb_p: float = 0.0, hyperbolic_k: float = 0.1):
     """`select(key, q [H, A], epsilon) -> (action, head, differed)` over H heads (long first,
     discounts `gammas`), for the acting rule `acting`, chosen once:
