@@ -21,7 +21,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from npvdqn.analysis import measures, stats
+from npvdqn.analysis import measures, powered, stats
 from npvdqn.analysis.markdown import interval, number, p_value, table
 from npvdqn.analysis.plots import FIGURES_DIR, _save
 from npvdqn.presets import AGENTS, STUDY_MANIFEST, SUITES
@@ -102,8 +102,7 @@ def greedy_curves(run: RunResult) -> tuple[np.ndarray, np.ndarray]:
 
 
 def normalise(data: StudyData, env: str, values: np.ndarray) -> np.ndarray:
-    entry = data.normalisation[env]
-    return (np.asarray(values, dtype=float) - entry["random"]) / (entry["best"] - entry["random"])
+    return powered.normalise(values, data.normalisation[env])
 
 
 def scores(data: StudyData, env: str, agent: str, metric: str) -> np.ndarray:
