@@ -301,17 +301,19 @@ def test_a_script_for_this_gymnax_is_timed_in_a_fresh_process(tmp_path, threads)
 
 
 @needs_gymnax
-def test_a_script_for_the_other_gymnax_says_which_it_needs(tmp_path):
+def test_a_script_for_the_other_gymnax_is_one_line_before_anything_is_timed(tmp_path, capsys):
     script = tmp_path / "dqn.py"
     five = gymnax_step_values() == 5
     script.write_text(FAKE_DQN.replace("{unpack}", SIX if five else FIVE))
-    config = timed_config("issue", "cartpole", "dqn", 1, 2_000)
-    needs = "gymnax >= 1.0" if five else "gymnax 0.0.x"
-    with pytest.raises(ConfigError, match=needs) as caught:
-        time_purejaxrl(str(script), config, seeds=1, threads="one", repeats=1,
-                       python=sys.executable)
-    assert caught.value.field == "purejaxrl_python"
-    assert "--purejaxrl-python V/bin/python" in str(caught.value)
+    assert main(["bench", "--quick", "--purejaxrl", str(script)]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""  # the script is traced first: no row was timed
+    err = captured.err.strip()
+    assert len(err.splitlines()) == 1
+    assert err.startswith(f"npvdqn: error: invalid purejaxrl_python={sys.executable!r}: ")
+    assert f"unpacks {6 if five else 5} values" in err
+    assert ("needs gymnax >= 1.0" if five else "needs gymnax 0.0.x") in err
+    assert "--purejaxrl-python V/bin/python" in err
 
 
 def test_a_python_without_the_scripts_packages_is_named(tmp_path):

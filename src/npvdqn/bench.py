@@ -314,15 +314,11 @@ def _gymnax_advice(path: str, python: str, found: dict) -> ConfigError:
                        f"install '{pin}' flashbax chex) and pass --purejaxrl-python V/bin/python")
 
 
-def time_purejaxrl(path: str, config: Config, *, seeds: int, threads: str, repeats: int,
-                   python: str) -> dict:
-    """Median steps/s of PureJaxRL's DQN for `seeds` seeds (`jax.jit(jax.vmap(train))(keys)`)
-    in a fresh process of `python`, with one XLA thread or the default ones, and its compile
-    time; a ConfigError (one line) where that Python cannot run the script."""
-    request = {"path": path, "config": purejaxrl_config(config), "seeds": seeds,
-               "repeats": repeats, "threads": threads}
+def _run_purejaxrl(path: str, python: str, request: dict) -> dict:
+    """One `bench_purejaxrl.py` process of `python`; a ConfigError (one line) where that Python
+    cannot run the script."""
     done = subprocess.run([python, str(PUREJAXRL_CHILD), json_lib.dumps(request)],
-                          env=_child_env(threads), capture_output=True, text=True)
+                          env=_child_env(request["threads"]), capture_output=True, text=True)
     lines = done.stdout.strip().splitlines()
     if done.returncode or not lines:
         last = (done.stderr.strip().splitlines() or ["no output"])[-1]
@@ -335,7 +331,24 @@ def time_purejaxrl(path: str, config: Config, *, seeds: int, threads: str, repea
                           "flashbax chex, then --purejaxrl-python V/bin/python)")
     if result.get("error") == "gymnax_step":
         raise _gymnax_advice(path, python, result)
-    return {"seeds": seeds, "threads": threads, **result}
+    return result
+
+
+def check_purejaxrl(path: str, config: Config, *, python: str) -> None:
+    """Trace the script under `python` (seconds, nothing compiled), so that a Python that
+    cannot run it is a one-line error before anything is timed."""
+    _run_purejaxrl(path, python, {"path": path, "config": purejaxrl_config(config), "seeds": 1,
+                                  "repeats": 0, "threads": "default", "trace_only": True})
+
+
+def time_purejaxrl(path: str, config: Config, *, seeds: int, threads: str, repeats: int,
+                   python: str) -> dict:
+    """Median steps/s of PureJaxRL's DQN for `seeds` seeds (`jax.jit(jax.vmap(train))(keys)`)
+    in a fresh process of `python`, with one XLA thread or the default ones, and its compile
+    time."""
+    request = {"path": path, "config": purejaxrl_config(config), "seeds": seeds,
+               "repeats": repeats, "threads": threads, "trace_only": False}
+    return {"seeds": seeds, "threads": threads, **_run_purejaxrl(path, python, request)}
 
 
 def time_purejaxrl_cases(path: str, configs: dict[str, Config], *, repeats: int, python: str,
@@ -647,6 +660,9 @@ def bench(json: bool = False, quick: bool = False, steps: int = 20_000, repeats:
     if quick:
         steps, repeats, workers, sb3_repeats, matmul_repeats = 2_000, 1, 1, 0, 1
     plan_cases(steps=steps, quick=quick, family=family, study=study, workers=workers)
+    if purejaxrl:
+        check_purejaxrl(purejaxrl, timed_config("issue", "cartpole", "dqn", 1, steps),
+                        python=purejaxrl_python or sys.executable)
     options = dict(steps=steps, repeats=repeats, workers=workers, sb3_repeats=sb3_repeats,
                    family=family, study=study, quick=quick, matmul_repeats=matmul_repeats,
                    purejaxrl=purejaxrl, purejaxrl_python=purejaxrl_python)

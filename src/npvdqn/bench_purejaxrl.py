@@ -5,14 +5,16 @@
 once per case (seeds, XLA threads), where PYTHON is `--purejaxrl-python` (default: npvdqn's
 own). That Python needs only JAX and what the copy of PureJaxRL's `dqn.py` imports (gymnax,
 flashbax, chex); it need not have npvdqn, which cannot share an environment with gymnax 1.x
-(gymnax 1.0 pins jax < 0.7 and gymnasium < 1.2). So this file imports the standard library and
+(gymnax 1.x pins gymnasium < 1.4). So this file imports the standard library and
 JAX only, and takes `npvdqn.runners.threads` by its path (it imports JAX alone).
 
 REQUEST_JSON: {"path", "config" (the dict `make_train` takes), "seeds", "repeats", "threads"
-("one": one XLA thread, as npvdqn's one-process runs; "default": XLA's thread per core)}.
+("one": one XLA thread, as npvdqn's one-process runs; "default": XLA's thread per core),
+"trace_only" (only trace the run, to check in seconds that this Python can run it)}.
 Prints one JSON line: the timing ({"sps", "sps_min", "sps_max", "compile_seconds", "jax",
-"gymnax"}), or {"error": …} when this Python cannot run the script (a missing package, or a
-`step` that returns another number of values than the script unpacks).
+"gymnax"}; only the versions when trace_only), or {"error": …} when this Python cannot run the
+script (a missing package, or a `step` that returns another number of values than the script
+unpacks).
 """
 
 from __future__ import annotations
@@ -74,11 +76,20 @@ def load_script(path: str) -> types.ModuleType:
     return _module("purejaxrl_dqn", Path(path))
 
 
+def trace_train(module: types.ModuleType, config: dict, *, seeds: int) -> dict:
+    """Trace `jax.vmap(train)(keys)` without compiling it (where a wrong `step` shows)."""
+    import jax
+
+    train = module.make_train(dict(config))  # make_train writes into its config
+    jax.eval_shape(jax.vmap(train), jax.random.split(jax.random.PRNGKey(0), seeds))
+    return {}
+
+
 def time_train(module: types.ModuleType, config: dict, *, seeds: int, repeats: int) -> dict:
     """Steps/s of `jax.jit(jax.vmap(train))(keys)`, as the script's `main` runs its seeds."""
     import jax
 
-    train = module.make_train(dict(config))  # make_train writes into its config
+    train = module.make_train(dict(config))
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
     start = time.perf_counter()
     run = jax.jit(jax.vmap(train)).lower(keys).compile()
@@ -102,8 +113,10 @@ def run(request: dict) -> dict:
         return {"error": "import", "message": str(error)}
     versions = {"jax": _version("jax"), "gymnax": _version("gymnax")}
     try:
-        timing = time_train(module, request["config"], seeds=request["seeds"],
-                            repeats=request["repeats"])
+        timing = (trace_train(module, request["config"], seeds=request["seeds"])
+                  if request["trace_only"] else
+                  time_train(module, request["config"], seeds=request["seeds"],
+                             repeats=request["repeats"]))
     except ValueError as error:
         expects = unpack_mismatch(error)
         if expects is None:
