@@ -65,6 +65,10 @@ ISSUE_LEARNING_STARTS = 1_000
 STUDY_AGENTS = ("dqn", "npv")  # presets.POWERED_AGENTS: DQN, and NPV-DQN (shared, intent, gap)
 XLA_THREADS = ("one", "default")  # PureJaxRL's two cases: one XLA thread, or one per core
 PUREJAXRL_CHILD = Path(__file__).resolve().parent / "bench_purejaxrl.py"
+# What a venv for PureJaxRL's dqn.py needs: its upstream copy unpacks gymnax 0.0.x's five-value
+# step (0.0.9 imports six undeclared); a copy ported to gymnax 1.x's six values needs 1.x.
+GYMNAX_0_PACKAGES = "'gymnax==0.0.9' six flashbax chex"
+GYMNAX_1_PACKAGES = "'gymnax>=1.0' flashbax chex"
 SB3_UNMATCHED = (
     "loss: SB3's DQN always minimises the Huber (smooth L1) loss, the others the squared error",
     "warm-up: before learning_starts SB3 acts uniformly at random without the network",
@@ -306,12 +310,12 @@ def _gymnax_advice(path: str, python: str, found: dict) -> ConfigError:
              "reward, done, info)" if five else
              "gymnax >= 1.0, whose step returns 6 values (obs, state, reward, terminated, "
              "truncated, info)")
-    pin = "gymnax==0.0.9" if five else "gymnax>=1.0"
+    packages = GYMNAX_0_PACKAGES if five else GYMNAX_1_PACKAGES
     return ConfigError("purejaxrl_python", python,
                        f"{path} unpacks {found['expects']} values from gymnax's step, but "
                        f"gymnax {found['gymnax']} there returns {found['returns']}: the script "
                        f"needs {needs}; make a venv with it (python -m venv V && V/bin/pip "
-                       f"install '{pin}' flashbax chex) and pass --purejaxrl-python V/bin/python")
+                       f"install {packages}) and pass --purejaxrl-python V/bin/python")
 
 
 def _run_purejaxrl(path: str, python: str, request: dict) -> dict:
@@ -327,8 +331,9 @@ def _run_purejaxrl(path: str, python: str, request: dict) -> dict:
     if result.get("error") == "import":
         raise ConfigError("purejaxrl_python", python,
                           f"cannot run {path}: {result['message']}; it needs JAX, gymnax, "
-                          "flashbax and chex (python -m venv V && V/bin/pip install gymnax "
-                          "flashbax chex, then --purejaxrl-python V/bin/python)")
+                          "flashbax and chex (python -m venv V && V/bin/pip install "
+                          f"{GYMNAX_0_PACKAGES}, or {GYMNAX_1_PACKAGES} for a script written "
+                          "for gymnax 1.x; then --purejaxrl-python V/bin/python)")
     if result.get("error") == "gymnax_step":
         raise _gymnax_advice(path, python, result)
     return result
