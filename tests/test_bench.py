@@ -4,10 +4,12 @@ of peak and its flag, the rounds' spread, PureJaxRL's gymnax check, bad input, a
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import json
 import math
 import sys
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -30,7 +32,8 @@ from npvdqn.bench import (
     timed_config,
     useful_flops,
 )
-from npvdqn.bench_purejaxrl import step_values, unpack_mismatch
+from npvdqn.bench import purejaxrl as purejaxrl_child
+from npvdqn.bench.purejaxrl import step_values, unpack_mismatch
 from npvdqn.cli import main
 from npvdqn.config import Config, ConfigError
 from npvdqn.core.schedules import learns_at
@@ -242,6 +245,18 @@ def test_a_missing_purejaxrl_python_is_named(tmp_path, capsys):
 def test_the_purejaxrl_child_starts_without_this_processs_one_thread_flag(monkeypatch):
     monkeypatch.setenv("XLA_FLAGS", f"--xla_dump_to=/tmp/x {ONE_THREAD_XLA_FLAGS}")
     assert _child_env("default")["XLA_FLAGS"] == "--xla_dump_to=/tmp/x"
+
+
+def test_the_purejaxrl_child_imports_nothing_of_npvdqn():
+    # It runs under a Python that may not have npvdqn (gymnax 1.x's venv): standard library
+    # and JAX only; runners/threads.py is loaded by its path.
+    tree = ast.parse(Path(purejaxrl_child.__file__).read_text())
+    imported = {alias.name.split(".")[0] for node in ast.walk(tree)
+                if isinstance(node, ast.Import) for alias in node.names}
+    imported |= {node.module.split(".")[0] for node in ast.walk(tree)
+                 if isinstance(node, ast.ImportFrom)}
+    assert "npvdqn" not in imported
+    assert purejaxrl_child.THREADS.is_file()
 
 
 def test_unpacking_errors_say_how_many_values_the_script_expects():

@@ -9,7 +9,7 @@ median of `repeats` runs) of:
   1,000), and DQN and the study's NPV-DQN on CartPole in the second study's settings (`study`:
   `presets.powered_config`, an update every 10 steps on batches of 128);
 - PureJaxRL's DQN from a copy of its `dqn.py` (`--purejaxrl PATH`) in the same two settings,
-  each case a fresh process (`bench_purejaxrl.py`) under `--purejaxrl-python`, once with one
+  each case a fresh process (`bench/purejaxrl.py`) under `--purejaxrl-python`, once with one
   XLA thread and once with XLA's default thread per core; the faster is the one compared;
 - Stable-Baselines3's DQN (the `bench` extra) with every setting of the issue's DQN config
   (`sb3_kwargs`) and one torch thread;
@@ -64,7 +64,7 @@ FAMILY = {
 ISSUE_LEARNING_STARTS = 1_000
 STUDY_AGENTS = ("dqn", "npv")  # presets.POWERED_AGENTS: DQN, and NPV-DQN (shared, intent, gap)
 XLA_THREADS = ("one", "default")  # PureJaxRL's two cases: one XLA thread, or one per core
-PUREJAXRL_CHILD = Path(__file__).resolve().parent / "bench_purejaxrl.py"
+PUREJAXRL_CHILD = Path(__file__).resolve().with_name("purejaxrl.py")
 # What a venv for PureJaxRL's dqn.py needs: its upstream copy unpacks gymnax 0.0.x's five-value
 # step (0.0.9 imports six undeclared); a copy ported to gymnax 1.x's six values needs 1.x.
 GYMNAX_0_PACKAGES = "'gymnax==0.0.9' six flashbax chex"
@@ -319,7 +319,7 @@ def _gymnax_advice(path: str, python: str, found: dict) -> ConfigError:
 
 
 def _run_purejaxrl(path: str, python: str, request: dict) -> dict:
-    """One `bench_purejaxrl.py` process of `python`; a ConfigError (one line) where that Python
+    """One `bench/purejaxrl.py` process of `python`; a ConfigError (one line) where that Python
     cannot run the script."""
     done = subprocess.run([python, str(PUREJAXRL_CHILD), json_lib.dumps(request)],
                           env=_child_env(request["threads"]), capture_output=True, text=True)
