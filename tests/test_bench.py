@@ -9,6 +9,7 @@ import dataclasses
 import json
 import math
 import sys
+import types
 from pathlib import Path
 
 import jax
@@ -29,6 +30,7 @@ from npvdqn.bench import (
     step_flops,
     summarise_rounds,
     time_purejaxrl,
+    time_sb3,
     timed_config,
     useful_flops,
 )
@@ -121,6 +123,31 @@ def test_the_peers_refuse_a_config_they_cannot_match():
         sb3_kwargs(Config(algo="dqn", double_q=True), seed=0)
     with pytest.raises(ConfigError, match="hidden"):
         purejaxrl_config(Config(algo="dqn", hidden=(64, 64)))
+
+
+def test_sb3_is_built_with_the_matched_settings_and_one_torch_thread(monkeypatch):
+    # Stand-ins for torch and SB3 (too large for CI) record what time_sb3 gives them.
+    calls = {}
+    torch = types.ModuleType("torch")
+    torch.set_num_threads = lambda n: calls.setdefault("threads", n)
+    torch.nn = types.SimpleNamespace(ReLU="torch.nn.ReLU")
+
+    class DQN:
+        def __init__(self, env, **kwargs):
+            calls["env"], calls["kwargs"] = env.spec.id, kwargs
+
+        def learn(self, total_timesteps):
+            calls["steps"] = total_timesteps
+
+    monkeypatch.setitem(sys.modules, "torch", torch)
+    monkeypatch.setitem(sys.modules, "stable_baselines3", types.SimpleNamespace(DQN=DQN))
+    config = timed_config("issue", "cartpole", "dqn", 1, 2_000)
+    result = time_sb3(config, repeats=1)
+    assert (calls["threads"], calls["env"], calls["steps"]) == (1, "CartPole-v1", 2_000)
+    expected = sb3_kwargs(config, seed=0)
+    expected["policy_kwargs"] = {"net_arch": [120, 84], "activation_fn": "torch.nn.ReLU"}
+    assert calls["kwargs"] == expected
+    assert result["torch_threads"] == 1 and result["sps"] > 0
 
 
 def test_evaluations_off_change_nothing_else():

@@ -644,7 +644,8 @@ def bench(json: bool = False, quick: bool = False, steps: int = 20_000, repeats:
     Args:
         json: Print one JSON object instead of the table.
         quick: A smoke test: CartPole, 10 seeds, 2,000 steps, one repeat, no SB3.
-        steps: Environment steps per seed of each timed run (> 1,000, where learning starts).
+        steps: Environment steps per seed of each timed run: a multiple of 10 above 1,000
+            (the issue settings learn from step 1,000).
         repeats: Timed runs of each case; the median is reported.
         workers: Processes for the 10-seed runs (0: one per CPU core); 1-seed runs use one.
         sb3_repeats: Timed runs of Stable-Baselines3 (0: none).
