@@ -517,7 +517,7 @@ def one_round(*, steps: int, repeats: int, workers: int, sb3_repeats: int, famil
     rows = []
     for case in cases:
         timing = time_project(case.config, repeats=repeats, workers=case.workers)
-        peak = peaks[(case.bed, case.config.batch_size, timing["workers"])]
+        peak = peaks[(case.bed, case.config.batch_size, case.processes)]
         gflops = timing["sps"] * useful_flops(case.config, *BEDS[case.bed]) / steps / 1e9
         rows.append({"settings": case.settings, "env": case.bed, "variant": case.variant,
                      "seeds": case.seeds, **timing, "xla_threads": "one", "gflops": gflops,
