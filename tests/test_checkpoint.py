@@ -20,6 +20,7 @@ import npvdqn
 from npvdqn import checkpoint
 from npvdqn.cli import main
 from npvdqn.config import Config, ConfigError
+from npvdqn.runners import host, make_runner
 from npvdqn.runners.compiled import make_trainer, seed_keys
 
 # Gridworld, 2 seeds, 10 periods of 500 steps: long enough after the first checkpoint (step
@@ -379,10 +380,10 @@ def test_bad_input_exits_2_with_one_line(finished_run, tmp_path, capsys):
 
 
 def test_checkpoints_fall_every_checkpoint_every_steps_and_at_the_end():
-    every_1000 = checkpoint.Checkpointer(Config(steps=5000, eval_every=500,
-                                                checkpoint_every=1000), "unused")
+    every_1000 = checkpoint.Checkpointer(make_runner(Config(steps=5000, eval_every=500,
+                                                            checkpoint_every=1000)), "unused")
     assert [n for n in range(1, 11) if every_1000.due(n)] == [2, 4, 6, 8, 10]
-    at_end = checkpoint.Checkpointer(Config(steps=5000, eval_every=500), "unused")
+    at_end = checkpoint.Checkpointer(make_runner(Config(steps=5000, eval_every=500)), "unused")
     assert [n for n in range(1, 11) if at_end.due(n)] == [10]
 
 
@@ -448,7 +449,7 @@ def test_a_host_run_stopped_and_resumed_equals_the_uninterrupted_one(tmp_path, m
     real_write = checkpoint.write_atomic
     monkeypatch.setattr(checkpoint, "write_atomic",
                         lambda path, data: written.append(path.name) or real_write(path, data))
-    npvdqn.train(HOST, out=whole, observers=[checkpoint.Checkpointer(HOST, whole)])
+    npvdqn.train(HOST, out=whole, checkpoints=True)
     # A save writes only the new period's file, then the state: each file is written once.
     assert written == ["00000.msgpack", checkpoint.STATE_FILE, "00001.msgpack",
                        checkpoint.STATE_FILE, "00002.msgpack", checkpoint.STATE_FILE,
@@ -459,13 +460,20 @@ def test_a_host_run_stopped_and_resumed_equals_the_uninterrupted_one(tmp_path, m
         if periods_done == 2:
             raise Stop
     with pytest.raises(Stop):
-        npvdqn.train(HOST, out=stopped,
-                     observers=[checkpoint.Checkpointer(HOST, stopped), stop_after_two])
+        npvdqn.train(HOST, out=stopped, checkpoints=True, observers=[stop_after_two])
     saved = checkpoint.load(stopped)
     assert saved.periods_done == 2 and saved.host_envs and not (stopped / "episodes.csv").exists()
+    built = []  # host runners built (each makes a Gymnasium env to read its spaces)
+    real_spaces = host.spaces
+    monkeypatch.setattr(host, "spaces", lambda config: built.append(config) or real_spaces(config))
     npvdqn.resume(stopped)
+    assert built == [HOST]  # one runner: the checkpoint is checked with it and trained on
     for name in COMPARED:
         assert (stopped / name).read_bytes() == (whole / name).read_bytes(), name
+    policy = npvdqn.load_agent(stopped)
+    assert built == [HOST, HOST] and policy.runner.config == HOST
+    with pytest.raises(ConfigError, match="only JAX environments record their states"):
+        npvdqn.greedy_rollout(policy)
 
     policy = npvdqn.load_agent(stopped, seed_index=1)
     assert policy(np.array([0.01, -0.02, 0.03, 0.0], np.float32)) in (0, 1)
@@ -520,7 +528,7 @@ def test_an_env_that_does_not_pickle_saves_the_agent_but_refuses_to_resume(tmp_p
     def stop(periods_done, output, runners):
         raise Stop
     with pytest.warns(UserWarning, match="cannot be pickled"), pytest.raises(Stop):
-        npvdqn.train(config, out=out, observers=[checkpoint.Checkpointer(config, out), stop])
+        npvdqn.train(config, out=out, checkpoints=True, observers=[stop])
     assert npvdqn.load_agent(out)(np.zeros(1, np.float32)) in (0, 1)
     with pytest.raises(checkpoint.CheckpointError, match="could not be pickled"):
         checkpoint.load_for_resume(out)

@@ -15,7 +15,6 @@ import pytest
 from gymnasium import spaces
 
 import npvdqn
-from npvdqn.checkpoint import Checkpointer
 from npvdqn.config import Config, ConfigError
 from npvdqn.core.schedules import learns_at
 from npvdqn.policy import greedy_episodes
@@ -185,7 +184,7 @@ def test_a_saved_host_agent_takes_the_envs_own_observations_and_actions(tmp_path
     of the saved policy."""
     config = Config(env="gymnasium:" + SHIFTED_ID, **TINY)
     out = tmp_path / "run"
-    result = npvdqn.train(config, out=out, observers=[Checkpointer(config, out)])
+    result = npvdqn.train(config, out=out, checkpoints=True)
     assert len(result.episodes) == 2 * 40 // 5
     policy = npvdqn.load_agent(out)
     assert policy.observation_shape == (2, 3)

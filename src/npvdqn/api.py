@@ -46,7 +46,7 @@ from npvdqn.results import (
     staging_folder,
     write_run,
 )
-from npvdqn.runners import PeriodObserver, PeriodOutput, make_runner
+from npvdqn.runners import PeriodObserver, PeriodOutput, Runner, make_runner
 from npvdqn.sizes import check_fits
 
 # Where the output is not a terminal (a pipe, a log file) rich draws the bar once, at the end,
@@ -138,17 +138,17 @@ def train(config: Config, *, out: str | Path | None = None, overwrite: bool = Fa
     never changes a result. A non-finite metric stops the run with DivergenceError (see
     `config.on_divergence`); Ctrl-C raises Interrupted, which says what was saved.
     """
-    if out is None:
-        return _train(config, None, None, progress=progress, observers=observers,
-                      workers=workers)
+    if out is None:  # an unsupported env: ConfigError from make_runner, before anything
+        return _train(make_runner(config, workers=workers), None, None, progress=progress,
+                      observers=observers)
     out = Path(out)
     with hold(out):  # one process per folder (npvdqn.lock): its staging folder is this one's
         check_output_dir(out, overwrite=overwrite)
         work = staging_folder(out) if holds_files(out) else out
         if work != out:
             shutil.rmtree(work, ignore_errors=True)  # a replacing run stopped before: afresh
-        return _train(config, out, work, progress=progress, observers=observers,
-                      workers=workers, checkpoints=checkpoints)
+        return _train(make_runner(config, workers=workers), out, work, progress=progress,
+                      observers=observers, checkpoints=checkpoints)
 
 
 def resume(run: str | Path, *, progress: bool = False,
@@ -163,23 +163,24 @@ def resume(run: str | Path, *, progress: bool = False,
     """
     with hold(run_folder(run)):
         out, work = resume_folders(run)
-        checkpoint = load_for_resume(work)
-        return _train(checkpoint.config, out, work, progress=progress, observers=observers,
-                      workers=1, checkpoints=True, start_from=checkpoint)
+        checkpoint, runner = load_for_resume(work)  # the runner its state was checked with
+        return _train(runner, out, work, progress=progress, observers=observers,
+                      checkpoints=True, start_from=checkpoint)
 
 
-def _train(config: Config, out: Path | None, work: Path | None, *, progress: bool,
-           observers: Sequence[PeriodObserver], workers: int, checkpoints: bool = False,
+def _train(runner: Runner, out: Path | None, work: Path | None, *, progress: bool,
+           observers: Sequence[PeriodObserver], checkpoints: bool = False,
            start_from: Checkpoint | None = None) -> RunResult:
-    """Train into `work` (checkpoints), then write the run folder `out` from it.
+    """Train the run of `runner` (the one runner of the run, handed to its checkpointer too)
+    into `work` (checkpoints), then write the run folder `out` from it.
 
     `start_from` (a checkpoint.Checkpoint) continues a stopped run after its finished periods,
     so that the joined run is still the uninterrupted one (one process).
     """
-    runner = make_runner(config, workers=workers)  # an unsupported env: ConfigError here
+    config = runner.config
     check_fits(config)  # a run that cannot fit in memory: ConfigError before compiling
     watch = _DivergenceWatch(config, start_from.periods_done if start_from else 0)
-    saver = Checkpointer(config, work, resumed=start_from) if checkpoints else None
+    saver = Checkpointer(runner, work, resumed=start_from) if checkpoints else None
     bar = _ProgressBar(config) if progress else None
     observers = [watch, *([saver] if saver else []), *observers, *([bar.update] if bar else [])]
     try:

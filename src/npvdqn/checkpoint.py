@@ -183,11 +183,34 @@ def _restore(data: bytes, what: str) -> dict:
     return state
 
 
-def load_folder(folder: Path, *, with_outputs: bool = True) -> Checkpoint:
-    """Rebuild a checkpoint; the state comes back as jax arrays, the outputs as numpy."""
+class Progress(NamedTuple):
+    """How far a checkpoint's run got, read from its state file without building its runner."""
+
+    config: Config
+    periods_done: int
+
+    @property
+    def finished(self) -> bool:
+        return self.periods_done >= self.config.num_evals
+
+
+def _read_state(folder: Path) -> tuple[dict, Config]:
     state = _restore((folder / STATE_FILE).read_bytes(), "state file")
-    config = Config.from_dict(json.loads(state["config"]))
-    runner_template, output_template = make_runner(config).templates()
+    return state, Config.from_dict(json.loads(state["config"]))
+
+
+def load_folder(folder: Path, *, with_outputs: bool = True, runner: Runner | None = None
+                ) -> tuple[Checkpoint, Runner]:
+    """Rebuild a checkpoint (the state as jax arrays, the outputs as numpy), checked against
+    the programs of `runner` (built from the stored config if not given); returns both, so
+    that the run's one runner is handed on."""
+    state, config = _read_state(folder)
+    if runner is None:
+        runner = make_runner(config)
+    elif runner.config != config:
+        raise CheckpointError(f"the checkpoint in {folder} holds a run of another config than "
+                              "the runner it was loaded for")
+    runner_template, output_template = runner.templates()
     impl = state["key_impl"] or str(jax.random.key_impl(seed_keys(config)))
     runners = jax.device_put(_fit(runner_template, state["runners"], "training state", impl))
     periods_done, run_id = int(state["periods_done"]), str(state["run_id"])
@@ -203,7 +226,7 @@ def load_folder(folder: Path, *, with_outputs: bool = True) -> Checkpoint:
         outputs.append(jax.device_get(_fit(output_template, period["output"],
                                            "period outputs", impl)))
     return Checkpoint(config, periods_done, runners, outputs, bytes(state["host_envs"]), run_id,
-                      bool(state["resumable"]))
+                      bool(state["resumable"])), runner
 
 
 def checkpoint_folder(path: str | Path) -> Path:
@@ -222,7 +245,21 @@ def checkpoint_folder(path: str | Path) -> Path:
 
 def load(path: str | Path, *, with_outputs: bool = True) -> Checkpoint:
     """Load the checkpoint of a run folder (see `checkpoint_folder` for what `path` may be)."""
+    return load_with_runner(path, with_outputs=with_outputs)[0]
+
+
+def load_with_runner(path: str | Path, *, with_outputs: bool = True
+                     ) -> tuple[Checkpoint, Runner]:
+    """`load`, and the runner of the stored config it was checked with (one process's: a
+    resumed run trains with it, a saved agent plays with it)."""
     return load_folder(checkpoint_folder(path), with_outputs=with_outputs)
+
+
+def read_progress(path: str | Path) -> Progress:
+    """The stored config and finished periods of a run folder's checkpoint; no runner is built
+    and no state is checked (see `load` for that)."""
+    state, config = _read_state(checkpoint_folder(path))
+    return Progress(config, int(state["periods_done"]))
 
 
 class Checkpointer:
@@ -235,14 +272,13 @@ class Checkpointer:
 
     writes = (CHECKPOINT_DIR,)
 
-    def __init__(self, config: Config, out: str | Path, *, resumed: Checkpoint | None = None,
-                 runner: Runner | None = None):
-        self.config = config
+    def __init__(self, runner: Runner, out: str | Path, *, resumed: Checkpoint | None = None):
+        self.runner = runner  # the run's own: it says what of the state a checkpoint keeps
+        self.config = runner.config
         self.folder = Path(out) / CHECKPOINT_DIR
         self.outputs = list(resumed.outputs) if resumed else []
         self.run_id = resumed.run_id if resumed else new_run_id()
         self.saved = len(self.outputs)  # period files on disk that belong to this run
-        self.runner = runner or make_runner(config)
 
     def due(self, periods_done: int) -> bool:
         every = self.config.checkpoint_every
@@ -293,16 +329,16 @@ def resume_folders(path: str | Path) -> tuple[Path, Path]:
     out = run_folder(path)
     staging = staging_folder(out)
     if (staging / CHECKPOINT_DIR / STATE_FILE).is_file():
-        pending = load(staging, with_outputs=False)
-        if pending.periods_done < pending.config.num_evals:
+        if not read_progress(staging).finished:
             return out, staging
         shutil.rmtree(staging)
     return out, out
 
 
-def load_for_resume(run: str | Path) -> Checkpoint:
-    """The last checkpoint of the stopped run in folder `run`; refused if the run is finished."""
-    checkpoint = load(run)
+def load_for_resume(run: str | Path) -> tuple[Checkpoint, Runner]:
+    """The last checkpoint of the stopped run in folder `run`, and the runner that continues
+    it (`load_with_runner`); refused if the run is finished."""
+    checkpoint, runner = load_with_runner(run)
     config = checkpoint.config
     if checkpoint.periods_done >= config.num_evals:
         raise CheckpointError(f"invalid resume={str(run)!r}: the run is finished "
@@ -310,4 +346,4 @@ def load_for_resume(run: str | Path) -> Checkpoint:
     if not checkpoint.resumable:
         raise CheckpointError(f"invalid resume={str(run)!r}: its environments could not be "
                               "pickled when it was saved, so the run cannot continue exactly")
-    return checkpoint
+    return checkpoint, runner

@@ -20,7 +20,7 @@ from npvdqn.api import resume as resume_run
 from npvdqn.api import train as run_training
 from npvdqn.bench import bench
 from npvdqn.cache import enable_compilation_cache
-from npvdqn.checkpoint import load, resume_folders, run_folder
+from npvdqn.checkpoint import read_progress, resume_folders, run_folder
 from npvdqn.config import Config
 from npvdqn.errors import (
     CheckpointError,
@@ -63,7 +63,7 @@ def train(config: Annotated[Config, tyro.conf.OmitArgPrefixes], out: Path = Path
         _refuse_flags_with_resume(config, out)
         with hold(run_folder(resume)):  # one process per run folder (npvdqn.lock)
             out, work = resume_folders(resume)  # a checkpoint folder given: its run folder
-            stored = load(work, with_outputs=False).config if tensorboard is not None else None
+            stored = read_progress(work).config if tensorboard is not None else None
             result = resume_run(out, progress=not quiet,
                                 observers=_loggers(tensorboard, stored))
         config = result.config

@@ -17,23 +17,22 @@ import jax.numpy as jnp
 import numpy as np
 
 from npvdqn import checkpoint
-from npvdqn.config import Config
 from npvdqn.core.agent import make_agent
 from npvdqn.errors import CheckpointError
-from npvdqn.runners import CompiledRunner, make_runner
+from npvdqn.runners import Runner
 from npvdqn.runners.greedy import GreedyCarry
 
 
 class Policy:
     """The greedy policy of one seed of a saved run; call it on an observation [D] or [N, D]."""
 
-    def __init__(self, config: Config, params: Any, seed_index: int):
-        self.config = config
+    def __init__(self, runner: Runner, params: Any, seed_index: int):
+        self.runner = runner  # the one its checkpoint was loaded with: it plays the episodes
+        self.config = config = runner.config
         self.params = params
         self.seed_index = seed_index
         self.seed = config.seed_list[seed_index]
-        self.runner = make_runner(config)
-        found = self.runner.spaces
+        found = runner.spaces
         self.num_actions, self.action_start = found.num_actions, found.action_start
         self.observation_shape = found.env_obs_shape
         agent = make_agent(config, self.num_actions)
@@ -61,13 +60,13 @@ class Policy:
 
 def load_agent(path: str | Path, seed_index: int = 0) -> Policy:
     """The greedy policy of seed `seed_index` (0-based) of the run saved in folder `path`."""
-    saved = checkpoint.load(path, with_outputs=False)
+    saved, runner = checkpoint.load_with_runner(path, with_outputs=False)
     seeds = saved.config.seeds
     if isinstance(seed_index, bool) or not 0 <= seed_index < seeds:
         raise CheckpointError(f"invalid seed_index={seed_index!r}: the run has "
                               f"{seeds} seed(s), 0 to {seeds - 1}")
     params = jax.tree.map(lambda x: x[seed_index], saved.runners.learner.agent.params)
-    return Policy(saved.config, params, seed_index)
+    return Policy(runner, params, seed_index)
 
 
 def greedy_episodes(policy: Policy, *, episodes: int, seed: int = 0) -> tuple[np.ndarray,
@@ -79,8 +78,6 @@ def greedy_episodes(policy: Policy, *, episodes: int, seed: int = 0) -> tuple[np
 
 def greedy_rollout(policy: Policy, *, seed: int = 0) -> GreedyCarry:
     """One recorded greedy episode of `policy` (a JAX environment's), its reset and selector
-    draws from `seed`: `trace` holds its states, actions and rewards up to `length`."""
-    if not isinstance(policy.runner, CompiledRunner):
-        raise CheckpointError(f"invalid env={policy.config.env!r}: only JAX environments "
-                              "record their states")
+    draws from `seed`: `trace` holds its states, actions and rewards up to `length`;
+    ConfigError for a `gymnasium:` run, whose environment states are not recorded."""
     return policy.runner.greedy_rollout(policy.params, seed=seed)

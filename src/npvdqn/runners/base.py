@@ -19,6 +19,7 @@ import numpy as np
 
 from npvdqn.config import Config
 from npvdqn.core.agent import UpdateMetrics
+from npvdqn.runners.greedy import GreedyCarry
 from npvdqn.runners.step import StepRecord
 
 
@@ -61,15 +62,21 @@ class Spaces(NamedTuple):
 
 
 class Runner(Protocol):
-    """How a config's run is trained, saved and played; see `npvdqn.runners.make_runner`."""
+    """What every runner does: train a config's run period by period, save and check its
+    state, and play greedy episodes of its agents; see `npvdqn.runners.make_runner`.
+
+    Built once per run (a `gymnasium:` runner makes its environment to read the spaces) and
+    handed to whatever else the run needs: the checkpointer, a resumed run, a saved agent.
+    """
 
     config: Config
     spaces: Spaces
 
-    def run(self, *, observers: Sequence[PeriodObserver] = (), workers: int = 1,
+    def run(self, *, observers: Sequence[PeriodObserver] = (),
             start_from: Any = None) -> tuple[TrainOutput, dict]:
-        """Train every seed; `start_from` (a checkpoint) continues a stopped run so that the
-        joined run is the uninterrupted one. Returns the output and its timings."""
+        """Train every seed, one evaluation period at a time, each period's output handed to
+        `observers`; `start_from` (a checkpoint) continues a stopped run so that the joined
+        run is the uninterrupted one. Returns the output and its timings."""
 
     def templates(self) -> tuple[Any, PeriodOutput]:
         """Shapes and dtypes (`jax.eval_shape`) of the runner's state and of one period's output,
@@ -82,6 +89,10 @@ class Runner(Protocol):
     def greedy_episodes(self, params: Any, *, episodes: int, seed: int
                         ) -> tuple[np.ndarray, np.ndarray]:
         """Returns and lengths of `episodes` greedy episodes of one seed's `params`."""
+
+    def greedy_rollout(self, params: Any, *, seed: int) -> GreedyCarry:
+        """One recorded greedy episode of one seed's `params` (for render), its keys drawn
+        from `seed`; ConfigError where the runner's environments cannot record their states."""
 
 
 def eval_period_keys(keys: jax.Array, period) -> jax.Array:

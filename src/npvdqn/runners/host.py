@@ -61,7 +61,7 @@ from npvdqn.runners.base import (
     seed_keys,
     stack_periods,
 )
-from npvdqn.runners.greedy import greedy_action, split_reset_key
+from npvdqn.runners.greedy import GreedyCarry, greedy_action, split_reset_key
 from npvdqn.runners.step import Action, EpisodeStats, Learner, make_step, zero_episode
 
 SUPPORTED = "supported: Discrete actions and Box observations (vectors, or 2-D arrays, flattened)"
@@ -391,6 +391,11 @@ class HostRunner:
             return _play(envs, resets, _greedy_policy(act, keys), self.spaces.action_start)
         finally:
             envs.close()
+
+    def greedy_rollout(self, params, *, seed: int) -> GreedyCarry:
+        """Refused: a Gymnasium environment's state is not an array the runner can record."""
+        raise ConfigError("env", self.config.env, "only JAX environments record their states "
+                          "(render needs a JAX env such as gridworld or cartpole)")
 
 
 def _greedy_policy(greedy, episode_keys):
