@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from npvdqn.config import Config
 from npvdqn.core.selection import (
+    ShortProbabilitySettings,
     ambiguity,
     candidate_head,
     gap_ambiguity,
@@ -27,7 +28,8 @@ RULES = ("paper", "intent")
 MEASURES = ("range", "gap")
 # The paper's settings (Config's defaults), given explicitly: the selector has no defaults
 # of its own for them.
-PAPER = {"k": 2.0, "rule": "paper", "gamma": 0.99, "gamma_short": 0.7, "tau": 1.0}
+PAPER = {"k": 2.0, "rule": "paper", "ambiguity": "range", "gamma": 0.99, "gamma_short": 0.7,
+         "tau": 1.0}
 STATIC = ("rule", "ambiguity", "gamma", "gamma_short", "tau")
 
 
@@ -116,7 +118,7 @@ def test_gap_ambiguity_is_one_at_a_tie_and_for_one_action():
 
 def test_ambiguity_dispatches():
     q = jnp.array([0.0, 1.0, 4.0])
-    np.testing.assert_allclose(ambiguity(q, gamma=0.7, tau=1.0), ratio(q))  # default "range"
+    np.testing.assert_allclose(ambiguity(q, gamma=0.7, measure="range", tau=1.0), ratio(q))
     # (1 - 0) / (4 - 0)
     np.testing.assert_allclose(ambiguity(q, gamma=0.7, measure="range", tau=1.0), 0.25)
     np.testing.assert_allclose(
@@ -230,8 +232,8 @@ def test_range_measure_never_picks_short_with_two_actions(q_long, q_short):
 def test_gap_measure_probability_is_finite_and_bounded(q_long, q_short):
     for rule in RULES:
         p = float(
-            short_probability(jnp.array(q_long), jnp.array(q_short), **paper(rule=rule),
-                              ambiguity="gap")
+            short_probability(jnp.array(q_long), jnp.array(q_short),
+                              **paper(rule=rule, ambiguity="gap"))
         )
         assert 0.0 <= p <= 1.0
 
@@ -249,10 +251,10 @@ def test_short_probability_batched_equals_loop():
     q_short = jnp.array([[0.0, 1.0, 4.0], [0.0, 1.0, 4.0], [0.0, 3.0, 4.0]])
     for measure in MEASURES:
         for rule in RULES:
-            batched = short_probability(q_long, q_short, **paper(rule=rule), ambiguity=measure)
+            batched = short_probability(q_long, q_short, **paper(rule=rule, ambiguity=measure))
             looped = jnp.stack(
                 [
-                    short_probability(ql, qs, **paper(rule=rule), ambiguity=measure)
+                    short_probability(ql, qs, **paper(rule=rule, ambiguity=measure))
                     for ql, qs in zip(q_long, q_short, strict=True)
                 ]
             )
@@ -271,10 +273,10 @@ def test_short_probability_jit_equals_no_jit_with_traced_k():
         for rule in RULES:
             for k in (1.0, 2.0):
                 np.testing.assert_allclose(
-                    jitted(q_long, q_short, **paper(k=jnp.float32(k), rule=rule),
-                           ambiguity=measure),
-                    short_probability(q_long, q_short, **paper(k=k, rule=rule),
-                                      ambiguity=measure),
+                    jitted(q_long, q_short,
+                           **paper(k=jnp.float32(k), rule=rule, ambiguity=measure)),
+                    short_probability(q_long, q_short,
+                                      **paper(k=k, rule=rule, ambiguity=measure)),
                     rtol=1e-6,
                 )
 
@@ -284,7 +286,7 @@ def test_short_probability_has_no_nan_on_equal_values():
     for measure in MEASURES:
         for rule in RULES:
             for q_long, q_short in [(equal, equal), (equal, -equal), (jnp.zeros((3, 1)),) * 2]:
-                p = short_probability(q_long, q_short, **paper(rule=rule), ambiguity=measure)
+                p = short_probability(q_long, q_short, **paper(rule=rule, ambiguity=measure))
                 assert not np.any(np.isnan(p))
                 np.testing.assert_array_equal(p, 0.0)
 
@@ -386,15 +388,14 @@ def test_select_action_jit_equals_no_jit_with_traced_k_and_epsilon():
     for sub_key in jax.random.split(key, 20):
         for measure in MEASURES:
             expected = select_action(
-                sub_key, q_long, q_short, 0.2, **paper(k=1.0, rule="intent"), ambiguity=measure
+                sub_key, q_long, q_short, 0.2, **paper(k=1.0, rule="intent", ambiguity=measure)
             )
             got = jitted(
                 sub_key,
                 q_long,
                 q_short,
                 jnp.float32(0.2),
-                **paper(k=jnp.float32(1.0), rule="intent"),
-                ambiguity=measure,
+                **paper(k=jnp.float32(1.0), rule="intent", ambiguity=measure),
             )
             for e, g in zip(expected, got, strict=True):
                 np.testing.assert_array_equal(e, g)
@@ -450,7 +451,7 @@ def _select(acting, q, epsilon=0.0, **options):
     select = make_head_selector(acting=acting, gammas=(0.99, 0.9, 0.7),
                                 probability=make_short_probability(
                                     **paper(rule="intent", k=1.0)),
-                                tau=1.0, **options)
+                                measure="range", tau=1.0, **options)
     keys = jax.random.split(jax.random.key(0), 400)
     return jax.vmap(select, in_axes=(0, None, None))(keys, q, epsilon)
 
@@ -490,13 +491,13 @@ def test_two_heads_is_select_action():
     q = jnp.array([[1.0, 1.1, 0.5], [0.0, 1.0, 4.0]])
     select = make_head_selector(acting="npv", gammas=(0.99, 0.7),
                                 probability=make_short_probability(
-                                    **paper(rule="intent", k=0.5), ambiguity="gap"),
+                                    **paper(rule="intent", k=0.5, ambiguity="gap")),
                                 measure="gap", tau=1.0)
     for seed in range(20):
         key = jax.random.key(seed)
         action, head, differed = select(key, q, 0.3)
-        expected = select_action(key, q[0], q[1], 0.3, **paper(rule="intent", k=0.5),
-                                 ambiguity="gap")
+        expected = select_action(key, q[0], q[1], 0.3,
+                                 **paper(rule="intent", k=0.5, ambiguity="gap"))
         assert (int(action), bool(head > 0), bool(differed)) == tuple(
             x.item() for x in expected)
 
@@ -523,16 +524,24 @@ def test_perturb_differs_at_its_rate():
 
 def test_a_misspelt_acting_rule_is_refused():
     with pytest.raises(ValueError, match="acting='mixx'; allowed: npv, largest"):
-        make_head_selector(acting="mixx", gammas=(0.99, 0.7), tau=1.0)
+        make_head_selector(acting="mixx", gammas=(0.99, 0.7), measure="range", tau=1.0)
 
 
 def test_the_papers_settings_are_required_keywords_their_defaults_only_in_config():
-    for fn in (gap_ambiguity, ambiguity, make_short_probability, short_probability,
-               select_action, candidate_head, make_head_selector):
+    for fn in (gap_ambiguity, ambiguity, make_short_probability, candidate_head,
+               make_head_selector):
         for name, parameter in inspect.signature(fn).parameters.items():
-            if name in PAPER:
+            if name in (*PAPER, "measure"):
                 assert parameter.default is inspect.Parameter.empty, (fn.__name__, name)
                 assert parameter.kind is inspect.Parameter.KEYWORD_ONLY, (fn.__name__, name)
+    # short_probability and select_action take make_short_probability's keywords, all required.
+    assert ShortProbabilitySettings.__required_keys__ == set(PAPER) == set(
+        inspect.signature(make_short_probability).parameters)
+    for fn in (short_probability, select_action):
+        assert inspect.signature(fn).parameters["settings"].kind is inspect.Parameter.VAR_KEYWORD
+    without_tau = {name: value for name, value in PAPER.items() if name != "tau"}
+    with pytest.raises(TypeError, match="tau"):
+        short_probability(jnp.zeros(2), jnp.zeros(2), **without_tau)
     config = Config()
-    assert (config.k, config.rule, config.gamma, config.gamma_short[0], config.tau) == tuple(
-        PAPER.values())
+    assert (config.k, config.rule, config.ambiguity, config.gamma, config.gamma_short[0],
+            config.tau) == tuple(PAPER.values())

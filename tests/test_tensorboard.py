@@ -48,10 +48,11 @@ def test_logger_writes_returns_losses_short_rate_and_epsilon(tmp_path):
     assert sorted(p.name for p in logdir.iterdir()) == ["seed_0", "seed_1"]
     for seed in config.seed_list:
         scalars = read_scalars(logdir / f"seed_{seed}")
-        assert {"episode/return", "episode/length", "episode/short_frac", "eval/return",
-                "eval/length", "loss/long", "loss/short", "q_mean/long", "q_mean/short",
-                "policy/short_rate", "policy/short_differ_rate",
-                "policy/epsilon"} <= set(scalars)
+        assert {"episode/return", "episode/length", "episode/terminated", "episode/short_frac",
+                "episode/differ_frac", "eval/return", "eval/length", "loss/long", "loss/short",
+                "q_mean/long", "q_mean/short", "target_var/long", "target_var/short",
+                "target_var_short_sameq", "policy/short_rate", "policy/short_differ_rate",
+                "policy/epsilon"} == set(scalars)
         # The same numbers as the run's own tables.
         episodes = result.episodes[result.episodes["seed"] == seed]
         logged = scalars["episode/return"]

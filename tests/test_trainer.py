@@ -9,7 +9,11 @@ import numpy as np
 import pytest
 
 import npvdqn
+from npvdqn import results
+from npvdqn.core.agent import HEAD_METRICS, SHARED_METRICS, UpdateMetrics
+from npvdqn.runners.base import PeriodOutput, TrainOutput
 from npvdqn.runners.compiled import make_train, seed_keys
+from npvdqn.runners.step import StepRecord
 
 SMALL = dict(steps=3_000, learning_starts=500, eval_every=1_500, eval_episodes=2, log_every=500)
 
@@ -69,6 +73,24 @@ def test_tables_have_the_promised_columns(grid_npv):
         assert (np.diff(g["step"]) > 0).all() and g["step"].max() <= 3_000
     # 2 seeds x 2 evaluations x 2 episodes.
     assert len(result.evals) == 8 and sorted(result.evals["step"].unique()) == [1500, 3000]
+
+
+def test_the_tables_columns_are_named_from_the_outputs_own_fields(grid_npv):
+    config, result = grid_npv
+    assert tuple(result.episodes.columns) == results.EPISODE_COLUMNS
+    assert tuple(result.evals.columns) == results.EVAL_COLUMNS
+    assert tuple(result.train_log.columns) == results.train_log_columns(config)
+    assert set(results.EPISODE_FIELDS.values()) <= set(StepRecord._fields)
+    assert set(results.EVAL_FIELDS.values()) <= set(PeriodOutput._fields) & set(
+        TrainOutput._fields)
+    assert {*HEAD_METRICS, *SHARED_METRICS, "updated"} == set(UpdateMetrics._fields)
+    three = npvdqn.Config(algo="npv", gamma_short=(0.9, 0.7))
+    heads = [f"{m}_{h}" for h in ("long", "short1", "short2")
+             for m in ("loss", "target_var", "q_mean")]
+    assert results.train_log_columns(three) == ("seed", "step", "updates", *heads,
+                                                "target_var_short_sameq", "epsilon")
+    assert [c.tag for c in results.metric_columns(three)][2:5] == [
+        "q_mean/long", "loss/short1", "target_var/short1"]
 
 
 def test_cartpole_paper_rule_never_takes_the_short_action(cartpole_npv):

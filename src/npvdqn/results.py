@@ -27,20 +27,29 @@ import sys
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
 
 from npvdqn.config import Config, ConfigError
+from npvdqn.core.agent import HEAD_METRICS, SHARED_METRICS
 from npvdqn.core.schedules import epsilon_at
 from npvdqn.errors import RunFolderError
 
 RUN_FILES = ("config.json", "episodes.csv", "evals.csv", "train_log.csv", "summary.json")
 CHECKPOINT_DIR = "checkpoint"  # written into the run folder during training (npvdqn.checkpoint)
 CSV_FILES = ("episodes.csv", "evals.csv", "train_log.csv")
-EPISODE_COLUMNS = ("seed", "episode", "step", "return", "length", "terminated", "short_frac",
-                   "differ_frac")
-EVAL_COLUMNS = ("seed", "step", "episode", "return", "length", "train_episodes")
+EPISODE_FIELDS = {"return": "episode_return", "length": "episode_length",
+                  "terminated": "terminated", "short_frac": "episode_short_frac",
+                  "differ_frac": "episode_differ_frac"}
+"""episodes.csv's columns after seed, episode and step: {column: the `StepRecord` field it
+keeps of each finished episode} (TensorBoard's `episode/COLUMN` too)."""
+EVAL_FIELDS = {"return": "eval_returns", "length": "eval_lengths"}
+"""evals.csv's columns after seed, step and episode: {column: the `TrainOutput` field it keeps
+of each greedy episode} (TensorBoard's `eval/COLUMN` too)."""
+EPISODE_COLUMNS = ("seed", "episode", "step", *EPISODE_FIELDS)
+EVAL_COLUMNS = ("seed", "step", "episode", *EVAL_FIELDS, "train_episodes")
 PACKAGES = ("npvdqn", "jax", "jaxlib", "flax", "optax", "numpy", "gymnasium", "gymnax", "pandas",
             "scipy")
 
@@ -74,19 +83,19 @@ def episodes_table(config: Config, steps) -> pd.DataFrame:
         "seed": np.asarray(config.seed_list)[seed_index],
         "episode": episode,
         "step": step_index + 1,
-        "return": np.asarray(steps.episode_return)[pick].astype(np.float64),
-        "length": np.asarray(steps.episode_length)[pick],
-        "terminated": np.asarray(steps.terminated)[pick],
-        "short_frac": np.asarray(steps.episode_short_frac)[pick].astype(np.float64),
-        "differ_frac": np.asarray(steps.episode_differ_frac)[pick].astype(np.float64),
+        **{column: _widened(np.asarray(getattr(steps, name))[pick])
+           for column, name in EPISODE_FIELDS.items()},
     })
+
+
+def _widened(values: np.ndarray) -> np.ndarray:
+    """Floats as float64 (the CSVs' precision), other values as they are."""
+    return values.astype(np.float64) if np.issubdtype(values.dtype, np.floating) else values
 
 
 def evals_table(config: Config, output) -> pd.DataFrame:
     """One row per greedy evaluation episode: seed, step, episode (index in that evaluation)."""
-    returns = np.asarray(output.eval_returns)  # [S, P, E]
-    lengths = np.asarray(output.eval_lengths)
-    num_seeds, num_evals, num_episodes = returns.shape
+    num_seeds, num_evals, num_episodes = np.shape(output.eval_returns)  # [S, P, E]
     done = np.asarray(output.steps.done)
     eval_steps = config.eval_every * np.arange(1, num_evals + 1)
     # Training episodes finished by each evaluation, to plot evaluations against episodes.
@@ -97,8 +106,8 @@ def evals_table(config: Config, output) -> pd.DataFrame:
         "seed": np.asarray(config.seed_list)[s.ravel()],
         "step": eval_steps[p.ravel()],
         "episode": e.ravel(),
-        "return": returns.ravel().astype(np.float64),
-        "length": lengths.ravel(),
+        **{column: _widened(np.asarray(getattr(output, name)).ravel())
+           for column, name in EVAL_FIELDS.items()},
         "train_episodes": finished[s.ravel(), p.ravel()],
     })
 
@@ -110,6 +119,37 @@ def head_names(config: Config) -> tuple[str, ...]:
     return ("long", *(("short",) if short == 1 else (f"short{i}" for i in range(1, short + 1))))
 
 
+class MetricColumn(NamedTuple):
+    """One metric of the train log: a field of `UpdateMetrics`, of one head or of all."""
+
+    field: str
+    head: str | None  # the head's name (`head_names`), or None for a shared metric
+    index: int | None  # the head's index on the metric's last axis
+
+    @property
+    def name(self) -> str:
+        """The train log's column: `FIELD_HEAD` (`loss_long`), or `FIELD`."""
+        return self.field if self.head is None else f"{self.field}_{self.head}"
+
+    @property
+    def tag(self) -> str:
+        """The TensorBoard tag: `FIELD/HEAD` (`loss/long`), or `FIELD`."""
+        return self.field if self.head is None else f"{self.field}/{self.head}"
+
+    def values(self, metrics) -> np.ndarray:
+        """This column's values [..., T] from a metrics tree [..., T] or [..., T, H]."""
+        values = np.asarray(getattr(metrics, self.field))
+        return values if self.index is None else values[..., self.index]
+
+
+def metric_columns(config: Config) -> list[MetricColumn]:
+    """The train log's metrics in its column order, named from `UpdateMetrics`' own fields:
+    each head's (`HEAD_METRICS`, head by head, long first), then the shared ones."""
+    per_head = [MetricColumn(field, head, h) for h, head in enumerate(head_names(config))
+                for field in HEAD_METRICS]
+    return [*per_head, *(MetricColumn(field, None, None) for field in SHARED_METRICS)]
+
+
 def train_log_table(config: Config, output) -> pd.DataFrame:
     """Training metrics averaged over bins of `log_every` steps (over the steps that updated)."""
     m = output.metrics
@@ -117,13 +157,7 @@ def train_log_table(config: Config, output) -> pd.DataFrame:
     num_seeds, num_steps = updated.shape
     bin_index = np.arange(num_steps) // config.log_every
     num_bins = bin_index[-1] + 1
-    columns = {}
-    names = head_names(config)
-    for h, name in enumerate(names):
-        columns[f"loss_{name}"] = np.asarray(m.loss)[..., h]
-        columns[f"target_var_{name}"] = np.asarray(m.target_var)[..., h]
-        columns[f"q_mean_{name}"] = np.asarray(m.q_mean)[..., h]
-    columns["target_var_short_sameq"] = np.asarray(m.target_var_short_sameq)
+    columns = {column.name: column.values(m) for column in metric_columns(config)}  # [S, T]
     rows = []
     for s in range(num_seeds):
         counts = np.bincount(bin_index, weights=updated[s], minlength=num_bins)
@@ -457,10 +491,7 @@ def read_run(path: Path) -> RunResult:
 
 
 def train_log_columns(config: Config) -> tuple[str, ...]:
-    names = head_names(config)
-    metrics = [f"{metric}_{name}" for name in names
-               for metric in ("loss", "target_var", "q_mean")]
-    return ("seed", "step", "updates", *metrics, "target_var_short_sameq", "epsilon")
+    return ("seed", "step", "updates", *(c.name for c in metric_columns(config)), "epsilon")
 
 
 def _damaged(path: Path, name: str, why: str) -> RunFolderError:

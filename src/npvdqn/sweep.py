@@ -56,7 +56,7 @@ import tyro
 from npvdqn.cluster import reach
 from npvdqn.config import Config, ConfigError
 from npvdqn.lock import holds_folder
-from npvdqn.results import RUN_FILES, check_output_dir, read_run
+from npvdqn.results import check_output_dir, is_complete, read_run
 
 SECTIONS = ("base", "grid", "random", "sweep")
 SWEEP_KEYS = ("num_samples", "seed")
@@ -305,12 +305,9 @@ def run_trials(trials: list[Trial], out: Path, *, address: str | None = None,
         failed = [r.config["trial"]["name"] for r in grid if r.error is not None]
     finally:
         ray.shutdown()
+    # Failed: Ray reported an error, or the trial's folder holds no finished run.
     return [t.name for t in trials
             if t.name in failed or not is_complete(out / "trials" / t.name)]
-
-
-def is_complete(path: Path) -> bool:
-    return all((Path(path) / name).is_file() for name in RUN_FILES)
 
 
 # ---- the ranking ----

@@ -9,11 +9,13 @@
 A PeriodObserver (see npvdqn.api): after each evaluation period it writes, for every seed in
 its own run `DIR/seed_<seed>/` (so TensorBoard overlays the seeds), against the global step:
 
-- `episode/return`, `episode/length`, `episode/short_frac` at the step each training episode
-  ended (`short_frac`: the share of the episode's steps that took Q''s action);
-- `eval/return` (mean over the greedy evaluation episodes) and `eval/length`;
-- per bin of `log_every` steps (bins split at evaluation boundaries): `loss/long`,
-  `loss/short`, `q_mean/…` and `target_var/…` averaged over the bin's gradient steps,
+- `episode/COLUMN` for each column of episodes.csv (`return`, `length`, `terminated`,
+  `short_frac`: the share of the episode's steps that took Q''s action, `differ_frac`) at the
+  step each training episode ended;
+- `eval/return` and `eval/length`, the means over the greedy evaluation episodes;
+- per bin of `log_every` steps (bins split at evaluation boundaries): each metric of
+  train_log.csv averaged over the bin's gradient steps, tagged `FIELD/HEAD` (`loss/long`,
+  `target_var/short`, `q_mean/…`) or `FIELD` (`target_var_short_sameq`), and
   `policy/short_rate` (Q' selection rate: the share of the bin's steps that took Q''s action),
   `policy/short_differ_rate` (… where it differed from argmax Q) and `policy/epsilon`.
 
@@ -31,7 +33,7 @@ import numpy as np
 
 from npvdqn.config import Config, ConfigError
 from npvdqn.core.schedules import epsilon_at
-from npvdqn.results import head_names
+from npvdqn.results import EPISODE_FIELDS, EVAL_FIELDS, metric_columns
 from npvdqn.runners import PeriodOutput
 
 
@@ -65,8 +67,8 @@ class TensorBoardLogger:
             self._episodes(writer, output, s, start)
             self._bins(writer, output, s, start)
             end = start + self.config.eval_every
-            writer.add_scalar("eval/return", float(np.mean(output.eval_returns[s])), end)
-            writer.add_scalar("eval/length", float(np.mean(output.eval_lengths[s])), end)
+            for column, name in EVAL_FIELDS.items():
+                writer.add_scalar(f"eval/{column}", float(np.mean(getattr(output, name)[s])), end)
             writer.flush()  # visible in TensorBoard now, not at the end of the run
         if periods_done == self.config.num_evals:
             self.close()
@@ -75,9 +77,8 @@ class TensorBoardLogger:
         steps = output.steps
         for t in np.flatnonzero(steps.done[s]):
             step = start + int(t) + 1
-            writer.add_scalar("episode/return", float(steps.episode_return[s, t]), step)
-            writer.add_scalar("episode/length", int(steps.episode_length[s, t]), step)
-            writer.add_scalar("episode/short_frac", float(steps.episode_short_frac[s, t]), step)
+            for column, name in EPISODE_FIELDS.items():
+                writer.add_scalar(f"episode/{column}", float(getattr(steps, name)[s, t]), step)
 
     def _bins(self, writer, output: PeriodOutput, s: int, start: int) -> None:
         m, steps = output.metrics, output.steps
@@ -87,13 +88,9 @@ class TensorBoardLogger:
             step = start + high
             updated = np.asarray(m.updated[s, low:high], dtype=bool)  # [B]
             if updated.any():
-                for h, name in enumerate(head_names(self.config)):
-                    writer.add_scalar(f"loss/{name}", float(m.loss[s, low:high, h][updated].mean()),
-                                      step)
-                    writer.add_scalar(f"q_mean/{name}",
-                                      float(m.q_mean[s, low:high, h][updated].mean()), step)
-                    writer.add_scalar(f"target_var/{name}",
-                                      float(m.target_var[s, low:high, h][updated].mean()), step)
+                for column in metric_columns(self.config):
+                    values = column.values(m)[s, low:high]
+                    writer.add_scalar(column.tag, float(values[updated].mean()), step)
             writer.add_scalar("policy/short_rate", float(steps.took_short[s, low:high].mean()),
                               step)
             writer.add_scalar("policy/short_differ_rate",

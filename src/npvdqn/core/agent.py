@@ -38,6 +38,13 @@ class UpdateMetrics(NamedTuple):
     q_mean: jax.Array  # [H] mean predicted Q of the taken actions
 
 
+HEAD_METRICS = ("loss", "target_var", "q_mean")
+"""The `UpdateMetrics` fields with a horizon axis [H] (long first), in field order."""
+SHARED_METRICS = tuple(name for name in UpdateMetrics._fields
+                       if name not in HEAD_METRICS and name != "updated")
+"""The other metrics: one number per gradient step (`updated` aside, a flag)."""
+
+
 class Agent(NamedTuple):
     network: QNetwork
     init: Callable[[jax.Array, jax.Array], AgentState]  # (key, example obs [D])

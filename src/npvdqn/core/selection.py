@@ -19,6 +19,7 @@ Functions reduce the last (action) axis and accept any leading batch shape, exce
 
 import functools
 from collections.abc import Callable, Sequence
+from typing import TypedDict, Unpack
 
 import jax
 import jax.numpy as jnp
@@ -118,7 +119,7 @@ def ambiguity_function(measure: str) -> Callable[..., jax.Array]:
     return range_ambiguity if measure == "range" else gap_ambiguity
 
 
-def ambiguity(q: jax.Array, *, gamma: float, measure: str = "range", tau: float) -> jax.Array:
+def ambiguity(q: jax.Array, *, gamma: float, measure: str, tau: float) -> jax.Array:
     """How ambiguous the maximum of `q` is, by the measure `ambiguity_function(measure)`.
 
     Args:
@@ -133,7 +134,7 @@ def ambiguity(q: jax.Array, *, gamma: float, measure: str = "range", tau: float)
     return ambiguity_function(measure)(q, gamma=gamma, tau=tau)
 
 
-def make_short_probability(*, k: float, rule: str, ambiguity: str = "range", gamma: float,
+def make_short_probability(*, k: float, rule: str, ambiguity: str, gamma: float,
                            gamma_short: float, tau: float
                            ) -> Callable[[jax.Array, jax.Array], jax.Array]:
     """`probability(q_long, q_short[, short_gamma])` of `short_probability` with the rule and
@@ -157,17 +158,20 @@ def make_short_probability(*, k: float, rule: str, ambiguity: str = "range", gam
     return probability
 
 
-def short_probability(
-    q_long: jax.Array,
-    q_short: jax.Array,
-    *,
-    k: float,
-    rule: str,
-    ambiguity: str = "range",
-    gamma: float,
-    gamma_short: float,
-    tau: float,
-) -> jax.Array:
+class ShortProbabilitySettings(TypedDict):
+    """The settings of eq. 10's P, as `make_short_probability` takes them (all required: their
+    defaults are the Config's alone); `short_probability` and `select_action` take them too."""
+
+    k: float
+    rule: str
+    ambiguity: str
+    gamma: float
+    gamma_short: float
+    tau: float
+
+
+def short_probability(q_long: jax.Array, q_short: jax.Array,
+                      **settings: Unpack[ShortProbabilitySettings]) -> jax.Array:
     """Probability of acting with `argmax q_short` (Algorithm 2, eq. 10).
 
     With `r = ambiguity(q_long; gamma)` and `r' = ambiguity(q_short; gamma_short)`,
@@ -182,33 +186,23 @@ def short_probability(
     Args:
       q_long: long-horizon action values Q, shape `[..., A]`.
       q_short: short-horizon action values Q', shape `[..., A]`.
-      k: the exponent, > 0 (2 in the paper); may be traced.
-      rule: `"paper"` or `"intent"`; a Python string.
-      ambiguity: `"range"` (eq. 11) or `"gap"`; a Python string.
-      gamma: Q's discount factor.
-      gamma_short: Q''s discount factor.
-      tau: the `"gap"` temperature, in reward units.
+      settings: keyword-only, all required (`ShortProbabilitySettings`):
+        k: the exponent, > 0 (2 in the paper); may be traced.
+        rule: `"paper"` or `"intent"`; a Python string.
+        ambiguity: `"range"` (eq. 11) or `"gap"`; a Python string.
+        gamma: Q's discount factor.
+        gamma_short: Q''s discount factor.
+        tau: the `"gap"` temperature, in reward units.
 
     Returns:
       P in [0, 1], shape `[...]`.
     """
-    return make_short_probability(k=k, rule=rule, ambiguity=ambiguity, gamma=gamma,
-                                  gamma_short=gamma_short, tau=tau)(q_long, q_short)
+    return make_short_probability(**settings)(q_long, q_short)
 
 
-def select_action(
-    key: jax.Array,
-    q_long: jax.Array,
-    q_short: jax.Array | None,
-    epsilon: float,
-    *,
-    k: float,
-    rule: str,
-    ambiguity: str = "range",
-    gamma: float,
-    gamma_short: float,
-    tau: float,
-) -> tuple[jax.Array, jax.Array, jax.Array]:
+def select_action(key: jax.Array, q_long: jax.Array, q_short: jax.Array | None, epsilon: float,
+                  **settings: Unpack[ShortProbabilitySettings]
+                  ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """NPV-DQN's ε-greedy action in one state (Algorithm 2); DQN's when `q_short` is None.
 
     With probability `epsilon` a uniformly random action; otherwise, with probability
@@ -221,7 +215,7 @@ def select_action(
       q_long: long-horizon action values Q(s, ·), shape `[A]`.
       q_short: short-horizon action values Q'(s, ·), shape `[A]`, or None for plain DQN.
       epsilon: exploration probability in [0, 1].
-      k, rule, ambiguity, gamma, gamma_short, tau: as in `short_probability`.
+      settings: eq. 10's, as in `short_probability` (`ShortProbabilitySettings`).
 
     Returns:
       `(action, took_short, differed)`: the action (int32); whether the Bernoulli draw chose
@@ -231,6 +225,7 @@ def select_action(
     q_long = _as_float(q_long)
     if q_long.ndim != 1:
         raise ValueError(f"q_long must have shape [A] (one state), got {q_long.shape}.")
+    gamma = settings["gamma"]
     if q_short is None:
         q, gammas = q_long[None], (gamma,)
     else:
@@ -239,11 +234,10 @@ def select_action(
             raise ValueError(
                 f"q_short must have the shape of q_long {q_long.shape}, got {q_short.shape}."
             )
-        q, gammas = jnp.stack([q_long, q_short]), (gamma, gamma_short)
-    probability = make_short_probability(k=k, rule=rule, ambiguity=ambiguity, gamma=gamma,
-                                         gamma_short=gamma_short, tau=tau)
-    select = make_head_selector(acting="npv", gammas=gammas, probability=probability,
-                                measure=ambiguity, tau=tau)
+        q, gammas = jnp.stack([q_long, q_short]), (gamma, settings["gamma_short"])
+    select = make_head_selector(acting="npv", gammas=gammas,
+                                probability=make_short_probability(**settings),
+                                measure=settings["ambiguity"], tau=settings["tau"])
     action, head, differed = select(key, q, epsilon)
     return action, head > 0, differed
 
@@ -325,7 +319,7 @@ def epsilon_greedy(key: jax.Array, q: jax.Array, epsilon: jax.Array, *,
 
 def make_head_selector(*, acting: str, gammas: Sequence[float],
                        probability: Callable[..., jax.Array] | None = None,
-                       measure: str = "range", tau: float, mix_p: float = 0.0,
+                       measure: str, tau: float, mix_p: float = 0.0,
                        perturb_p: float = 0.0, hyperbolic_k: float = 0.1):
     """`select(key, q [H, A], epsilon) -> (action, head, differed)` over H heads (long first,
     discounts `gammas`), for the acting rule `acting`, chosen once:
