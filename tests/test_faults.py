@@ -138,7 +138,7 @@ needs_gymnax = requires("gymnax", "gymnax")
     ("mapping_seed=1.5", "give an integer like its default 0"),
 ])
 def test_bad_gymnax_arguments_are_refused(argument, words):
-    from npvdqn.runners.compiled import env_for
+    from npvdqn.runners import env_for
 
     with pytest.raises(ConfigError, match=words):
         env_for(Config(env=f"gymnax:DiscountingChain-bsuite({argument})"))

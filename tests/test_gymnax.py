@@ -17,7 +17,7 @@ from conftest import requires
 import npvdqn
 from npvdqn.config import Config, ConfigError
 from npvdqn.envs import CartPole, register_jax_env
-from npvdqn.runners.compiled import env_for
+from npvdqn.runners import env_for
 
 if importlib.util.find_spec("gymnax") is not None:
     import gymnax

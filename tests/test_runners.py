@@ -13,8 +13,8 @@ import pytest
 
 from npvdqn.config import Config
 from npvdqn.core.agent import make_agent
-from npvdqn.runners import CompiledRunner, HostRunner, make_runner
-from npvdqn.runners.compiled import env_for
+from npvdqn.envs import PatrolGridParams
+from npvdqn.runners import CompiledRunner, HostRunner, env_for, make_runner
 from npvdqn.runners.greedy import play_greedy
 
 SHORT = dict(seeds=2, steps=4000, eval_every=2000, learning_starts=500, eval_episodes=2)
@@ -63,3 +63,10 @@ def test_a_recorded_greedy_episode_is_the_unrecorded_one():
     # The last recorded state is where the episode ended.
     np.testing.assert_array_equal(recorded.trace.env_states.position[30],
                                   recorded.env_state.position)
+
+
+def test_the_gridworld_env_takes_the_configs_grid_fields():
+    config = Config(env="gridworld", grid_half_width=2, grid_goals=3, grid_max_steps=50)
+    _, params = env_for(config)
+    assert params == config.grid_params == PatrolGridParams(half_width=2, num_goals=3,
+                                                            max_steps=50)

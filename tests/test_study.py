@@ -16,7 +16,7 @@ from npvdqn.cli import main
 from npvdqn.config import Config, ConfigError
 from npvdqn.envs.gridworld import random_policy_return
 from npvdqn.presets import AGENTS, MIX_P, SUITES
-from npvdqn.runners.compiled import env_for
+from npvdqn.runners import env_for
 from npvdqn.runners.greedy import random_returns
 from npvdqn.study import greedy_share, plan
 

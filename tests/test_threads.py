@@ -10,7 +10,7 @@ import sys
 import jax
 import pytest
 
-from npvdqn.runners.threads import ONE_THREAD_XLA_FLAGS, one_xla_thread
+from npvdqn.runners.threads import ONE_THREAD_XLA_FLAGS, one_thread_environment, one_xla_thread
 
 # In a fresh interpreter: the XLA pool's threads, XLA_FLAGS and every thread's cores after
 # make_runner, and the cores before it.
@@ -45,3 +45,13 @@ def test_a_started_backend_is_left_as_it_is(monkeypatch):
     monkeypatch.setenv("XLA_FLAGS", "")
     assert one_xla_thread() is False
     assert os.environ["XLA_FLAGS"] == ""
+
+
+def test_a_child_gets_the_users_flags_and_one_threads_once(monkeypatch):
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_enable_fast_math=false")
+    assert one_thread_environment()["XLA_FLAGS"] == (
+        f"--xla_cpu_enable_fast_math=false {ONE_THREAD_XLA_FLAGS}")
+    monkeypatch.setenv("XLA_FLAGS", ONE_THREAD_XLA_FLAGS)
+    assert one_thread_environment()["XLA_FLAGS"] == ONE_THREAD_XLA_FLAGS
+    monkeypatch.delenv("XLA_FLAGS")
+    assert one_thread_environment()["XLA_FLAGS"] == ONE_THREAD_XLA_FLAGS

@@ -30,8 +30,8 @@ import types
 
 from npvdqn.cache import enable_compilation_cache
 from npvdqn.config import Config
-from npvdqn.runners import make_runner
-from npvdqn.runners.parallel import WORKER_XLA_FLAGS, available_cores, resolve_workers
+from npvdqn.runners import make_runner, one_thread_environment
+from npvdqn.runners.parallel import available_cores, resolve_workers
 from npvdqn.runners.threads import one_xla_thread
 
 BEDS = {"cartpole": (4, 2), "gridworld": (4, 4)}  # observation size, number of actions
@@ -127,8 +127,7 @@ def matmul_rate_processes(processes: int, obs_size: int, hidden: tuple[int, ...]
                           num_actions: int, iterations: int) -> float:
     """The summed matmul_rate of `processes` concurrent processes, one per core."""
     cores = available_cores()
-    env = dict(os.environ)
-    env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {WORKER_XLA_FLAGS}".strip()
+    env = one_thread_environment()
     children = []
     for index in range(processes):
         code = (f"import os; os.sched_setaffinity(0, {{{cores[index % len(cores)]}}}); "

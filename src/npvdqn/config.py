@@ -12,6 +12,7 @@ import json
 from dataclasses import dataclass
 from typing import Literal, get_args
 
+from npvdqn.envs.gridworld import PatrolGridParams
 from npvdqn.envs.registry import GYMNASIUM_PREFIX, check_env_name
 from npvdqn.errors import ConfigError
 
@@ -171,6 +172,13 @@ class Config:
         """Whether the environment steps on the host, outside the compiled program (a
         `gymnasium:` one; see npvdqn.runners.host)."""
         return self.env.startswith(GYMNASIUM_PREFIX)
+
+    @property
+    def grid_params(self) -> PatrolGridParams:
+        """The gridworld's parameters from the grid_* fields (its env when env="gridworld",
+        and the reference returns of the analysis)."""
+        return PatrolGridParams(half_width=self.grid_half_width, num_goals=self.grid_goals,
+                                max_steps=self.grid_max_steps)
 
     @property
     def num_evals(self) -> int:

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, ImageDraw
 
-from npvdqn.runners.compiled import env_for
+from npvdqn.runners import env_for
 from npvdqn.runners.greedy import GreedyCarry
 
 MAX_FRAMES = 300

@@ -103,7 +103,7 @@ def measure_random(cells: list[Cell], out: Path, episodes: int = RANDOM_EPISODES
     import jax
     import numpy as np
 
-    from npvdqn.runners.compiled import env_for
+    from npvdqn.runners import env_for
     from npvdqn.runners.greedy import random_episodes
 
     path = Path(out) / NORMALISATION
@@ -134,11 +134,9 @@ def best_score(cell: Cell) -> tuple[float, str]:
     that of 1,000-step episodes."""
     config = cell.config
     if config.env == "gridworld" and config.grid_max_steps != Config.grid_max_steps:
-        from npvdqn.envs.gridworld import PatrolGridParams, optimal_return
+        from npvdqn.envs.gridworld import optimal_return
 
-        params = PatrolGridParams(half_width=config.grid_half_width,
-                                  num_goals=config.grid_goals, max_steps=config.grid_max_steps)
-        return float(optimal_return(params)), (
+        return float(optimal_return(config.grid_params)), (
             f"computed: the best return within {config.grid_max_steps}-step episodes "
             "(npvdqn.envs.gridworld.optimal_return)")
     return cell.env.best, cell.env.best_source
@@ -174,11 +172,11 @@ def start_ray(address: str | None, out: Path | None = None) -> None:
     """Ray for the cells, before this process imports JAX (Ray forks its daemons); Ray's own
     messages go to OUT/ray.log."""
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    from npvdqn.runners.parallel import WORKER_XLA_FLAGS
+    from npvdqn.runners import ONE_THREAD_XLA_FLAGS
     from npvdqn.sweep import start_ray as start
 
     # One single-threaded XLA per task: the tasks share the cores.
-    start(address, None, env_vars={"XLA_FLAGS": WORKER_XLA_FLAGS},
+    start(address, None, env_vars={"XLA_FLAGS": ONE_THREAD_XLA_FLAGS},
           log_file=Path(out) / "ray.log" if out is not None else None)
 
 

@@ -17,7 +17,6 @@ from npvdqn.analysis.stats import censor, episodes_to_threshold, rolling_episode
 from npvdqn.analysis.stats import threshold as level_between
 from npvdqn.config import Config
 from npvdqn.envs import (
-    PatrolGridParams,
     discounted_optimal_return,
     optimal_return,
     random_policy_return,
@@ -134,11 +133,6 @@ def matching_pairs(runs: dict, match: Callable) -> list[tuple[str, str]]:
 
 # ---- the gridworld's reference levels ------------------------------------------------------------
 
-def grid_params(config: Config) -> PatrolGridParams:
-    return PatrolGridParams(half_width=config.grid_half_width, num_goals=config.grid_goals,
-                            max_steps=config.grid_max_steps)
-
-
 class FinalStateLine(NamedTuple):
     """A level "the final state" is read at: `fraction` of the way from the random policy's
     return to `target` (the γ-optimal plateau or the undiscounted optimum)."""
@@ -152,7 +146,7 @@ class FinalStateLine(NamedTuple):
 
 def final_state_line(config: Config, target: str, fraction: float) -> FinalStateLine:
     """The level of one reading of "the final state" for a gridworld run's config."""
-    params = grid_params(config)
+    params = config.grid_params
     targets = {"plateau": lambda: discounted_optimal_return(config.gamma, params),
                "optimum": lambda: optimal_return(params)}
     goal = targets[target]()

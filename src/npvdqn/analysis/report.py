@@ -539,7 +539,7 @@ def reference_section(experiments: Experiments) -> list[str]:
             if r.config.env == "gridworld"]
     if not grid:
         return []
-    params = measures.grid_params(grid[0])
+    params = grid[0].grid_params
     best, rand = optimal_return(params), random_policy_return(params)
     discounts = sorted({c.gamma for c in grid}
                        | {g for c in grid if c.algo == "npv" for g in c.gamma_short})

@@ -7,6 +7,10 @@ in Python around compiled acting and learning). A run that trains in this proces
 JAX's backend with one XLA thread if it has not started yet (`threads.py`). Everything
 else — `npvdqn.train`, checkpoints, saved agents — talks to the `Runner` interface of
 `base.py` and never asks which it has.
+
+Also public here, for the jobs: `env_for(config)`, the config's JAX environment (render, the
+study's random scores), and `ONE_THREAD_XLA_FLAGS` / `one_thread_environment()`, what a process
+that owns one core runs with (a study's Ray workers, `npvdqn bench`'s processes).
 """
 
 from __future__ import annotations
@@ -15,12 +19,14 @@ from npvdqn.config import Config
 from npvdqn.errors import ConfigError
 from npvdqn.runners.base import PeriodObserver, PeriodOutput, Runner, TrainOutput
 from npvdqn.runners.compiled import CompiledRunner, make_train
+from npvdqn.runners.environment import env_for
 from npvdqn.runners.host import HostRunner
 from npvdqn.runners.parallel import ParallelRunner, resolve_workers
-from npvdqn.runners.threads import one_xla_thread
+from npvdqn.runners.threads import ONE_THREAD_XLA_FLAGS, one_thread_environment, one_xla_thread
 
-__all__ = ["CompiledRunner", "HostRunner", "ParallelRunner", "PeriodObserver", "PeriodOutput",
-           "Runner", "TrainOutput", "make_runner", "make_train"]
+__all__ = ["ONE_THREAD_XLA_FLAGS", "CompiledRunner", "HostRunner", "ParallelRunner",
+           "PeriodObserver", "PeriodOutput", "Runner", "TrainOutput", "env_for", "make_runner",
+           "make_train", "one_thread_environment"]
 
 
 def make_runner(config: Config, *, workers: int = 1) -> Runner:

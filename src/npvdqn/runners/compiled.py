@@ -25,8 +25,6 @@ import numpy as np
 from npvdqn.config import Config
 from npvdqn.core.agent import make_agent
 from npvdqn.core.schedules import epsilon_at
-from npvdqn.envs import make_env
-from npvdqn.envs.registry import BUILTIN_ENVS, make_jax_env
 from npvdqn.runners.base import (
     PeriodObserver,
     PeriodOutput,
@@ -38,6 +36,7 @@ from npvdqn.runners.base import (
     seed_keys,
     stack_periods,
 )
+from npvdqn.runners.environment import env_for
 from npvdqn.runners.greedy import GreedyCarry, play_greedy
 from npvdqn.runners.step import EpisodeStats, Learner, StepRecord, make_step, zero_episode
 from npvdqn.runners.threefry import unrolled_threefry
@@ -137,23 +136,6 @@ def make_train(config: Config) -> Callable[[jax.Array], TrainOutput]:
         return join_periods(outputs, runners)
 
     return train
-
-
-def env_for(config: Config) -> tuple[Any, Any]:
-    """The config's JAX environment and its parameters (the gridworld's from the grid_* fields);
-    ConfigError if there is none of that name.
-
-    `gymnax:ID` and names registered with `npvdqn.envs.register_jax_env` go through
-    `npvdqn.envs.registry`; `gymnasium:ID` environments are not JAX ones (see `host.py`).
-    """
-    if config.env not in BUILTIN_ENVS:
-        return make_jax_env(config.env)
-    env, env_params = make_env(config.env)
-    if config.env == "gridworld":
-        env_params = env_params.replace(half_width=config.grid_half_width,
-                                        num_goals=config.grid_goals,
-                                        max_steps=config.grid_max_steps)
-    return env, env_params
 
 
 def init_runners(trainer: Trainer, keys: jax.Array) -> RunnerState:

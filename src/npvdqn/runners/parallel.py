@@ -40,11 +40,7 @@ from npvdqn.config import Config
 from npvdqn.errors import ConfigError, WorkerLost
 from npvdqn.runners.base import PeriodObserver, TrainOutput, loop_periods, seed_keys, stack_periods
 from npvdqn.runners.compiled import CompiledRunner, compile_period, init_runners, make_trainer
-from npvdqn.runners.threads import ONE_THREAD_XLA_FLAGS, one_xla_thread, pin_threads
-
-# One XLA thread per worker: the worker owns one core (its pool has one thread); more
-# threads only contend for it.
-WORKER_XLA_FLAGS = ONE_THREAD_XLA_FLAGS
+from npvdqn.runners.threads import one_thread_environment, one_xla_thread, pin_threads
 
 
 def available_cores() -> list[int]:
@@ -129,10 +125,9 @@ def _worker(index: int, address: str, authkey: bytes) -> None:
 
 
 def _worker_environment() -> dict:
-    """The workers' environment: the user's, with WORKER_XLA_FLAGS appended to XLA_FLAGS."""
-    env = dict(os.environ)
-    env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {WORKER_XLA_FLAGS}".strip()
-    return env
+    """The workers' environment: the user's, with one XLA thread's flags (a worker owns one
+    core, its pool has one thread; more threads only contend for it)."""
+    return one_thread_environment()
 
 
 def _receive(conn, expected: str):

@@ -26,6 +26,20 @@ from jax._src import xla_bridge
 ONE_THREAD_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false"
 
 
+def with_one_thread_flags(flags: str) -> str:
+    """XLA_FLAGS `flags` with ONE_THREAD_XLA_FLAGS added (once)."""
+    return flags if ONE_THREAD_XLA_FLAGS in flags else f"{flags} {ONE_THREAD_XLA_FLAGS}".strip()
+
+
+def one_thread_environment() -> dict[str, str]:
+    """This process's environment variables with one XLA thread's flags in XLA_FLAGS: for a
+    child process that trains or computes on one core of its own (a parallel worker,
+    `npvdqn bench`'s matmul processes)."""
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = with_one_thread_flags(env.get("XLA_FLAGS", ""))
+    return env
+
+
 def one_xla_thread() -> bool:
     """Start JAX's CPU backend with one XLA thread; False (nothing done) if it has started.
 
@@ -34,9 +48,7 @@ def one_xla_thread() -> bool:
     """
     if xla_bridge.backends_are_initialized():
         return False
-    flags = os.environ.get("XLA_FLAGS", "")
-    if ONE_THREAD_XLA_FLAGS not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} {ONE_THREAD_XLA_FLAGS}".strip()
+    os.environ["XLA_FLAGS"] = with_one_thread_flags(os.environ.get("XLA_FLAGS", ""))
     cores = os.sched_getaffinity(0)
     os.sched_setaffinity(0, {min(cores)})  # the calling thread (Linux: pid 0 is the caller)
     try:
