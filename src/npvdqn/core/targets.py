@@ -15,6 +15,16 @@ import jax.numpy as jnp
 from npvdqn.core import losses
 
 
+def _every_head(target, shared: tuple, per_head: tuple, gammas: jax.Array) -> jax.Array:
+    """`target(*shared[i], *per_head[h, i], gamma=gammas[h])` for every head h and transition
+    i, [H, B]: `shared` arrays [B, ...] are the same for every head (the rewards, the flags),
+    `per_head` ones [H, B, ...] are each head's own (its values)."""
+    def one_head(head_arrays, gamma):
+        return jax.vmap(lambda *arrays: target(*arrays, gamma=gamma))(*shared, *head_arrays)
+
+    return jax.vmap(one_head)(per_head, gammas)
+
+
 def one_step_targets(reward: jax.Array, terminated: jax.Array, q_next: jax.Array, *,
                      gammas: jax.Array) -> jax.Array:
     """Each head's Algorithm 1 target rᵢ + γₕ max_a Q̂ₕ(s'ᵢ, a) (`losses.q_learning_target`).
@@ -27,11 +37,7 @@ def one_step_targets(reward: jax.Array, terminated: jax.Array, q_next: jax.Array
     Returns:
       the targets, shape `[H, B]`.
     """
-    per_transition = jax.vmap(
-        lambda r, d, qt, g: losses.q_learning_target(r, d, qt, gamma=g),
-        in_axes=(0, 0, 0, None))
-    per_head = jax.vmap(per_transition, in_axes=(None, None, 0, 0))
-    return per_head(reward, terminated, q_next, gammas)  # [H, B]
+    return _every_head(losses.q_learning_target, (reward, terminated), (q_next,), gammas)
 
 
 def double_q_targets(reward: jax.Array, terminated: jax.Array, q_next_target: jax.Array,
@@ -47,11 +53,8 @@ def double_q_targets(reward: jax.Array, terminated: jax.Array, q_next_target: ja
     Returns:
       the targets, shape `[H, B]`.
     """
-    per_transition = jax.vmap(
-        lambda r, d, qt, qo, g: losses.double_q_learning_target(r, d, qt, qo, gamma=g),
-        in_axes=(0, 0, 0, 0, None))
-    per_head = jax.vmap(per_transition, in_axes=(None, None, 0, 0, 0))
-    return per_head(reward, terminated, q_next_target, q_next_online, gammas)  # [H, B]
+    return _every_head(losses.double_q_learning_target, (reward, terminated),
+                       (q_next_target, q_next_online), gammas)
 
 
 def n_step_targets(rewards: jax.Array, terminated: jax.Array, truncated: jax.Array,
@@ -67,11 +70,8 @@ def n_step_targets(rewards: jax.Array, terminated: jax.Array, truncated: jax.Arr
     Returns:
       the targets, shape `[H, B]`.
     """
-    per_transition = jax.vmap(
-        lambda r, d, c, v, g: losses.n_step_target(r, d, c, v, gamma=g),
-        in_axes=(0, 0, 0, 0, None))
-    per_head = jax.vmap(per_transition, in_axes=(None, None, None, 0, 0))
-    return per_head(rewards, terminated, truncated, next_values, gammas)  # [H, B]
+    return _every_head(losses.n_step_target, (rewards, terminated, truncated), (next_values,),
+                       gammas)
 
 
 def bootstrap_values(q_next: jax.Array, q_next_online: jax.Array | None = None) -> jax.Array:
