@@ -104,3 +104,50 @@ def test_update_learns_from_learning_starts_and_copies_targets_every_four_steps(
     for o, t in zip(jax.tree.leaves(copied.agent.params),
                     jax.tree.leaves(copied.agent.target_params), strict=True):
         np.testing.assert_array_equal(o, t)
+
+
+def test_one_gradient_step_by_hand():
+    """Q-networks that ignore the observation (every weight 0): Q = the output bias, so the
+    step can be worked by hand. Online Q(s) = (1, 2), Q'(s) = (0.5, 0); targets Q̂(s') = (3, 1),
+    Q̂'(s') = (0, 4). Three stored copies of (s=[2], a=0, r=1, s'=[3], not terminated), so any
+    minibatch is two of them:
+      y = 1 + 0.99 · max(3, 1) = 3.97,   y' = 1 + 0.7 · max(0, 4) = 3.8;
+      loss = (3.97 − 1)² = 8.8209,        loss' = (3.8 − 0.5)² = 10.89 (the mean of equal terms);
+      q_mean = (1, 0.5); every target variance 0 (equal transitions).
+    Adam's first step moves each parameter by −lr · g / (|g| + ε) = −lr · sign(g): only the
+    taken action's output biases have a gradient, 2 (Q − y) < 0, so they rise by lr = 0.5 and
+    nothing else moves; the targets stay (3 % 4 != 0)."""
+    config, step = train_step(lr=0.5)
+    learners, _ = jax.vmap(step.init)(jax.random.split(jax.random.key(2), 1))  # one seed
+
+    def with_biases(params, biases):  # every weight 0, output biases [S, H, A]
+        zeroed = jax.tree.map(jnp.zeros_like, params)
+        zeroed["params"]["Dense_1"]["bias"] = jnp.asarray(biases, jnp.float32)
+        return zeroed
+
+    agent = learners.agent.replace(
+        params=with_biases(learners.agent.params, [[[1.0, 2.0], [0.5, 0.0]]]),
+        target_params=with_biases(learners.agent.params, [[[3.0, 1.0], [0.0, 4.0]]]))
+    learners = learners.replace(agent=agent)
+    action = Action(jnp.zeros(1, jnp.int32), jnp.zeros(1, jnp.int32), jnp.zeros(1, bool))
+    zero = EpisodeStats(*[jnp.zeros(1, d) for d in (jnp.float32, jnp.int32, jnp.int32,
+                                                      jnp.int32)])
+    for _ in range(3):
+        learners, _, _ = jax.vmap(step.observe)(
+            learners, zero, jnp.full((1, 1), 2.0), action, jnp.ones(1), jnp.full((1, 1), 3.0),
+            jnp.zeros(1, bool), jnp.zeros(1, bool))
+    learnt, metrics = step.update(learners, jnp.int32(2))  # 2 + 1 = learning_starts
+    assert bool(metrics.updated[0])
+    np.testing.assert_allclose(metrics.loss[0], [8.8209, 10.89], rtol=1e-5)
+    np.testing.assert_allclose(metrics.q_mean[0], [1.0, 0.5], rtol=1e-6)
+    np.testing.assert_allclose(metrics.target_var[0], [0.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(metrics.target_var_short_sameq[0], 0.0, atol=1e-6)
+    after = learnt.agent.params["params"]
+    # 1 + 0.5 and 0.5 + 0.5, up to float32's rounding of Adam's bias corrections (~3e-6).
+    np.testing.assert_allclose(after["Dense_1"]["bias"][0], [[1.5, 2.0], [1.0, 0.0]], rtol=1e-5)
+    for leaf in (after["Dense_0"]["kernel"], after["Dense_0"]["bias"],
+                 after["Dense_1"]["kernel"]):
+        np.testing.assert_array_equal(leaf, 0.0)
+    for want, got in zip(jax.tree.leaves(agent.target_params),
+                         jax.tree.leaves(learnt.agent.target_params), strict=True):
+        np.testing.assert_array_equal(want, got)
