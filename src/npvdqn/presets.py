@@ -189,17 +189,21 @@ stored as a termination, as bsuite defines it (the adapter would read it as a ti
 
 DP_BEST = ("computed: the largest expected return within the time limit (backward induction "
            "on the table, npvdqn.envs.toytext.optimal_return)")
+
+
+def _core_env(name: str, *, steps: int, why: str) -> SuiteEnv:
+    """The core suite's environment `name` (its env and best score) at another budget."""
+    found = next(env for env in SUITES["core"] if env.name == name)
+    return dataclasses.replace(found, steps=steps, why=why)
+
+
 SUITES["powered"] = (
-    SuiteEnv("cartpole", "cartpole", 200_000, 500.0,
-             "computed: +1 a step up to the 500-step limit",
-             "2 actions: balance; the printed rule cannot act, intent/gap can"),
-    SuiteEnv("acrobot", "gymnax:Acrobot-v1", 200_000, -80.0, GYMNAX_README,
-             "−1 a step until the swing-up: a long horizon"),
-    SuiteEnv("mountaincar", "gymnax:MountainCar-v0", 200_000, -118.0, GYMNAX_README,
-             "−1 a step, the goal behind a hill: hard exploration"),
-    SuiteEnv("catch", "gymnax:Catch-bsuite", 20_000, 1.0,
-             "computed: every ball caught (+1 per episode)",
-             "a 9-step episode with one reward at its end"),
+    _core_env("cartpole", steps=200_000,
+              why="2 actions: balance; the printed rule cannot act, intent/gap can"),
+    _core_env("acrobot", steps=200_000, why="−1 a step until the swing-up: a long horizon"),
+    _core_env("mountaincar", steps=200_000,
+              why="−1 a step, the goal behind a hill: hard exploration"),
+    _core_env("catch", steps=20_000, why="a 9-step episode with one reward at its end"),
     SuiteEnv("gridworld", "gridworld", 100_000, float(_gridworld_discounted(0.99)),
              "computed: the γ = 0.99-optimal policy's return "
              "(npvdqn.envs.gridworld.discounted_optimal_return(0.99)); the undiscounted "
