@@ -30,6 +30,7 @@ import numpy as np
 
 from npvdqn.analysis import powered as analysis
 from npvdqn.analysis import stats
+from npvdqn.analysis.scores import METRICS
 from npvdqn.cluster import reach
 from npvdqn.config import ConfigError
 from npvdqn.errors import Interrupted, RunFolderError
@@ -194,15 +195,15 @@ def power(envs: list[SuiteEnv], out: Path, tuning: dict, normalisation: dict, *,
         dqn, npv = (analysis.seed_scores(r, env, normalisation) for r in (dqn_run, npv_run))
         variances[env.name] = {m: float(np.mean([np.var(dqn[m], ddof=1),
                                                  np.var(npv[m], ddof=1)]))
-                               for m in analysis.METRICS}
+                               for m in METRICS}
     seeds, mde = SEEDS_MAX, {}
     if confirmatory:
         needed = [stats.seeds_for([v[m] for v in variances.values()], MARGIN,
                                   alpha=FIRST_HOLM_ALPHA, low=SEEDS_MIN, high=SEEDS_MAX)
-                  for m in analysis.METRICS]
+                  for m in METRICS]
         seeds = max(needed)
     used = QUICK_SEEDS if quick else seeds
-    for metric in analysis.METRICS:
+    for metric in METRICS:
         values = [v[metric] for v in variances.values()]
         mde[metric] = (stats.minimum_detectable_difference(values, used, alpha=FIRST_HOLM_ALPHA)
                        if values else float("nan"))
@@ -268,6 +269,6 @@ def powered_study(out: Path, *, quick: bool = False, address: str | None = None,
         _stop_ray()
     manifest["last_call"] = {"wall_seconds": time.perf_counter() - start, "address": address}
     write_json(out / STUDY_MANIFEST, manifest)
-    report = analysis.write_report(out)
+    report = analysis.write_powered_report(out)
     print(f"study: report {report}, {time.perf_counter() - start:.0f} s", flush=True)
     return out

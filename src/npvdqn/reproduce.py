@@ -167,14 +167,16 @@ def report(out: Path = Path("results/paper")) -> Path:
 
         check_readable(Path(out))  # a damaged study.json or normalisation.json: one line
         if (Path(out) / "tuning.json").is_file():  # the second, powered study
-            from npvdqn.analysis.powered import write_report
-        else:
-            from npvdqn.analysis.study import write_report
+            from npvdqn.analysis.powered import write_powered_report
 
-        path = write_report(Path(out))
+            path = write_powered_report(Path(out))
+        else:
+            from npvdqn.analysis.study import write_study_report
+
+            path = write_study_report(Path(out))
         print(f"report: {path}")
         return path
     _require_runs(Path(out))
-    path = reporting.write_report(Path(out))
+    path = reporting.write_paper_report(Path(out))
     print(f"report: {path}")
     return path

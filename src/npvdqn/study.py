@@ -348,9 +348,9 @@ def study(suite: Suite = "core", agents: tuple[str, ...] = (),
     if pilot:
         _pilot_table(cells, out)
     else:
-        from npvdqn.analysis.study import write_report
+        from npvdqn.analysis.study import write_study_report
 
-        report = write_report(out)
+        report = write_study_report(out)
         print(f"study: report {report}", flush=True)
     print(f"study: {len(cells) - len(failed)}/{len(cells)} cells in {out}, "
           f"{time.perf_counter() - start:.0f} s", flush=True)

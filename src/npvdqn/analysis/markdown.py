@@ -1,6 +1,9 @@
-"""The reports' Markdown pieces: numbers, intervals, p-values and tables, written one way."""
+"""The reports' Markdown pieces: numbers, intervals, p-values and tables, written one way, and
+the report file itself."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 
@@ -22,3 +25,16 @@ def p_value(p: float) -> str:
 def table(header: list[str], rows: list[list[str]]) -> list[str]:
     return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header),
             *("| " + " | ".join(row) + " |" for row in rows), ""]
+
+
+REPORT = "report.md"
+
+
+def write_report_file(out: Path, text: str) -> Path:
+    """OUT/report.md, through a temporary sibling and a rename (a kill mid-write keeps the
+    previous report whole)."""
+    path = Path(out) / REPORT
+    tmp = path.with_suffix(".md.tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+    return path

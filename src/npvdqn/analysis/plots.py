@@ -125,6 +125,35 @@ def _save(fig: Figure, path: Path) -> Path:
     return path
 
 
+def figures_folder(out: Path) -> Path:
+    """OUT/figures/, made if it is not there."""
+    folder = Path(out) / FIGURES_DIR
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
+Curve = tuple[str, np.ndarray, np.ndarray]  # (label, x, y)
+
+
+def curve_panels(panels: list[tuple[str, list[Curve]]], path: Path, *, xlabel: str,
+                 ylabel: str) -> Path:
+    """One panel per (title, curves), three to a row, each curve a line; the legend on the
+    first panel (the studies' per-environment greedy curves)."""
+    columns = max(1, min(3, len(panels)))
+    rows = max(1, -(-len(panels) // columns))
+    fig = Figure(figsize=(5 * columns, 3.3 * rows))
+    axes = fig.subplots(rows, columns, squeeze=False).ravel()
+    for ax, (title, curves) in zip(axes, panels, strict=False):
+        for name, x, y in curves:
+            ax.plot(x, y, lw=1.2, label=name)
+        ax.set(title=title, xlabel=xlabel, ylabel=ylabel)
+        ax.grid(alpha=0.3)
+    for ax in axes[len(panels):]:
+        ax.set_visible(False)
+    axes[0].legend(fontsize=6)
+    return _save(fig, path)
+
+
 def _grid_references(ax: Axes, result: RunResult) -> None:
     """The gridworld's reference levels (dynamic programming): where "the final state" is read."""
     c = result.config
@@ -330,8 +359,7 @@ def _paper_figures(name: str, runs: Runs, folder: Path) -> list[Path]:
 
 def plot(out: Path) -> list[Path]:
     """Draw every figure for the runs found under `out` into `out/figures/`; returns the paths."""
-    folder = Path(out) / FIGURES_DIR
-    folder.mkdir(parents=True, exist_ok=True)
+    folder = figures_folder(out)
     experiments = read_experiments(out)
     paths = []
     for name, runs in experiments.items():

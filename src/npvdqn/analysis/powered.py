@@ -16,34 +16,22 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from npvdqn.analysis import stats
-from npvdqn.analysis.markdown import interval, number, p_value, table
-from npvdqn.analysis.plots import FIGURES_DIR, _save
+from npvdqn.analysis import scores, stats
+from npvdqn.analysis.markdown import interval, number, p_value, table, write_report_file
+from npvdqn.analysis.plots import FIGURES_DIR, _save, curve_panels, figures_folder
+from npvdqn.analysis.scores import METRICS
 from npvdqn.presets import POWERED_AGENTS, STUDY_MANIFEST, SUITES, SuiteEnv
 from npvdqn.results import RunResult, is_complete, read_run
 
-REPORT = "report.md"
-METRICS = {"final": "final greedy score", "auc": "area under the greedy curve"}
 MARGIN = 0.05
 """The plan's equivalence margin δ (normalised)."""
 
 
-def greedy_curves(run: RunResult, env: SuiteEnv) -> tuple[np.ndarray, np.ndarray]:
-    """(evaluation steps [P], mean episode score per seed and evaluation [S, P])."""
-    evals = run.evals.assign(score=env.episode_scores(run.evals["return"].to_numpy(),
-                                                      run.evals["length"].to_numpy()))
-    table = evals.groupby(["seed", "step"])["score"].mean().unstack("step")
-    return table.columns.to_numpy(), table.to_numpy()
-
-
-def normalise(values, entry: dict) -> np.ndarray:
-    return (np.asarray(values, dtype=float) - entry["random"]) / (entry["best"] - entry["random"])
-
-
 def seed_scores(run: RunResult, env: SuiteEnv, normalisation: dict) -> dict[str, np.ndarray]:
-    """{"final": [S], "auc": [S]}: the normalised metrics of each seed, in seed order."""
-    _, curves = greedy_curves(run, env)
-    normalised = normalise(curves, normalisation[env.name])
+    """{"final": [S], "auc": [S]}: the normalised metrics of each seed, in seed order (an
+    episode's score is its return or its speed, `SuiteEnv.episode_scores`)."""
+    _, curves = scores.greedy_curves(run, env.episode_scores)
+    normalised = scores.normalise(curves, normalisation[env.name])
     return {"final": normalised[:, -1], "auc": normalised.mean(axis=1)}
 
 
@@ -250,57 +238,61 @@ def admission_section(data: StudyData) -> list[str]:
                     "admitted"], rows)]
 
 
-def per_env_section(data: StudyData) -> list[str]:
-    lines = ["## Per environment", "",
-             "Normalised final and auc (mean [95% CI] over seeds); differs: the share of "
-             "training steps whose action was not argmax Q (ε-random steps count as not "
-             "differing); Q: the mean predicted Q of the taken actions in the last training "
-             "bin (seed mean), against the best return: ↑ marks a Q above it, which no return "
-             "can reach where the rewards are never negative.", ""]
-    for env in data.envs:
-        entry = data.normalisation[env.name]
-        rows = []
-        for agent in POWERED_AGENTS:
-            run = data.runs.get((env.name, agent))
-            if run is None:
-                continue
-            q = float(run.train_log.groupby("seed")["q_mean_long"].last().mean())
-            diverged = " (diverged)" if run.summary.get("divergence") else ""
-            rows.append([label(agent) + diverged, str(run.config.seeds),
-                         interval(stats.mean_ci(data.scores(env, agent, "final")), 3),
-                         interval(stats.mean_ci(data.scores(env, agent, "auc")), 3),
-                         f"{100 * float(run.summary.get('short_differ_frac', 0.0)):.1f}%",
-                         number(q, 2) + (" ↑" if q > entry["best"] else "")])
-        kind = "confirmatory" if data.tuning[env.name]["admitted"] else "not admitted"
-        steps = data.tuning[env.name]["settings"].get("steps", env.steps)
-        lines += [f"### {env.name} (`{env.env}`, {steps:,} steps, {kind})", "",
-                  f"Random {entry['random']:.3f}, best {entry['best']:.3f} "
-                  f"({entry['best_source']}). {env.why[:1].upper()}{env.why[1:]}.", "",
-                  *table(["agent", "seeds", "final", "auc", "differs", "Q"], rows)]
-    return lines
+PER_ENV_INTRO = (
+    "Normalised final and auc (mean [95% CI] over seeds); differs: the share of training steps "
+    "whose action was not argmax Q (ε-random steps count as not differing); Q: the mean "
+    "predicted Q of the taken actions in the last training bin (seed mean), against the best "
+    "return: ↑ marks a Q above it, which no return can reach where the rewards are never "
+    "negative.")
 
 
-def build_report(data: StudyData, rows: list[TestRow]) -> str:
+def per_env_rows(data: StudyData, env: SuiteEnv) -> list[list[str]]:
+    rows = []
+    for agent in POWERED_AGENTS:
+        run = data.runs.get((env.name, agent))
+        if run is None:
+            continue
+        rows.append([scores.agent_cell(label(agent), run), str(run.config.seeds),
+                     interval(stats.mean_ci(data.scores(env, agent, "final")), 3),
+                     interval(stats.mean_ci(data.scores(env, agent, "auc")), 3),
+                     f"{100 * float(run.summary.get('short_differ_frac', 0.0)):.1f}%",
+                     scores.q_cell(run, data.normalisation[env.name]["best"])])
+    return rows
+
+
+def per_env_table(data: StudyData, env: SuiteEnv) -> scores.EnvTable:
+    entry, tuning = data.normalisation[env.name], data.tuning[env.name]
+    kind = "confirmatory" if tuning["admitted"] else "not admitted"
+    steps = tuning["settings"].get("steps", env.steps)
+    return scores.EnvTable(f"{env.name} (`{env.env}`, {steps:,} steps, {kind})",
+                           f"Random {entry['random']:.3f}, best {entry['best']:.3f} "
+                           f"({entry['best_source']}). {scores.sentence(env.why)}",
+                           ["agent", "seeds", "final", "auc", "differs", "Q"],
+                           per_env_rows(data, env))
+
+
+def build_powered_report(data: StudyData, rows: list[TestRow]) -> str:
     quick = bool(data.manifest.get("quick"))
     first = ("**This is a quick study: its verdicts mean nothing; it checks that the pipeline "
              "runs.**" if quick else "# Does a short-horizon selector help? The powered study")
     figures = ([f"![differences]({FIGURES_DIR}/differences.png)", ""] if rows else [])
     lines = [first, "", *answer_section(data, rows), *figures, *tests_section(rows),
-             *secondary_section(data), *admission_section(data), *per_env_section(data),
-             f"![curves]({FIGURES_DIR}/per_env.png)", "", *provenance_section(data)]
+             *secondary_section(data), *admission_section(data),
+             *scores.per_env_section(PER_ENV_INTRO,
+                                     (per_env_table(data, e) for e in data.envs)),
+             f"![curves]({FIGURES_DIR}/per_env.png)", "", *powered_provenance_section(data)]
     return "\n".join(lines) + "\n"
 
 
-def provenance_section(data: StudyData) -> list[str]:
+def powered_provenance_section(data: StudyData) -> list[str]:
     m = data.manifest
     versions = m.get("versions", {})
-    train = sum(t["train_seconds"] for t in m.get("train_seconds", {}).values())
     return ["## Provenance", "",
             f"Commit {m.get('git_commit')}; npvdqn {versions.get('npvdqn')}, jax "
             f"{versions.get('jax')}, gymnax {versions.get('gymnax')}, gymnasium "
             f"{versions.get('gymnasium')}; on {m.get('cpu', '?')}. Training time summed over "
-            f"every run (tuning, pilot, cells): {train / 60:.1f} min. Each run's folder holds "
-            "its full config.", ""]
+            f"every run (tuning, pilot, cells): {scores.training_minutes(m):.1f} min. Each "
+            "run's folder holds its full config.", ""]
 
 
 # ---- the figures ----
@@ -327,37 +319,27 @@ def differences_figure(rows: list[TestRow], path: Path) -> Path:
 
 def per_env_figure(data: StudyData, path: Path) -> Path:
     """Each environment's mean normalised greedy curve per agent."""
-    envs = [e for e in data.envs if any((e.name, a) in data.runs for a in POWERED_AGENTS)]
-    columns = max(1, min(3, len(envs)))
-    rows = max(1, -(-len(envs) // columns))
-    fig = Figure(figsize=(5 * columns, 3.3 * rows))
-    axes = fig.subplots(rows, columns, squeeze=False).ravel()
-    for ax, env in zip(axes, envs, strict=False):
+    panels = []
+    for env in data.envs:
+        curves = []
         for agent in POWERED_AGENTS:
             if (env.name, agent) in data.runs:
-                steps, curves = greedy_curves(data.runs[(env.name, agent)], env)
-                ax.plot(steps, normalise(curves, data.normalisation[env.name]).mean(axis=0),
-                        lw=1.2, label=label(agent))
-        kind = "" if data.tuning[env.name]["admitted"] else " (not admitted)"
-        ax.set(title=env.name + kind, xlabel="steps", ylabel="normalised greedy score")
-        ax.grid(alpha=0.3)
-    for ax in axes[len(envs):]:
-        ax.set_visible(False)
-    axes[0].legend(fontsize=6)
-    return _save(fig, path)
+                run = data.runs[(env.name, agent)]
+                steps, seeds = scores.greedy_curves(run, env.episode_scores)
+                mean = scores.normalise(seeds, data.normalisation[env.name]).mean(axis=0)
+                curves.append((label(agent), steps, mean))
+        if curves:
+            kind = "" if data.tuning[env.name]["admitted"] else " (not admitted)"
+            panels.append((env.name + kind, curves))
+    return curve_panels(panels, path, xlabel="steps", ylabel="normalised greedy score")
 
 
-def write_report(out: Path) -> Path:
+def write_powered_report(out: Path) -> Path:
     """report.md of the second study in `out`, from its files alone."""
     data = load(out)
     rows = tests(data)
-    folder = Path(out) / FIGURES_DIR
-    folder.mkdir(exist_ok=True)
+    folder = figures_folder(out)
     if rows:
         differences_figure(rows, folder / "differences.png")
     per_env_figure(data, folder / "per_env.png")
-    path = Path(out) / REPORT
-    tmp = path.with_suffix(".md.tmp")
-    tmp.write_text(build_report(data, rows))
-    tmp.replace(path)
-    return path
+    return write_report_file(out, build_powered_report(data, rows))

@@ -18,6 +18,7 @@ import numpy as np
 import pandas as pd
 
 from npvdqn.analysis import measures
+from npvdqn.analysis.markdown import write_report_file
 from npvdqn.analysis.stats import (
     ALPHA,
     PROPOSITION_COUNTEREXAMPLE,
@@ -37,7 +38,6 @@ from npvdqn.envs import discounted_optimal_return, optimal_return, random_policy
 from npvdqn.presets import EXPERIMENTS, quick, read_experiments, read_manifest
 from npvdqn.results import RunResult
 
-REPORT = "report.md"
 THRESHOLD_FRACTIONS = (0.90, 0.95, 0.99)
 PRIMARY_FRACTION = 0.95
 ROLLING_WINDOW = 5
@@ -483,7 +483,7 @@ def _setting(value) -> str:
     return f"`{value}`"
 
 
-def settings_section(experiments: Experiments) -> list[str]:
+def paper_settings_section(experiments: Experiments) -> list[str]:
     """Fields equal in every run once, then each run's own values of the others."""
     configs = {f"{e}/{r}": res.config.to_dict() for e, runs in experiments.items()
                for r, res in runs.items()}
@@ -509,7 +509,8 @@ def is_quick_run(experiments: Experiments, manifest: dict | None) -> bool:
                for e, runs in experiments.items() for r, res in runs.items())
 
 
-def provenance_section(out: Path, manifest: dict | None, experiments: Experiments) -> list[str]:
+def paper_provenance_section(out: Path, manifest: dict | None, experiments: Experiments
+                             ) -> list[str]:
     first = next(iter(next(iter(experiments.values())).values()))
     source = manifest if manifest is not None else first.meta
     lines = ["## Provenance", "",
@@ -559,7 +560,7 @@ def reference_section(experiments: Experiments) -> list[str]:
     return lines
 
 
-def build_report(out: Path) -> str:
+def build_paper_report(out: Path) -> str:
     """The whole report.md text, from the files under `out`."""
     out = Path(out)
     experiments = read_experiments(out)
@@ -590,12 +591,11 @@ def build_report(out: Path) -> str:
     lines += [_proposition_summary(r) for r in propositions]
     figures = sorted((out / "figures").glob("*.png"))
     lines += ["", "## Figures", ""] + [f"- [{p.stem}](figures/{p.name})" for p in figures]
-    lines += ["", "## Settings", ""] + settings_section(experiments)
-    lines += [""] + provenance_section(out, manifest, experiments)
+    lines += ["", "## Settings", ""] + paper_settings_section(experiments)
+    lines += [""] + paper_provenance_section(out, manifest, experiments)
     return "\n".join(lines) + "\n"
 
 
-def write_report(out: Path) -> Path:
-    path = Path(out) / REPORT
-    path.write_text(build_report(out))
-    return path
+def write_paper_report(out: Path) -> Path:
+    """report.md of the reproduction in `out`, from its files alone."""
+    return write_report_file(out, build_paper_report(out))

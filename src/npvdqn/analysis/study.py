@@ -21,14 +21,22 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from npvdqn.analysis import measures, powered, stats
-from npvdqn.analysis.markdown import interval, number, p_value, table
-from npvdqn.analysis.plots import FIGURES_DIR, _save
+from npvdqn.analysis import measures, stats
+from npvdqn.analysis.markdown import interval, number, p_value, table, write_report_file
+from npvdqn.analysis.plots import FIGURES_DIR, _save, curve_panels, figures_folder
+from npvdqn.analysis.scores import (
+    METRICS,
+    EnvTable,
+    agent_cell,
+    greedy_curves,
+    normalise,
+    per_env_section,
+    q_cell,
+    sentence,
+    training_minutes,
+)
 from npvdqn.presets import AGENTS, STUDY_MANIFEST, SUITES
 from npvdqn.results import RunResult, is_complete, read_run
-
-REPORT = "report.md"
-METRICS = {"final": "final greedy score", "auc": "area under the greedy curve"}
 
 
 @dataclass(frozen=True)
@@ -93,23 +101,17 @@ def load(out: Path) -> StudyData:
     return StudyData(out, manifest, normalisation, envs, agents, runs)
 
 
-# ---- the per-seed scores ----
+# ---- the per-seed scores (an episode's score is its return) ----
 
-def greedy_curves(run: RunResult) -> tuple[np.ndarray, np.ndarray]:
-    """(evaluation steps [P], mean greedy return per seed and evaluation [S, P])."""
-    means = run.evals.groupby(["seed", "step"])["return"].mean().unstack("step")
-    return means.columns.to_numpy(), means.to_numpy()
-
-
-def normalise(data: StudyData, env: str, values: np.ndarray) -> np.ndarray:
-    return powered.normalise(values, data.normalisation[env])
+def normalised(data: StudyData, env: str, values: np.ndarray) -> np.ndarray:
+    return normalise(values, data.normalisation[env])
 
 
 def scores(data: StudyData, env: str, agent: str, metric: str) -> np.ndarray:
     """One normalised score per seed."""
     _, curves = greedy_curves(data.runs[(env, agent)])
     raw = curves[:, -1] if metric == "final" else curves.mean(axis=1)
-    return normalise(data, env, raw)
+    return normalised(data, env, raw)
 
 
 def per_task(data: StudyData, agent: str, metric: str) -> list[np.ndarray]:
@@ -178,11 +180,6 @@ def differ_rate(run: RunResult) -> float:
     """The share of training steps whose action was not argmax Q (ε-random steps excluded):
     a short head's action, or the hyperbolic sum's, that Q would not have taken."""
     return float(run.summary.get("short_differ_frac", 0.0)) if run.config.algo == "npv" else 0.0
-
-
-def last_q(run: RunResult) -> float:
-    """Q's mean predicted value of the taken actions in the last training bin, seed mean."""
-    return float(run.train_log.groupby("seed")["q_mean_long"].last().mean())
 
 
 def per_env_poi(data: StudyData, x: str, y: str, metric: str = "final"
@@ -327,45 +324,46 @@ def aggregate_section(data: StudyData) -> list[str]:
                     "differs"], rows)]
 
 
-def per_env_section(data: StudyData) -> list[str]:
-    lines = ["## Per environment", "",
-             "Raw: the mean final greedy return over seeds. Normalised final score: mean, IQM "
-             "and 95% bootstrap interval of the mean over seeds. Q' acted, differs: shares of "
-             "training steps, as above. Q: the mean predicted Q of the taken actions in the last "
-             "training bin (seed mean), beside the best return; ↑ marks a Q above the best "
-             "return, which no return can reach where the rewards are never negative.", ""]
-    for env in data.envs:
-        entry = data.normalisation[env]
-        rows = []
-        for agent in data.agents:
-            if (env, agent) not in data.runs:
-                continue
-            run = data.runs[(env, agent)]
-            _, curves = greedy_curves(run)
-            final = scores(data, env, agent, "final")
-            diverged = " (diverged)" if run.summary.get("divergence") else ""
-            q = last_q(run)
-            rows.append([AGENTS[agent].label + diverged, number(float(curves[:, -1].mean())),
-                         interval(stats.mean_ci(final)), number(float(stats.iqm(final))),
-                         interval(stats.mean_ci(scores(data, env, agent, "auc"))),
-                         f"{100 * acting_rate(run):.1f}%", f"{100 * differ_rate(run):.1f}%",
-                         number(q) + (" ↑" if q > entry["best"] else "")])
-        lines += [f"### {env} (`{entry['env']}`, {entry['steps']:,} steps)", "",
-                  f"Random {entry['random']:.3f}, best {entry['best']:.3f}. "
-                  f"{entry['why'][:1].upper()}{entry['why'][1:]}.", "",
-                  *table(["agent", "raw final", "final (mean [95% CI])", "final IQM",
-                          "AUC (mean [95% CI])", "Q' acted", "differs", "Q"], rows)]
-    return lines
+PER_ENV_INTRO = (
+    "Raw: the mean final greedy return over seeds. Normalised final score: mean, IQM and 95% "
+    "bootstrap interval of the mean over seeds. Q' acted, differs: shares of training steps, "
+    "as above. Q: the mean predicted Q of the taken actions in the last training bin (seed "
+    "mean), beside the best return; ↑ marks a Q above the best return, which no return can "
+    "reach where the rewards are never negative.")
+PER_ENV_HEADER = ["agent", "raw final", "final (mean [95% CI])", "final IQM",
+                  "AUC (mean [95% CI])", "Q' acted", "differs", "Q"]
 
 
-def settings_section(data: StudyData) -> list[str]:
+def per_env_rows(data: StudyData, env: str) -> list[list[str]]:
+    rows = []
+    for agent in data.agents:
+        if (env, agent) not in data.runs:
+            continue
+        run = data.runs[(env, agent)]
+        _, curves = greedy_curves(run)
+        final = scores(data, env, agent, "final")
+        rows.append([agent_cell(AGENTS[agent].label, run), number(float(curves[:, -1].mean())),
+                     interval(stats.mean_ci(final)), number(float(stats.iqm(final))),
+                     interval(stats.mean_ci(scores(data, env, agent, "auc"))),
+                     f"{100 * acting_rate(run):.1f}%", f"{100 * differ_rate(run):.1f}%",
+                     q_cell(run, data.normalisation[env]["best"])])
+    return rows
+
+
+def per_env_table(data: StudyData, env: str) -> EnvTable:
+    entry = data.normalisation[env]
+    return EnvTable(f"{env} (`{entry['env']}`, {entry['steps']:,} steps)",
+                    f"Random {entry['random']:.3f}, best {entry['best']:.3f}. "
+                    f"{sentence(entry['why'])}", PER_ENV_HEADER, per_env_rows(data, env))
+
+
+def study_settings_section(data: StudyData) -> list[str]:
     rows = [[env, f"`{e['env']}`", f"{e['steps']:,}", f"{e['random']:.3f} ± {e['random_se']:.3f}",
              f"{e['best']:.3f}", e["best_source"]]
             for env, e in data.normalisation.items() if env in data.envs]
     first = data.runs[next(iter(data.runs))].config
     manifest = data.manifest
     wall = manifest.get("last_call", {}).get("wall_seconds")
-    train = sum(t["train_seconds"] for t in manifest.get("train_seconds", {}).values())
     return ["## Settings and provenance", "",
             f"Seeds {first.seed_list[0]}–{first.seed_list[-1]} per cell; every other setting "
             "is the Config default (the paper's network, optimiser and replay) for every agent; "
@@ -377,11 +375,11 @@ def settings_section(data: StudyData) -> list[str]:
             f"{manifest.get('versions', {}).get('npvdqn', '?')}, jax "
             f"{manifest.get('versions', {}).get('jax', '?')}, on {manifest.get('cpu', '?')}. "
             "Training time summed over cells: "
-            f"{train / 60:.1f} min; the last `npvdqn study` call took "
+            f"{training_minutes(manifest):.1f} min; the last `npvdqn study` call took "
             f"{(wall or 0) / 60:.1f} min.", ""]
 
 
-def build_report(data: StudyData) -> str:
+def build_study_report(data: StudyData) -> str:
     rows = tests(data)
     verdicts = hypothesis_verdicts(rows)
     config = next(iter(data.runs.values())).config
@@ -395,8 +393,9 @@ def build_report(data: StudyData) -> str:
              *tests_section(rows, verdicts), *identical_section(data), *aggregate_section(data),
              f"![profiles]({FIGURES_DIR}/profiles.png)", "",
              f"![sample efficiency]({FIGURES_DIR}/sample_efficiency.png)", "",
-             *per_env_section(data), f"![curves]({FIGURES_DIR}/per_env.png)", "",
-             *settings_section(data)]
+             *per_env_section(PER_ENV_INTRO, (per_env_table(data, e) for e in data.envs)),
+             f"![curves]({FIGURES_DIR}/per_env.png)", "",
+             *study_settings_section(data)]
     return "\n".join(lines)
 
 
@@ -443,7 +442,7 @@ def sample_efficiency_figure(data: StudyData, path: Path) -> Path:
     agents = [a for a in data.agents if data.complete(a)]
     ax = Figure(figsize=(7, 4.2)).subplots()
     for agent in agents:
-        curves = [normalise(data, env, greedy_curves(data.runs[(env, agent)])[1])
+        curves = [normalised(data, env, greedy_curves(data.runs[(env, agent)])[1])
                   for env in data.envs]
         points = min(c.shape[1] for c in curves)
         x = np.arange(1, points + 1) / points
@@ -459,37 +458,27 @@ def sample_efficiency_figure(data: StudyData, path: Path) -> Path:
 
 def per_env_figure(data: StudyData, path: Path) -> Path:
     """Each environment's mean normalised greedy curve per agent."""
-    columns = min(3, len(data.envs))
-    rows = -(-len(data.envs) // columns)
-    fig = Figure(figsize=(5 * columns, 3.3 * rows))
-    axes = fig.subplots(rows, columns, squeeze=False).ravel()
-    for ax, env in zip(axes, data.envs, strict=False):
+    panels = []
+    for env in data.envs:
+        curves = []
         for agent in data.agents:
             if (env, agent) in data.runs:
-                steps, curves = greedy_curves(data.runs[(env, agent)])
-                ax.plot(steps, normalise(data, env, curves).mean(axis=0), lw=1.2,
-                        label=AGENTS[agent].label)
-        _labelled(ax, env, "steps", "normalised greedy score")
-    for ax in axes[len(data.envs):]:
-        ax.set_visible(False)
-    axes[0].legend(fontsize=6)
-    return _save(fig, path)
+                steps, seeds = greedy_curves(data.runs[(env, agent)])
+                curves.append((AGENTS[agent].label, steps,
+                               normalised(data, env, seeds).mean(axis=0)))
+        panels.append((env, curves))
+    return curve_panels(panels, path, xlabel="steps", ylabel="normalised greedy score")
 
 
-def write_report(out: Path) -> Path:
+def write_study_report(out: Path) -> Path:
     """report.md and figures/ of the study in `out`, from its files alone."""
     data = load(out)
-    folder = Path(out) / FIGURES_DIR
-    folder.mkdir(exist_ok=True)
+    folder = figures_folder(out)
     aggregate_figure(data, folder / "aggregate.png")
     profiles_figure(data, folder / "profiles.png")
     sample_efficiency_figure(data, folder / "sample_efficiency.png")
     per_env_figure(data, folder / "per_env.png")
-    path = Path(out) / REPORT
-    tmp = path.with_suffix(".md.tmp")
-    tmp.write_text(_with_missing_cells(data, build_report(data)))
-    tmp.replace(path)
-    return path
+    return write_report_file(out, _with_missing_cells(data, build_study_report(data)))
 
 
 def missing_cells(data: StudyData) -> list[str]:
