@@ -180,7 +180,9 @@ no built-in bed can earn a value that large, even undiscounted (CartPole: at mos
 gridworld: at least -6·√2 per step for at most 1,000 steps, about -8,500)."""
 LARGE_LOSS = LARGE_Q**2
 """The same bound for the TD loss and the TD-target variance (squared units)."""
-WATCHED = ("loss", "q_mean", "target_var")  # the metrics checked for divergence, [S, T, H]
+WATCHED = ("loss", "q_mean", "target_var")
+"""The metrics checked for divergence (HEAD_METRICS, [S, T, H]), in the order a tie at one
+step is reported."""
 
 
 def first_bad_value(config: Config, metrics, *, first_step: int = 0,
@@ -201,7 +203,7 @@ def first_bad_value(config: Config, metrics, *, first_step: int = 0,
         s, t, h = hits[np.lexsort((hits[:, 2], hits[:, 0], hits[:, 1]))[0]]
         if found is None or (t, s) < found[0]:
             found = (t, s), {"seed": config.seed_list[s], "step": first_step + int(t) + 1,
-                             "metric": f"{name}_{head_names(config)[h]}",
+                             "metric": MetricColumn(name, head_names(config)[h], h).name,
                              "value": float(values[s, t, h])}
     return found[1] if found else None
 
