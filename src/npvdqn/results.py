@@ -183,6 +183,8 @@ LARGE_LOSS = LARGE_Q**2
 WATCHED = ("loss", "q_mean", "target_var")
 """The metrics checked for divergence (HEAD_METRICS, [S, T, H]), in the order a tie at one
 step is reported."""
+LARGE_LIMITS = {"q_mean": LARGE_Q, "loss": LARGE_LOSS, "target_var": LARGE_LOSS}
+"""Each watched metric's bound for `large_values` (summary.json's `large_value_limits`)."""
 
 
 def first_bad_value(config: Config, metrics, *, first_step: int = 0,
@@ -194,7 +196,7 @@ def first_bad_value(config: Config, metrics, *, first_step: int = 0,
     found = None
     for name in WATCHED:
         values = np.asarray(getattr(metrics, name), np.float64)  # [S, T, H]
-        limit = LARGE_Q if name == "q_mean" else LARGE_LOSS
+        limit = LARGE_LIMITS[name]
         with np.errstate(invalid="ignore"):
             bad = (np.abs(values) > limit) & np.isfinite(values) if large else ~np.isfinite(values)
         hits = np.argwhere(bad & updated)  # rows (seed, step, head)
@@ -240,7 +242,7 @@ def summarize(config: Config, episodes: pd.DataFrame, evals: pd.DataFrame,
         # on_divergence="warn"), and the first finite one beyond LARGE_Q or LARGE_LOSS.
         "divergence": first_bad_value(config, metrics),
         "large_values": first_bad_value(config, metrics, large=True),
-        "large_value_limits": {"q_mean": LARGE_Q, "loss": LARGE_LOSS, "target_var": LARGE_LOSS},
+        "large_value_limits": dict(LARGE_LIMITS),
         "compile_seconds": timings.get("compile_seconds"),
         "run_seconds": timings.get("run_seconds"),
         "steps_per_second": (total_steps / timings["run_seconds"]
