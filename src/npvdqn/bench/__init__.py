@@ -44,8 +44,8 @@ from npvdqn.config import Config
 from npvdqn.core.schedules import learns_at
 from npvdqn.errors import ConfigError
 from npvdqn.presets import SUITES, powered_config
-from npvdqn.runners import make_runner
-from npvdqn.runners.parallel import WORKER_XLA_FLAGS, available_cores, resolve_workers
+from npvdqn.runners import make_runner, one_thread_environment
+from npvdqn.runners.parallel import available_cores, resolve_workers
 from npvdqn.runners.threads import ONE_THREAD_XLA_FLAGS, one_xla_thread, pin_threads
 
 BEDS = {"cartpole": (4, 2), "gridworld": (4, 4)}  # observation size, number of actions
@@ -235,9 +235,7 @@ def matmul_peak(bed: str, hidden: tuple[int, ...], *, batch: int, processes: int
     of `repetitions` such measurements, each with fresh processes."""
     obs_size, num_actions = BEDS[bed]
     cores = available_cores()
-    env = dict(os.environ)
-    if processes > 1:
-        env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {WORKER_XLA_FLAGS}".strip()
+    env = one_thread_environment() if processes > 1 else dict(os.environ)
     rates = []
     for _ in range(repetitions):
         children = []
