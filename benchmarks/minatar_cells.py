@@ -12,7 +12,7 @@ import json
 import sys
 
 from npvdqn.api import train
-from npvdqn.study import plan
+from npvdqn.jobs.study import plan
 
 
 def main() -> None:

@@ -18,7 +18,7 @@ import sys
 
 import tyro
 
-from npvdqn.bench import time_purejaxrl_cases, timed_config
+from npvdqn.jobs.bench import time_purejaxrl_cases, timed_config
 
 
 def main(path: str, /, python: str = sys.executable, seeds: tuple[int, ...] = (1, 10),

@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from npvdqn.bench import rounds_table, summarise_rounds
+from npvdqn.jobs.bench import rounds_table, summarise_rounds
 
 
 def main(saved: list[Path], /) -> None:

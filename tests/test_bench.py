@@ -17,7 +17,10 @@ import numpy as np
 import pytest
 from conftest import requires
 
-from npvdqn.bench import (
+from npvdqn.cli import main
+from npvdqn.config import Config, ConfigError
+from npvdqn.core.schedules import learns_at
+from npvdqn.jobs.bench import (
     FAMILY,
     ONE_THREAD_XLA_FLAGS,
     _child_env,
@@ -34,11 +37,8 @@ from npvdqn.bench import (
     timed_config,
     useful_flops,
 )
-from npvdqn.bench import purejaxrl as purejaxrl_child
-from npvdqn.bench.purejaxrl import step_values, unpack_mismatch
-from npvdqn.cli import main
-from npvdqn.config import Config, ConfigError
-from npvdqn.core.schedules import learns_at
+from npvdqn.jobs.bench import purejaxrl as purejaxrl_child
+from npvdqn.jobs.bench.purejaxrl import step_values, unpack_mismatch
 from npvdqn.runners import make_runner
 
 needs_gymnax = requires("gymnax", "gymnax")

@@ -1,4 +1,4 @@
-"""Ray with a deadline (npvdqn.cluster): an address where no cluster answers is one line within
+"""Ray with a deadline (npvdqn.util.cluster): an address where no cluster answers is one line within
 a minute and creates nothing; a cell whose worker dies is trained again."""
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 from conftest import requires
 
-from npvdqn.cluster import host_port, reach
 from npvdqn.errors import ConfigError
+from npvdqn.util.cluster import host_port, reach
 
 needs_ray = requires("ray", "sweep")
 
@@ -80,7 +80,7 @@ def train_cell(config, path):
 
 @needs_ray
 def test_a_cell_whose_worker_dies_is_trained_again(tmp_path, monkeypatch, capfd):
-    import npvdqn.study as study
+    import npvdqn.jobs.study as study
 
     namespace = {"__name__": "npvdqn_dying_cell"}  # not importable: Ray ships it by value
     exec(DYING_CELL, namespace)

@@ -17,7 +17,7 @@ from conftest import requires
 
 from npvdqn.cli import main
 from npvdqn.config import Config, ConfigError
-from npvdqn.results import read_run
+from npvdqn.io.results import read_run
 
 TINY = ["--env", "cartpole", "--seeds", "1", "--steps", "2000", "--eval-every", "1000",
         "--learning-starts", "500", "--quiet"]
@@ -71,16 +71,16 @@ def test_a_study_out_that_cannot_be_written_is_one_line_before_ray(tmp_path, mon
     """A read-only file system (as root, chmod does not stop writes: the failure is made)."""
     import os
 
-    import npvdqn.lock
+    import npvdqn.util.lock
 
     def read_only(path, *args, **kwargs):
         raise OSError(errno.EROFS, "Read-only file system", str(path))
 
-    monkeypatch.setattr(npvdqn.lock.os, "open", read_only)
+    monkeypatch.setattr(npvdqn.util.lock.os, "open", read_only)
     try:
         assert main(["study", "--quick", "--out", str(tmp_path / "s")]) == 2
     finally:
-        monkeypatch.setattr(npvdqn.lock.os, "open", os.open)
+        monkeypatch.setattr(npvdqn.util.lock.os, "open", os.open)
     err = _one_line(capsys)
     assert f"cannot write in {tmp_path} (Read-only file system: its lock file" in err
     assert list(tmp_path.iterdir()) == []

@@ -2,21 +2,25 @@
 graph of `src/npvdqn` has no cycle. The graph is read from the source with `ast`, so an import
 inside a function counts like one at the top of a module (no local import can hide a cycle).
 
-Layers, lowest first (a module may import its own layer and the layers below it):
+Layers, lowest first (a module may import its own layer and the layers below it). A layer
+names modules or folders; a module belongs to the longest name that holds it (`io.render` is in
+layer 6 although the rest of `io` is in layer 5):
 
 | layer | modules | what |
 | --- | --- | --- |
-| 0 | errors, cache, lock, cluster | leaf helpers (a folder's lock, reaching a Ray cluster) |
+| 0 | errors, util | leaf helpers (the compilation cache, a folder's lock, reaching a Ray cluster) |
 | 1 | envs | JAX environments, the env-name registry |
 | 2 | config | the frozen Config |
-| 3 | core | the maths: losses, selection, networks, replay, schedules, agent |
-| 4 | runners | one training step, the greedy loop, compiled / parallel / host runners |
-| 5 | results, checkpoint, sizes | run folders, saved training states, a run's memory |
-| 6 | api, policy, render, tensorboard | train / resume, saved agents, logging |
-| 7 | presets | the paper's experiments |
+| 3 | core | the maths: losses, targets, selection, networks, replay, schedules, agent |
+| 4 | runners | one training step, the greedy loop, compiled / parallel / host runners, sizes |
+| 5 | io (results, checkpoint) | run folders, saved training states |
+| 6 | api, policy, io.render, io.tensorboard | train / resume, saved agents, GIFs, logging |
+| 7 | jobs.presets | the paper's experiments, the studies' suites and agents |
 | 8 | analysis | statistics, report, figures: they read run folders and never train |
-| 9 | reproduce, sweep, study, powered, bench | the jobs |
+| 9 | jobs (reproduce, sweep, study, powered, bench) | the jobs |
 | 10 | cli, the package itself | the command line, `import npvdqn` |
+
+The package's root holds only the public face (api, policy, config, errors, cli).
 """
 
 from __future__ import annotations
@@ -29,21 +33,22 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "src" / "npvdqn"
 
 LAYERS = [
-    ("errors", "cache", "lock", "cluster"),
+    ("errors", "util"),
     ("envs",),
     ("config",),
     ("core",),
     ("runners",),
-    ("results", "checkpoint", "sizes"),
-    ("api", "policy", "render", "tensorboard"),
-    ("presets",),
+    ("io",),
+    ("api", "policy", "io.render", "io.tensorboard"),
+    ("jobs.presets",),
     ("analysis",),
-    ("reproduce", "sweep", "study", "powered", "bench"),
+    ("jobs",),
     ("cli", ""),  # "": the package's own __init__
 ]
+PUBLIC_FACE = {"api", "policy", "config", "errors", "cli", ""}
 # Beyond the layers: the analysis never trains, and nothing but the analysis draws figures.
 FORBIDDEN = [("npvdqn.analysis", ("npvdqn.api", "npvdqn.runners", "npvdqn.core",
-                                  "npvdqn.checkpoint"))]
+                                  "npvdqn.io.checkpoint"))]
 ONLY_THE_ANALYSIS_IMPORTS = "matplotlib"
 
 
@@ -80,11 +85,10 @@ def graph() -> dict[str, set[str]]:
 
 def layer_of(name: str) -> int:
     relative = name.removeprefix("npvdqn").removeprefix(".")
-    top = relative.split(".")[0]
-    for index, members in enumerate(LAYERS):
-        if top in members:
-            return index
-    raise AssertionError(f"{name} is in no layer: add it to LAYERS in {__file__}")
+    found = [(len(member), index) for index, members in enumerate(LAYERS) for member in members
+             if relative == member or (member and relative.startswith(f"{member}."))]
+    assert found, f"{name} is in no layer: add it to LAYERS in {__file__}"
+    return max(found)[1]
 
 
 def find_cycle(edges: dict[str, set[str]]) -> list[str] | None:
@@ -133,6 +137,20 @@ def test_the_import_graph_has_no_cycle():
 def test_every_module_is_in_a_layer():
     for name in modules():
         layer_of(name)
+
+
+def test_a_module_belongs_to_the_longest_layer_name_that_holds_it():
+    assert layer_of("npvdqn.io.render") == 6
+    assert layer_of("npvdqn.io.results") == layer_of("npvdqn.io") == 5
+    assert layer_of("npvdqn.jobs.presets") == 7 and layer_of("npvdqn.jobs.sweep") == 9
+    assert layer_of("npvdqn") == layer_of("npvdqn.cli") == 10
+    with pytest.raises(AssertionError, match="in no layer"):
+        layer_of("npvdqn.iox")  # a prefix of a name is not the name's folder
+
+
+def test_the_package_root_holds_only_the_public_face():
+    root = {path.stem if path.stem != "__init__" else "" for path in PACKAGE.glob("*.py")}
+    assert root == PUBLIC_FACE, f"move {sorted(root - PUBLIC_FACE)} into a folder"
 
 
 def test_imports_point_down_the_layers():

@@ -1,4 +1,4 @@
-"""One process per results folder (npvdqn.lock): a second one stops in one line naming the
+"""One process per results folder (npvdqn.util.lock): a second one stops in one line naming the
 holder; a lock left by a killed process is taken over; the holder's run stays whole."""
 
 from __future__ import annotations
@@ -12,12 +12,12 @@ from pathlib import Path
 
 import pytest
 
-from npvdqn import lock
-from npvdqn.checkpoint import load
-from npvdqn.results import read_run
+from npvdqn.io.checkpoint import load
+from npvdqn.io.results import read_run
+from npvdqn.util import lock
 
 NPVDQN = [sys.executable, "-m", "npvdqn.cli"]
-HOLD = ("import sys, time; from npvdqn.lock import hold\n"
+HOLD = ("import sys, time; from npvdqn.util.lock import hold\n"
         "with hold(sys.argv[1]):\n"
         "    print('held', flush=True); time.sleep(600)\n")
 
@@ -83,9 +83,9 @@ def test_a_lock_left_by_a_killed_process_is_taken_over(tmp_path):
 def test_the_jobs_hold_their_folder_while_they_work(tmp_path, monkeypatch, command):
     """study, sweep and reproduce hold OUT's lock from their first step (checked where each
     starts its work; a stand-in stops the job there)."""
-    import npvdqn.reproduce
-    import npvdqn.study
-    import npvdqn.sweep
+    import npvdqn.jobs.reproduce
+    import npvdqn.jobs.study
+    import npvdqn.jobs.sweep
 
     out = tmp_path / "job"
     seen = []
@@ -95,11 +95,11 @@ def test_the_jobs_hold_their_folder_while_they_work(tmp_path, monkeypatch, comma
         raise RuntimeError("stop here")
 
     module, name, call = {
-        "study": (npvdqn.study, "plan", lambda: npvdqn.study.study(out=out, quick=True)),
-        "sweep": (npvdqn.sweep, "read_sweep",
-                  lambda: npvdqn.sweep.sweep(tmp_path / "s.toml", out=out)),
-        "reproduce": (npvdqn.reproduce, "select",
-                      lambda: npvdqn.reproduce.reproduce(out=out, quick=True)),
+        "study": (npvdqn.jobs.study, "plan", lambda: npvdqn.jobs.study.study(out=out, quick=True)),
+        "sweep": (npvdqn.jobs.sweep, "read_sweep",
+                  lambda: npvdqn.jobs.sweep.sweep(tmp_path / "s.toml", out=out)),
+        "reproduce": (npvdqn.jobs.reproduce, "select",
+                      lambda: npvdqn.jobs.reproduce.reproduce(out=out, quick=True)),
     }[command]
     monkeypatch.setattr(module, name, first_step)
     with pytest.raises(RuntimeError, match="stop here"):

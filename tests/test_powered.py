@@ -9,8 +9,8 @@ import pytest
 from conftest import requires
 
 from npvdqn.cli import main
-from npvdqn.powered import admitted
-from npvdqn.presets import GRID, POWERED_AGENTS, START_SETTINGS, SUITES, powered_config
+from npvdqn.jobs.powered import admitted
+from npvdqn.jobs.presets import GRID, POWERED_AGENTS, START_SETTINGS, SUITES, powered_config
 
 needs_study = requires("ray", "sweep")
 CATCH = next(e for e in SUITES["powered"] if e.name == "catch")
@@ -102,7 +102,7 @@ def test_powered_refuses_agents_and_pilot(tmp_path, capsys):
 
 
 def test_the_chosen_point_follows_the_plans_order():
-    from npvdqn.powered import _chosen
+    from npvdqn.jobs.powered import _chosen
 
     ok, early, weak = {"final": 0.8, "auc": 0.5}, {"final": 0.9, "auc": 0.95}, {
         "final": 0.1, "auc": 0.1}

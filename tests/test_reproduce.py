@@ -7,9 +7,9 @@ import time
 import matplotlib.image
 import pytest
 
-import npvdqn.reproduce as reproducing
+import npvdqn.jobs.reproduce as reproducing
 from npvdqn.cli import main
-from npvdqn.presets import EXPERIMENTS, quick, read_experiments
+from npvdqn.jobs.presets import EXPERIMENTS, quick, read_experiments
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 CLAIM_ROWS = ("| 1 |", "| 1 (time limit as termination) |", "| 2 (primary) |",

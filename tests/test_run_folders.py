@@ -11,7 +11,7 @@ import pytest
 import npvdqn
 from npvdqn.cli import main
 from npvdqn.errors import RunFolderError
-from npvdqn.sweep import Trial, ranking
+from npvdqn.jobs.sweep import Trial, ranking
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Sizes checked before compiling (npvdqn.sizes), seed keys in linear time, the last seed in
+"""Sizes checked before compiling (npvdqn.runners.sizes), seed keys in linear time, the last seed in
 int32."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from npvdqn.cli import main
 from npvdqn.config import INT32_MAX, Config, ConfigError
 from npvdqn.runners import make_runner
 from npvdqn.runners.base import seed_keys
-from npvdqn.sizes import _nbytes, check_fits, estimate
+from npvdqn.runners.sizes import _nbytes, check_fits, estimate
 
 
 def _stacked(config: Config) -> jax.Array:

@@ -15,10 +15,10 @@ from npvdqn.analysis import stats
 from npvdqn.cli import main
 from npvdqn.config import Config, ConfigError
 from npvdqn.envs.gridworld import random_policy_return
-from npvdqn.presets import AGENTS, MIX_P, SUITES
+from npvdqn.jobs.presets import AGENTS, MIX_P, SUITES
+from npvdqn.jobs.study import greedy_share, plan
 from npvdqn.runners import env_for
 from npvdqn.runners.greedy import random_returns
-from npvdqn.study import greedy_share, plan
 
 needs_study = requires("ray", "sweep")
 

@@ -12,8 +12,8 @@ import pandas as pd
 import pytest
 from conftest import requires
 
-from npvdqn.results import RUN_FILES
-from npvdqn.sweep import SweepError, read_sweep
+from npvdqn.io.results import RUN_FILES
+from npvdqn.jobs.sweep import SweepError, read_sweep
 
 TINY_BASE = """
 [base]

@@ -13,7 +13,7 @@ from conftest import requires
 from npvdqn.api import train
 from npvdqn.cli import main
 from npvdqn.config import Config
-from npvdqn.tensorboard import TensorBoardLogger
+from npvdqn.io.tensorboard import TensorBoardLogger
 
 # Skipped only where tensorboardX is absent; installed but broken, the tests fail.
 pytestmark = requires("tensorboardX", "tensorboard")

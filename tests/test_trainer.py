@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import npvdqn
-from npvdqn import results
 from npvdqn.core.agent import HEAD_METRICS, SHARED_METRICS, UpdateMetrics
+from npvdqn.io import results
 from npvdqn.runners.base import PeriodOutput, TrainOutput
 from npvdqn.runners.compiled import make_train, seed_keys
 from npvdqn.runners.step import StepRecord

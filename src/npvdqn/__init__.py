@@ -14,9 +14,9 @@ from npvdqn import envs  # noqa: F401  (registers npvdqn/PatrolGrid-v0)
 from npvdqn.api import resume, train
 from npvdqn.config import Config
 from npvdqn.errors import CheckpointError, ConfigError
+from npvdqn.io.render import render_gif
+from npvdqn.io.results import RunResult, read_run, write_run
 from npvdqn.policy import Policy, greedy_episodes, greedy_rollout, load_agent
-from npvdqn.render import render_gif
-from npvdqn.results import RunResult, read_run, write_run
 from npvdqn.runners import make_train
 
 __all__ = ["CheckpointError", "Config", "ConfigError", "Policy", "RunResult", "greedy_episodes",

@@ -18,13 +18,6 @@ from typing import Any
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from npvdqn.checkpoint import (
-    Checkpoint,
-    Checkpointer,
-    load_for_resume,
-    resume_folders,
-    run_folder,
-)
 from npvdqn.config import Config
 from npvdqn.errors import (
     DivergenceError,
@@ -33,8 +26,14 @@ from npvdqn.errors import (
     RunFolderError,
     WorkerLost,
 )
-from npvdqn.lock import hold
-from npvdqn.results import (
+from npvdqn.io.checkpoint import (
+    Checkpoint,
+    Checkpointer,
+    load_for_resume,
+    resume_folders,
+    run_folder,
+)
+from npvdqn.io.results import (
     CHECKPOINT_DIR,
     RunResult,
     check_output_dir,
@@ -47,7 +46,8 @@ from npvdqn.results import (
     write_run,
 )
 from npvdqn.runners import PeriodObserver, PeriodOutput, Runner, make_runner
-from npvdqn.sizes import check_fits
+from npvdqn.runners.sizes import check_fits
+from npvdqn.util.lock import hold
 
 # Where the output is not a terminal (a pipe, a log file) rich draws the bar once, at the end,
 # 80 columns wide, and cuts what does not fit with "…"; this width keeps the whole line.
@@ -142,7 +142,7 @@ def train(config: Config, *, out: str | Path | None = None, overwrite: bool = Fa
         return _train(make_runner(config, workers=workers), None, None, progress=progress,
                       observers=observers)
     out = Path(out)
-    with hold(out):  # one process per folder (npvdqn.lock): its staging folder is this one's
+    with hold(out):  # one process per folder (npvdqn.util.lock): its staging folder is this one's
         check_output_dir(out, overwrite=overwrite)
         work = staging_folder(out) if holds_files(out) else out
         if work != out:

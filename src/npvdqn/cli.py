@@ -18,9 +18,6 @@ import tyro
 
 from npvdqn.api import resume as resume_run
 from npvdqn.api import train as run_training
-from npvdqn.bench import bench
-from npvdqn.cache import enable_compilation_cache
-from npvdqn.checkpoint import read_progress, resume_folders, run_folder
 from npvdqn.config import Config
 from npvdqn.errors import (
     CheckpointError,
@@ -31,12 +28,15 @@ from npvdqn.errors import (
     RunFolderError,
     WorkerLost,
 )
-from npvdqn.lock import hold
+from npvdqn.io.checkpoint import read_progress, resume_folders, run_folder
+from npvdqn.io.results import OutputDirError
+from npvdqn.jobs.bench import bench
+from npvdqn.jobs.reproduce import ReproduceError, plot, report, reproduce
+from npvdqn.jobs.study import study as run_study
+from npvdqn.jobs.sweep import sweep
 from npvdqn.policy import greedy_episodes, greedy_rollout, load_agent
-from npvdqn.reproduce import ReproduceError, plot, report, reproduce
-from npvdqn.results import OutputDirError
-from npvdqn.study import study as run_study
-from npvdqn.sweep import sweep
+from npvdqn.util.cache import enable_compilation_cache
+from npvdqn.util.lock import hold
 
 
 def train(config: Annotated[Config, tyro.conf.OmitArgPrefixes], out: Path = Path("runs/train"),
@@ -61,7 +61,7 @@ def train(config: Annotated[Config, tyro.conf.OmitArgPrefixes], out: Path = Path
     """
     if resume is not None:
         _refuse_flags_with_resume(config, out)
-        with hold(run_folder(resume)):  # one process per run folder (npvdqn.lock)
+        with hold(run_folder(resume)):  # one process per run folder (npvdqn.util.lock)
             out, work = resume_folders(resume)  # a checkpoint folder given: its run folder
             stored = read_progress(work).config if tensorboard is not None else None
             result = resume_run(out, progress=not quiet,
@@ -81,7 +81,7 @@ def _loggers(tensorboard: Path | None, config: Config | None) -> list:
     """The TensorBoard logger of `config`, if asked for."""
     if tensorboard is None:
         return []
-    from npvdqn.tensorboard import TensorBoardLogger
+    from npvdqn.io.tensorboard import TensorBoardLogger
 
     return [TensorBoardLogger(tensorboard, config)]
 
@@ -137,7 +137,7 @@ def render(run: Annotated[Path, tyro.conf.Positional], out: Path, seed_index: in
     if policy.config.env not in ("gridworld", "cartpole"):
         raise CheckpointError(f"invalid run={str(run)!r}: render draws gridworld and cartpole "
                               f"runs, not env={policy.config.env!r}")
-    from npvdqn.render import render_gif
+    from npvdqn.io.render import render_gif
 
     rollout = greedy_rollout(policy, seed=seed)
     try:
@@ -157,7 +157,7 @@ def study(*args, **kwargs) -> Path:
         if unused:
             raise ConfigError("suite", "powered", f"runs its own agents and pilot; drop "
                               f"{' '.join(unused)}")
-        from npvdqn.powered import powered_study  # SciPy and matplotlib only when it runs
+        from npvdqn.jobs.powered import powered_study  # SciPy and matplotlib only when it runs
 
         return powered_study(kwargs["out"], quick=kwargs["quick"], address=kwargs["address"],
                              overwrite=kwargs["overwrite"])

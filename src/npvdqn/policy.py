@@ -16,9 +16,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from npvdqn import checkpoint
 from npvdqn.core.agent import make_agent
 from npvdqn.errors import CheckpointError
+from npvdqn.io import checkpoint
 from npvdqn.runners import Runner
 from npvdqn.runners.greedy import GreedyCarry
 

@@ -19,8 +19,8 @@ from matplotlib.figure import Figure
 
 from npvdqn.analysis import measures
 from npvdqn.analysis.stats import band
-from npvdqn.presets import read_experiments
-from npvdqn.results import RunResult
+from npvdqn.io.results import RunResult
+from npvdqn.jobs.presets import read_experiments
 
 FIGURES_DIR = "figures"
 STEP_BINS = 50

@@ -20,8 +20,8 @@ from npvdqn.analysis import scores, stats
 from npvdqn.analysis.markdown import interval, number, p_value, table, write_report_file
 from npvdqn.analysis.plots import FIGURES_DIR, _save, curve_panels, figures_folder
 from npvdqn.analysis.scores import METRICS
-from npvdqn.presets import POWERED_AGENTS, STUDY_MANIFEST, SUITES, SuiteEnv
-from npvdqn.results import RunResult, is_complete, read_run
+from npvdqn.io.results import RunResult, is_complete, read_run
+from npvdqn.jobs.presets import POWERED_AGENTS, STUDY_MANIFEST, SUITES, SuiteEnv
 
 MARGIN = 0.05
 """The plan's equivalence margin δ (normalised)."""

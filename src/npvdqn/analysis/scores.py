@@ -11,7 +11,7 @@ from typing import NamedTuple
 import numpy as np
 
 from npvdqn.analysis.markdown import number, table
-from npvdqn.results import RunResult
+from npvdqn.io.results import RunResult
 
 METRICS = {"final": "final greedy score", "auc": "area under the greedy curve"}
 """The per-seed metrics: the last evaluation's mean score, and the mean over the evaluations."""

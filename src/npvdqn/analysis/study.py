@@ -35,8 +35,8 @@ from npvdqn.analysis.scores import (
     sentence,
     training_minutes,
 )
-from npvdqn.presets import AGENTS, STUDY_MANIFEST, SUITES
-from npvdqn.results import RunResult, is_complete, read_run
+from npvdqn.io.results import RunResult, is_complete, read_run
+from npvdqn.jobs.presets import AGENTS, STUDY_MANIFEST, SUITES
 
 
 @dataclass(frozen=True)

@@ -35,12 +35,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from npvdqn.cache import enable_compilation_cache
 from npvdqn.config import Config
 from npvdqn.errors import ConfigError, WorkerLost
 from npvdqn.runners.base import PeriodObserver, TrainOutput, loop_periods, seed_keys, stack_periods
 from npvdqn.runners.compiled import CompiledRunner, compile_period, init_runners, make_trainer
 from npvdqn.runners.threads import one_thread_environment, one_xla_thread, pin_threads
+from npvdqn.util.cache import enable_compilation_cache
 
 
 def available_cores() -> list[int]:

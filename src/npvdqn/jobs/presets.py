@@ -19,7 +19,7 @@ from npvdqn.config import Config
 from npvdqn.envs.gridworld import discounted_optimal_return as _gridworld_discounted
 from npvdqn.envs.gridworld import optimal_return as _gridworld_optimum
 from npvdqn.envs.toytext import optimal_return as _toytext_best
-from npvdqn.results import RunResult, is_complete, read_run
+from npvdqn.io.results import RunResult, is_complete, read_run
 
 MANIFEST = "reproduce.json"
 """The reproduction's record in OUT: quick or full, provenance, wall times."""

@@ -44,7 +44,7 @@ import numpy as np
 
 from npvdqn.config import Config
 from npvdqn.errors import CheckpointError
-from npvdqn.results import CHECKPOINT_DIR, staging_folder
+from npvdqn.io.results import CHECKPOINT_DIR, staging_folder
 from npvdqn.runners import PeriodOutput, Runner, make_runner
 from npvdqn.runners.base import seed_keys
 

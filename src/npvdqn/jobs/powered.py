@@ -31,11 +31,10 @@ import numpy as np
 from npvdqn.analysis import powered as analysis
 from npvdqn.analysis import stats
 from npvdqn.analysis.scores import METRICS
-from npvdqn.cluster import reach
 from npvdqn.config import ConfigError
 from npvdqn.errors import Interrupted, RunFolderError
-from npvdqn.lock import holds_folder
-from npvdqn.presets import (
+from npvdqn.io.results import provenance, read_run, write_json
+from npvdqn.jobs.presets import (
     ADMIT_AUC,
     ADMIT_FINAL,
     BUDGETS,
@@ -54,8 +53,7 @@ from npvdqn.presets import (
     SuiteEnv,
     powered_config,
 )
-from npvdqn.results import provenance, read_run, write_json
-from npvdqn.study import (
+from npvdqn.jobs.study import (
     Cell,
     _check_kind,
     _read_manifest,
@@ -66,6 +64,8 @@ from npvdqn.study import (
     run_cells,
     start_ray,
 )
+from npvdqn.util.cluster import reach
+from npvdqn.util.lock import holds_folder
 
 TUNING, PILOT = "tuning", "pilot"
 TUNING_FILE, PILOT_FILE, POWER_FILE = "tuning.json", "pilot.json", "power.json"
@@ -230,7 +230,7 @@ def study_cells(envs: list[SuiteEnv], tuning: dict, rates: dict, seeds: int, *,
     return sorted(cells, key=lambda c: -c.work)
 
 
-@holds_folder("out")  # one process per folder (npvdqn.lock)
+@holds_folder("out")  # one process per folder (npvdqn.util.lock)
 def powered_study(out: Path, *, quick: bool = False, address: str | None = None,
                   overwrite: bool = False) -> Path:
     """Every stage of the second study in `out` (see the module's docstring)."""
@@ -242,7 +242,7 @@ def powered_study(out: Path, *, quick: bool = False, address: str | None = None,
     kind = {"suite": "powered", "quick": quick, "pilot": False}
     manifest = _check_kind(out, _read_manifest(out), kind, overwrite=overwrite)
     if address:
-        reach(address)  # within 30 s, or one line, and nothing created (npvdqn.cluster)
+        reach(address)  # within 30 s, or one line, and nothing created (npvdqn.util.cluster)
     out.mkdir(parents=True, exist_ok=True)
     print(f"study: powered suite, {len(envs)} candidate environments -> {out}", flush=True)
     start_ray(address, out)

@@ -21,8 +21,8 @@ from typing import Annotated
 import tyro
 
 from npvdqn.config import Config
-from npvdqn.lock import holds_folder
-from npvdqn.presets import (
+from npvdqn.io.results import holds_this_run, provenance, write_json
+from npvdqn.jobs.presets import (
     EXPERIMENTS,
     MANIFEST,
     STUDY_MANIFEST,
@@ -30,7 +30,7 @@ from npvdqn.presets import (
     read_manifest,
     run_dir,
 )
-from npvdqn.results import holds_this_run, provenance, write_json
+from npvdqn.util.lock import holds_folder
 
 
 class ReproduceError(ValueError):
@@ -91,7 +91,7 @@ def _run_experiment(out: Path, name: str, quick: bool, overwrite: bool, record: 
 ALL = tyro.conf.arg(help_behavior_hint="(default: all)")  # not tyro's "(default: )"
 
 
-@holds_folder("out")  # one process per folder (npvdqn.lock)
+@holds_folder("out")  # one process per folder (npvdqn.util.lock)
 def reproduce(out: Path = Path("results/paper"), quick: bool = False,
               only: Annotated[tuple[str, ...], ALL] = (), overwrite: bool = False,
               workers: int = 0) -> Path:
@@ -133,7 +133,7 @@ def reproduce(out: Path = Path("results/paper"), quick: bool = False,
 
 
 def _require_runs(out: Path) -> None:
-    from npvdqn.presets import read_experiments
+    from npvdqn.jobs.presets import read_experiments
 
     if not read_experiments(out):
         raise ReproduceError(f"invalid out={str(out)!r}: no finished preset runs in it; "
@@ -163,7 +163,7 @@ def report(out: Path = Path("results/paper")) -> Path:
     from npvdqn.analysis import report as reporting
 
     if (Path(out) / STUDY_MANIFEST).is_file():
-        from npvdqn.study import check_readable
+        from npvdqn.jobs.study import check_readable
 
         check_readable(Path(out))  # a damaged study.json or normalisation.json: one line
         if (Path(out) / "tuning.json").is_file():  # the second, powered study

@@ -27,11 +27,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from npvdqn.cluster import reach
 from npvdqn.config import Config, ConfigError
 from npvdqn.errors import Interrupted, RunFolderError
-from npvdqn.lock import holds_folder
-from npvdqn.presets import (
+from npvdqn.io.results import holds_this_run, provenance, read_run, write_json
+from npvdqn.jobs.presets import (
     AGENTS,
     PILOT_SEED,
     PILOT_SEEDS,
@@ -42,7 +41,8 @@ from npvdqn.presets import (
     SuiteEnv,
     study_config,
 )
-from npvdqn.results import holds_this_run, provenance, read_run, write_json
+from npvdqn.util.cluster import reach
+from npvdqn.util.lock import holds_folder
 
 NORMALISATION = "normalisation.json"
 CELL_RETRIES = 3  # Ray task retries of a cell whose worker process or node died
@@ -147,7 +147,7 @@ def best_score(cell: Cell) -> tuple[float, str]:
 def _train_cell(config: dict, path: str) -> float:
     """A Ray task: train one cell into its folder (seeds batched, one process); seconds."""
     from npvdqn.api import train
-    from npvdqn.cache import enable_compilation_cache
+    from npvdqn.util.cache import enable_compilation_cache
 
     enable_compilation_cache()
     start = time.perf_counter()
@@ -172,8 +172,8 @@ def start_ray(address: str | None, out: Path | None = None) -> None:
     """Ray for the cells, before this process imports JAX (Ray forks its daemons); Ray's own
     messages go to OUT/ray.log."""
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    from npvdqn.jobs.sweep import start_ray as start
     from npvdqn.runners import ONE_THREAD_XLA_FLAGS
-    from npvdqn.sweep import start_ray as start
 
     # One single-threaded XLA per task: the tasks share the cores.
     start(address, None, env_vars={"XLA_FLAGS": ONE_THREAD_XLA_FLAGS},
@@ -279,7 +279,7 @@ def _check_kind(out: Path, manifest: dict | None, kind: dict, *, overwrite: bool
     return {**kind, "cells": {}}
 
 
-@holds_folder("out")  # one process per folder (npvdqn.lock)
+@holds_folder("out")  # one process per folder (npvdqn.util.lock)
 def study(suite: Suite = "core", agents: tuple[str, ...] = (),
           out: Path = Path("results/study"), quick: bool = False, pilot: bool = False,
           address: str | None = None, overwrite: bool = False) -> Path:
@@ -289,7 +289,7 @@ def study(suite: Suite = "core", agents: tuple[str, ...] = (),
         suite: `core` (9 small environments, for this 2-core CPU), `minatar`
             (for a GPU or a Ray cluster), or `powered`: the second study
             (results/study2/PLAN.md: tuning, pilot, power analysis and its own agents;
-            `npvdqn.powered`).
+            `npvdqn.jobs.powered`).
         agents: The agents to run (default: all): dqn, npv-paper, npv, largest, mix, heads3,
             hyperbolic.
         out: Folder of the study: runs/<env>/<agent>/, normalisation.json, study.json,
@@ -302,7 +302,7 @@ def study(suite: Suite = "core", agents: tuple[str, ...] = (),
         overwrite: Retrain finished cells, and replace a study of another suite or budget.
     """
     if suite == "powered":
-        raise ConfigError("suite", suite, "is run by npvdqn.powered.powered_study (npvdqn "
+        raise ConfigError("suite", suite, "is run by npvdqn.jobs.powered.powered_study (npvdqn "
                                           "study --suite powered)")
     start = time.perf_counter()
     out = Path(out)
@@ -313,7 +313,7 @@ def study(suite: Suite = "core", agents: tuple[str, ...] = (),
     manifest = _check_kind(out, _read_manifest(out), kind, overwrite=overwrite)
     todo = [c for c in cells if not is_finished(c, out, overwrite=overwrite)]
     if address and todo:
-        reach(address)  # within 30 s, or one line, and nothing created (npvdqn.cluster)
+        reach(address)  # within 30 s, or one line, and nothing created (npvdqn.util.cluster)
     out.mkdir(parents=True, exist_ok=True)
     print(f"study: {suite} suite, {len(cells)} cells ({len(cells) - len(todo)} finished "
           f"already) -> {out}", flush=True)

@@ -53,10 +53,10 @@ import numpy as np
 import pandas as pd
 import tyro
 
-from npvdqn.cluster import reach
 from npvdqn.config import Config, ConfigError
-from npvdqn.lock import holds_folder
-from npvdqn.results import check_output_dir, is_complete, read_run
+from npvdqn.io.results import check_output_dir, is_complete, read_run
+from npvdqn.util.cluster import reach
+from npvdqn.util.lock import holds_folder
 
 SECTIONS = ("base", "grid", "random", "sweep")
 SWEEP_KEYS = ("num_samples", "seed")
@@ -225,7 +225,7 @@ def _run_trial(params: dict) -> None:
     from ray import tune
 
     from npvdqn.api import train
-    from npvdqn.cache import enable_compilation_cache
+    from npvdqn.util.cache import enable_compilation_cache
 
     enable_compilation_cache()
     trial = params["trial"]
@@ -269,7 +269,7 @@ def start_ray(address: str | None, num_cpus: int | None, *,
     import ray
 
     if log_file is not None:
-        from npvdqn.cluster import ray_messages_to
+        from npvdqn.util.cluster import ray_messages_to
 
         ray_messages_to(log_file)
     light = dict(include_dashboard=False, log_to_driver=False, configure_logging=False,
@@ -360,7 +360,7 @@ def write_ranking(table: pd.DataFrame, out: Path) -> tuple[Path, Path]:
 
 
 # ---- the command ----
-@holds_folder("out")  # one process per folder (npvdqn.lock)
+@holds_folder("out")  # one process per folder (npvdqn.util.lock)
 def sweep(config: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="CONFIG")],
           out: Path = Path("runs/sweep"), address: str | None = None, max_concurrent: int = 0,
           overwrite: bool = False) -> pd.DataFrame:
@@ -381,7 +381,7 @@ def sweep(config: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="C
         raise SweepError("max_concurrent", max_concurrent, "must be an integer >= 0")
     out = Path(out)
     if address:
-        reach(address)  # within 30 s, or one line, and nothing created (npvdqn.cluster)
+        reach(address)  # within 30 s, or one line, and nothing created (npvdqn.util.cluster)
     check_output_dir(out, overwrite=overwrite)
     if out.exists():
         shutil.rmtree(out)

@@ -3,7 +3,7 @@
     npvdqn train --env gridworld --seeds 3 --tensorboard runs/tb
     tensorboard --logdir runs/tb        # TensorBoard itself is not a dependency
 
-    from npvdqn.tensorboard import TensorBoardLogger
+    from npvdqn.io.tensorboard import TensorBoardLogger
     npvdqn.train(config, observers=[TensorBoardLogger("runs/tb", config)])
 
 A PeriodObserver (see npvdqn.api): after each evaluation period it writes, for every seed in
@@ -33,7 +33,7 @@ import numpy as np
 
 from npvdqn.config import Config, ConfigError
 from npvdqn.core.schedules import epsilon_at
-from npvdqn.results import EPISODE_FIELDS, EVAL_FIELDS, metric_columns
+from npvdqn.io.results import EPISODE_FIELDS, EVAL_FIELDS, metric_columns
 from npvdqn.runners import PeriodOutput
 
 

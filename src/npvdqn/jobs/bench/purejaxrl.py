@@ -1,6 +1,6 @@
 """One timed case of PureJaxRL's DQN, in a fresh process: `npvdqn bench --purejaxrl PATH` runs
 
-    PYTHON src/npvdqn/bench/purejaxrl.py REQUEST_JSON
+    PYTHON src/npvdqn/jobs/bench/purejaxrl.py REQUEST_JSON
 
 once per case (seeds, XLA threads), where PYTHON is `--purejaxrl-python` (default: npvdqn's
 own). That Python needs only JAX and what the copy of PureJaxRL's `dqn.py` imports (gymnax,

@@ -39,14 +39,14 @@ from typing import NamedTuple
 
 import numpy as np
 
-from npvdqn.cache import enable_compilation_cache
 from npvdqn.config import Config
 from npvdqn.core.schedules import learns_at
 from npvdqn.errors import ConfigError
-from npvdqn.presets import SUITES, powered_config
+from npvdqn.jobs.presets import SUITES, powered_config
 from npvdqn.runners import make_runner, one_thread_environment
 from npvdqn.runners.parallel import available_cores, resolve_workers
 from npvdqn.runners.threads import ONE_THREAD_XLA_FLAGS, one_xla_thread, pin_threads
+from npvdqn.util.cache import enable_compilation_cache
 
 BEDS = {"cartpole": (4, 2), "gridworld": (4, 4)}  # observation size, number of actions
 VARIANTS = {"dqn": dict(algo="dqn"), "npv": dict(algo="npv", layout="separate"),
@@ -241,8 +241,9 @@ def matmul_peak(bed: str, hidden: tuple[int, ...], *, batch: int, processes: int
         children = []
         for index in range(processes):
             core = cores[index % len(cores)] if processes > 1 else None
-            code = (f"from npvdqn.bench import matmul_child; matmul_child({core!r}, {obs_size}, "
-                    f"{tuple(hidden)}, {num_actions}, batch={batch}, iterations={iterations})")
+            code = (f"from npvdqn.jobs.bench import matmul_child; "
+                    f"matmul_child({core!r}, {obs_size}, {tuple(hidden)}, {num_actions}, "
+                    f"batch={batch}, iterations={iterations})")
             children.append(subprocess.Popen([sys.executable, "-c", code], env=env,
                                              stdout=subprocess.PIPE, text=True))
         rates.append(sum(float(child.communicate()[0].split()[-1]) for child in children) / 1e9)
@@ -573,7 +574,7 @@ def run_round_in_child(options: str) -> None:
 
 def fresh_rounds(rounds: int, options: dict) -> list[dict]:
     """`rounds` rounds, each in a fresh process (printing its progress to stderr)."""
-    code = ("import sys; from npvdqn.bench import run_round_in_child; "
+    code = ("import sys; from npvdqn.jobs.bench import run_round_in_child; "
             "run_round_in_child(sys.argv[1])")
     results = []
     for index in range(rounds):

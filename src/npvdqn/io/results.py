@@ -38,7 +38,7 @@ from npvdqn.core.schedules import epsilon_at
 from npvdqn.errors import RunFolderError
 
 RUN_FILES = ("config.json", "episodes.csv", "evals.csv", "train_log.csv", "summary.json")
-CHECKPOINT_DIR = "checkpoint"  # written into the run folder during training (npvdqn.checkpoint)
+CHECKPOINT_DIR = "checkpoint"  # written into the run folder during training (npvdqn.io.checkpoint)
 CSV_FILES = ("episodes.csv", "evals.csv", "train_log.csv")
 EPISODE_FIELDS = {"return": "episode_return", "length": "episode_length",
                   "terminated": "terminated", "short_frac": "episode_short_frac",
