@@ -29,7 +29,7 @@ import time
 import types
 from pathlib import Path
 
-THREADS = Path(__file__).resolve().parents[1] / "runners" / "threads.py"
+THREADS = Path(__file__).resolve().parents[2] / "runners" / "threads.py"  # npvdqn/runners/
 
 
 def _module(name: str, path: Path) -> types.ModuleType:
