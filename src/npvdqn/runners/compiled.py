@@ -79,15 +79,17 @@ def make_trainer(config: Config) -> Trainer:
     def env_step(runner: RunnerState, epsilon) -> tuple[RunnerState, StepRecord]:
         """One seed's environment step: act, step, observe, reset where the episode ended."""
         learner, action, env_keys = train_step.act(runner.learner, runner.obs, epsilon)
-        next_obs, env_state, reward, terminated, truncated = env.step(
-            env_keys.step, runner.env_state, action.action, env_params)
+        with jax.named_scope("environment"):
+            next_obs, env_state, reward, terminated, truncated = env.step(
+                env_keys.step, runner.env_state, action.action, env_params)
         learner, episode, record = train_step.observe(learner, runner.episode, runner.obs,
                                                       action, reward, next_obs, terminated,
                                                       truncated)
-        reset_obs, reset_state = env.reset(env_keys.reset, env_params)
-        env_state = jax.tree.map(lambda r, s: jnp.where(record.done, r, s), reset_state,
-                                 env_state)
-        obs = jnp.where(record.done, reset_obs, next_obs)
+        with jax.named_scope("environment"):
+            reset_obs, reset_state = env.reset(env_keys.reset, env_params)
+            env_state = jax.tree.map(lambda r, s: jnp.where(record.done, r, s), reset_state,
+                                     env_state)
+            obs = jnp.where(record.done, reset_obs, next_obs)
         return RunnerState(learner, episode, env_state, obs), record
 
     def one_step(runners: RunnerState, step) -> tuple[RunnerState, tuple]:

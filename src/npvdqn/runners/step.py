@@ -7,6 +7,10 @@ maybe a target copy (`update`). The runners differ only in who steps the environ
 compiled run and a host run of the same deterministic environment are the same run: the keys
 are drawn in the same order, from the same stream, in both.
 
+Each part runs under a `jax.named_scope` of `PARTS` (metadata only: the compiled program is the
+same without them), so that a profile's or the compiled program's op names say which part an op
+belongs to (benchmarks/profile_step.py).
+
 Keys: a seed's `Learner.key` is split into (next key, act key, env step key, env reset key) by
 `act`, then into (next key, sample key) by a gradient step. A host runner draws the env keys
 too and leaves them unused, so its key stream stays that of the compiled runner.
@@ -29,6 +33,10 @@ from npvdqn.config import Config
 from npvdqn.core import replay
 from npvdqn.core.agent import Agent, AgentState, UpdateMetrics
 from npvdqn.core.schedules import copies_targets_at, learns_at
+
+PARTS = ("keys", "acting", "environment", "replay_add", "records", "replay_sample", "learning",
+         "target_copy")
+"""The named scopes of a step's parts (`environment` is the runner's; see the module docstring)."""
 
 
 @flax.struct.dataclass
@@ -125,8 +133,10 @@ def make_step(config: Config, agent: Agent, obs_shape: tuple[int, ...]) -> Train
         return learner, env_key
 
     def act(learner: Learner, obs, epsilon) -> tuple[Learner, Action, EnvKeys]:
-        key, act_key, step_key, reset_key = jax.random.split(learner.key, 4)
-        action = Action(*agent.act(act_key, learner.agent.params, obs, epsilon))
+        with jax.named_scope("keys"):
+            key, act_key, step_key, reset_key = jax.random.split(learner.key, 4)
+        with jax.named_scope("acting"):
+            action = Action(*agent.act(act_key, learner.agent.params, obs, epsilon))
         return learner.replace(key=key), action, EnvKeys(step_key, reset_key)
 
     def observe(learner: Learner, episode: EpisodeStats, obs, action: Action, reward,
@@ -135,25 +145,33 @@ def make_step(config: Config, agent: Agent, obs_shape: tuple[int, ...]) -> Train
         and add it to the episode; the episode totals restart where it ended. The stored
         `terminated` cuts the bootstrap: the env's own, or with `truncation_is_termination` the
         paper-literal end of either kind (the record keeps the env's own flag)."""
-        cuts_bootstrap = terminated | (truncated & config.truncation_is_termination)
-        buffer = replay.add(learner.buffer, replay.Transition(
-            obs, action.action, reward, next_obs, cuts_bootstrap, truncated))
-        episode, record = add_to_episode(episode, action, reward, terminated, truncated)
+        with jax.named_scope("replay_add"):
+            cuts_bootstrap = terminated | (truncated & config.truncation_is_termination)
+            buffer = replay.add(learner.buffer, replay.Transition(
+                obs, action.action, reward, next_obs, cuts_bootstrap, truncated))
+        with jax.named_scope("records"):
+            episode, record = add_to_episode(episode, action, reward, terminated, truncated)
         return learner.replace(buffer=buffer), episode, record
 
     def learn(learner: Learner, step) -> tuple[Learner, UpdateMetrics]:
-        key, sample_key = jax.random.split(learner.key)
-        drawn = sampler.sample(learner.buffer, sample_key, step)
-        state, metrics, td_abs = agent.learn(learner.agent, drawn.batch, drawn.weights)
-        buffer = sampler.reprioritize(learner.buffer, drawn, td_abs)
+        with jax.named_scope("keys"):
+            key, sample_key = jax.random.split(learner.key)
+        with jax.named_scope("replay_sample"):
+            drawn = sampler.sample(learner.buffer, sample_key, step)
+        with jax.named_scope("learning"):
+            state, metrics, td_abs = agent.learn(learner.agent, drawn.batch, drawn.weights)
+        with jax.named_scope("replay_sample"):
+            buffer = sampler.reprioritize(learner.buffer, drawn, td_abs)
         return learner.replace(agent=state, buffer=buffer, key=key), metrics
 
     def skip_learn(learner: Learner, step) -> tuple[Learner, UpdateMetrics]:
-        state, metrics = agent.skip_learn(learner.agent)
+        with jax.named_scope("learning"):
+            state, metrics = agent.skip_learn(learner.agent)
         return learner.replace(agent=state), metrics
 
     def copy_targets(learner: Learner) -> Learner:
-        return learner.replace(agent=agent.copy_targets(learner.agent))
+        with jax.named_scope("target_copy"):
+            return learner.replace(agent=agent.copy_targets(learner.agent))
 
     def update(learners: Learner, step) -> tuple[Learner, UpdateMetrics]:
         """After 0-based step `step`, for every seed [S]: maybe learn, maybe copy targets."""
