@@ -22,6 +22,7 @@ branches (`lax.cond` on the global step, a scalar outside the vmap), not selects
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -119,18 +120,20 @@ def add_to_episode(episode: EpisodeStats, action: Action, reward, terminated, tr
     return jax.tree.map(lambda x: jnp.where(done, jnp.zeros_like(x), x), ep), record
 
 
+def init_learner(config: Config, agent: Agent, obs_shape: tuple[int, ...],
+                 key) -> tuple[Learner, jax.Array]:
+    """A seed's learner from its seed key, and the key its environment resets with (the
+    networks' initial values depend on the observation's shape only): `TrainStep.init`."""
+    net_key, env_key, run_key = jax.random.split(key, 3)
+    learner = Learner(agent.init(net_key, jnp.zeros(obs_shape, jnp.float32)),
+                      replay.init_buffer(config.buffer_size, obs_shape, prioritized=config.per),
+                      run_key)
+    return learner, env_key
+
+
 def make_step(config: Config, agent: Agent, obs_shape: tuple[int, ...]) -> TrainStep:
     """The training step of `config` for the agent `make_agent(config, …)` gave."""
     sampler = replay.make_sampler(config)
-
-    def init(key) -> tuple[Learner, jax.Array]:
-        """A seed's learner from its seed key, and the key its environment resets with (the
-        networks' initial values depend on the observation's shape only)."""
-        net_key, env_key, run_key = jax.random.split(key, 3)
-        learner = Learner(agent.init(net_key, jnp.zeros(obs_shape, jnp.float32)),
-                          replay.init_buffer(config.buffer_size, obs_shape,
-                                             prioritized=config.per), run_key)
-        return learner, env_key
 
     def act(learner: Learner, obs, epsilon) -> tuple[Learner, Action, EnvKeys]:
         with jax.named_scope("keys"):
@@ -182,5 +185,6 @@ def make_step(config: Config, agent: Agent, obs_shape: tuple[int, ...]) -> Train
                                 lambda same: same, learners)
         return learners, metrics
 
-    return TrainStep(init, act, observe, update)
+    return TrainStep(functools.partial(init_learner, config, agent, obs_shape), act, observe,
+                     update)
 
