@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from conftest import requires
 
+from npvdqn.analysis import scores
 from npvdqn.cli import main
 from npvdqn.jobs.powered import admitted
 from npvdqn.jobs.presets import GRID, POWERED_AGENTS, START_SETTINGS, SUITES, powered_config
@@ -85,6 +86,8 @@ def test_quick_powered_study_end_to_end(tmp_path, capsys):
     report = (out / "report.md").read_text()
     assert report.startswith("**This is a quick study")
     assert "## Tuning and admission" in report and "## Per environment" in report
+    runs = len(list(out.rglob("summary.json")))  # tuning 2 + budgets/grid, pilot 2, cells 14
+    assert f"Compute, compile and run seconds summed over its {runs} runs" in report
     # `npvdqn report` rebuilds it byte for byte from the files alone.
     assert main(["report", "--out", str(out)]) == 0
     assert (out / "report.md").read_text() == report
@@ -116,3 +119,12 @@ def test_the_chosen_point_follows_the_plans_order():
             {"point": "grid-2", "settings": {"lr": 3}, **ok}]  # a tie: the first wins
     assert _chosen({"start": weak, "budgets": [], "grid": grid})[0] == "grid-1"
     assert _chosen({"start": weak, "budgets": [], "grid": grid[:1]})[0] == "start"
+
+
+def test_run_seconds_sums_every_runs_own_seconds(tmp_path):
+    for name, compile_s, run_s in [("a", 1.5, 10.0), ("b/c", 0.5, 20.0)]:
+        (tmp_path / name).mkdir(parents=True)
+        (tmp_path / name / "summary.json").write_text(
+            json.dumps({"compile_seconds": compile_s, "run_seconds": run_s}))
+    (tmp_path / "d").mkdir()  # a run that never finished has no summary: not counted
+    assert scores.run_seconds(tmp_path) == (2, 32.0)

@@ -290,9 +290,18 @@ def powered_provenance_section(data: StudyData) -> list[str]:
     return ["## Provenance", "",
             f"Commit {m.get('git_commit')}; npvdqn {versions.get('npvdqn')}, jax "
             f"{versions.get('jax')}, gymnax {versions.get('gymnax')}, gymnasium "
-            f"{versions.get('gymnasium')}; on {m.get('cpu', '?')}. Training time summed over "
-            f"every run (tuning, pilot, cells): {scores.training_minutes(m):.1f} min. Each "
-            "run's folder holds its full config.", ""]
+            f"{versions.get('gymnasium')}; on {m.get('cpu', '?')}. {compute_sentence(data.out)} "
+            "Each run's folder holds its full config.", ""]
+
+
+def compute_sentence(out: Path) -> str:
+    """The study's compute, from its runs' own seconds (summary.json), per stage."""
+    stages = {stage: scores.run_seconds(out / stage) for stage in ("tuning", "pilot", "runs")}
+    runs, seconds = (sum(v[i] for v in stages.values()) for i in (0, 1))
+    parts = ", ".join(f"{name} {n} runs {s / 3600:.1f} h" for name, (n, s) in
+                      zip(("tuning", "pilot", "cells"), stages.values(), strict=True))
+    return (f"Compute, compile and run seconds summed over its {runs} runs (each on one core): "
+            f"{seconds / 3600:.1f} h ({parts}).")
 
 
 # ---- the figures ----

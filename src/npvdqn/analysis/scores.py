@@ -5,7 +5,9 @@ metrics, and the cells of their per-environment tables.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Iterable
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
@@ -55,6 +57,14 @@ def agent_cell(label: str, run: RunResult) -> str:
 def training_minutes(manifest: dict) -> float:
     """The training time of every run of a study record, summed, in minutes."""
     return sum(t["train_seconds"] for t in manifest.get("train_seconds", {}).values()) / 60
+
+
+def run_seconds(folder: Path) -> tuple[int, float]:
+    """(runs, seconds): every run folder under `folder` (a summary.json) and its compile and
+    run seconds, summed. Read from the runs themselves, so it counts runs trained by a study
+    call that was stopped before it wrote its record."""
+    summaries = [json.loads(p.read_text()) for p in sorted(folder.rglob("summary.json"))]
+    return len(summaries), sum(s["compile_seconds"] + s["run_seconds"] for s in summaries)
 
 
 class EnvTable(NamedTuple):
