@@ -2,7 +2,7 @@
 the folder writes the same report.md, byte for byte.
 
 When this fails, the report code (or a run file) changed after the report was made: rebuild
-it with `npvdqn report --out results/paper` (or `results/study`) and commit the new report.md
+it with `npvdqn report --out results/NAME` (paper, study, study2) and commit the new report.md
 with the change that caused it. Only report.md is compared: the figures are PNGs whose bytes
 may differ between matplotlib and FreeType builds that draw the same picture.
 """
@@ -17,7 +17,7 @@ import pytest
 from npvdqn.cli import main
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
-REPORTS = ["paper", "study"]  # every folder under results/ that holds a report.md
+REPORTS = ["paper", "study", "study2"]  # every folder under results/ that holds a report.md
 
 
 def test_every_committed_report_is_listed():

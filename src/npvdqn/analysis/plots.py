@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
+from matplotlib.ticker import FuncFormatter, MaxNLocator
 
 from npvdqn.analysis import measures
 from npvdqn.analysis.stats import band
@@ -135,6 +136,10 @@ def figures_folder(out: Path) -> Path:
 Curve = tuple[str, np.ndarray, np.ndarray]  # (label, x, y)
 
 
+def _thousands(value: float, _position=None) -> str:
+    return f"{value / 1000:g}k" if abs(value) >= 1000 else f"{value:g}"
+
+
 def curve_panels(panels: list[tuple[str, list[Curve]]], path: Path, *, xlabel: str,
                  ylabel: str) -> Path:
     """One panel per (title, curves), three to a row, each curve a line; the legend on the
@@ -147,6 +152,8 @@ def curve_panels(panels: list[tuple[str, list[Curve]]], path: Path, *, xlabel: s
         for name, x, y in curves:
             ax.plot(x, y, lw=1.2, label=name)
         ax.set(title=title, xlabel=xlabel, ylabel=ylabel)
+        ax.xaxis.set_major_locator(MaxNLocator(5))  # long step counts: "200k", not overlapping
+        ax.xaxis.set_major_formatter(FuncFormatter(_thousands))
         ax.grid(alpha=0.3)
     for ax in axes[len(panels):]:
         ax.set_visible(False)

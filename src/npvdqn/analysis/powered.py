@@ -56,6 +56,10 @@ HYPOTHESES = (
 )
 """results/study2/PLAN.md's hypotheses, each tested on both metrics."""
 
+SENSITIVITY = tuple(Hypothesis(f"γ' {x[4:]}", f"{x} against {y}", x, y)
+                    for x in ("npv-0.5", "npv-0.9") for y in ("npv", "dqn"))
+"""The plan's exploratory γ' sensitivity: each other γ' against NPV-DQN (γ' 0.7) and DQN."""
+
 
 @dataclass(frozen=True)
 class StudyData:
@@ -213,6 +217,27 @@ def secondary_section(data: StudyData) -> list[str]:
             *table(["", "environment", "x − y", "p", "p (Holm)", ""], rows)]
 
 
+def exploratory_section(data: StudyData) -> list[str]:
+    """The plan's exploratory part: γ' sensitivity as D with its interval, and each agent's
+    IQM over every confirmatory (environment, seed); no tests, no verdicts."""
+    envs = data.confirmatory
+    pairs = [h for h in SENSITIVITY if envs and data.complete(envs, h.x, h.y)]
+    agents = [a for a in POWERED_AGENTS if envs and data.complete(envs, a)]
+    if not pairs and not agents:
+        return []
+    d_rows = [[h.x, h.y, *(interval(stats.task_means_ci(differences(data, h, m, envs)), 3)
+                           for m in METRICS)] for h in pairs]
+    iqm_rows = [[label(a), *(interval(stats.aggregate_iqm_ci(
+        [data.scores(e, a, m) for e in envs]), 3) for m in METRICS)] for a in agents]
+    return ["## Exploratory (no tests, no verdicts)", "",
+            "γ' sensitivity: D (as above, seed-paired, 95% interval) of NPV-DQN at γ' 0.5 and "
+            "0.9 against NPV-DQN at γ' 0.7 and against DQN.", "",
+            *table(["x", "y", *(f"D {m} [95% CI]" for m in METRICS)], d_rows),
+            "Each agent's IQM of the normalised score over every confirmatory (environment, "
+            "seed), with its stratified-bootstrap 95% interval.", "",
+            *table(["agent", *(f"IQM {m} [95% CI]" for m in METRICS)], iqm_rows)]
+
+
 def admission_section(data: StudyData) -> list[str]:
     rows = []
     for env in data.envs:
@@ -277,7 +302,7 @@ def build_powered_report(data: StudyData, rows: list[TestRow]) -> str:
              "runs.**" if quick else "# Does a short-horizon selector help? The powered study")
     figures = ([f"![differences]({FIGURES_DIR}/differences.png)", ""] if rows else [])
     lines = [first, "", *answer_section(data, rows), *figures, *tests_section(rows),
-             *secondary_section(data), *admission_section(data),
+             *secondary_section(data), *exploratory_section(data), *admission_section(data),
              *scores.per_env_section(PER_ENV_INTRO,
                                      (per_env_table(data, e) for e in data.envs)),
              f"![curves]({FIGURES_DIR}/per_env.png)", "", *powered_provenance_section(data)]
