@@ -28,6 +28,18 @@ PLAN = {
     "npvdqn reproduce --quick --out /tmp/smoke":
         "covered: tests/test_reproduce.py runs `reproduce --out DIR --quick` (the quick_out "
         "fixture) and checks its runs, figures and report; not run twice",
+    "python -m pip install -e '.[sweep,gymnax]'                       "
+    "# Ray and gymnax, which it needs":
+        "the second study itself (11 hours of one core): tests/test_powered.py runs its whole "
+        "pipeline with --quick, rebuilds the report with `npvdqn report` and checks that a "
+        "second call trains nothing; tests/test_two_nodes.py runs the core study's quick "
+        "form through the same --address path on a two-node Ray cluster; "
+        "tests/test_committed_reports.py rebuilds results/study2/report.md",
+    "npvdqn bench --rounds 5 --repeats 1 --no-family --matmul-repeats 3 --purejaxrl PATH/dqn.py "
+    "--purejaxrl-python VENV/bin/python":
+        "a 45-minute timing on a quiet machine, with PureJaxRL's script and its own venv: "
+        "tests/test_bench.py runs `npvdqn bench --quick`, and checks the peers' settings and "
+        "the one-line errors",
     "import npvdqn": RUN,
     "npvdqn train --env gridworld --algo npv --gamma-short 0.7 --seeds 2 --steps 10000 \\": RUN,
 }
