@@ -22,7 +22,7 @@ import sys
 
 import tyro
 
-from npvdqn.jobs.bench import time_purejaxrl, timed_config
+from npvdqn.jobs.bench import time_purejaxrl, timed_config, updates_made
 
 NPVDQN_CHILD = """
 import json, sys
@@ -39,10 +39,6 @@ def configs(settings: str, steps: int) -> dict:
     full = timed_config(settings, "cartpole", "dqn", 1, steps)
     return {"with updates": full,
             "without updates": dataclasses.replace(full, learning_starts=steps - 10)}
-
-
-def updates(config) -> int:
-    return (config.steps - config.learning_starts) // config.train_every
 
 
 def time_npvdqn(config, repeats: int) -> float:
@@ -72,7 +68,7 @@ def main(purejaxrl: str, python: str = sys.executable, settings: str = "issue",
               f"({min(values):,.0f}-{max(values):,.0f}) | {statistics.median(us):.1f} "
               f"({min(us):.1f}-{max(us):.1f}) |")
     full, bare = cases["with updates"], cases["without updates"]
-    extra = updates(full) - updates(bare)
+    extra = updates_made(full) - updates_made(bare)
     for library in ("npvdqn", "PureJaxRL"):
         with_us = 1e6 / statistics.median(rates[(library, "with updates")])
         bare_us = 1e6 / statistics.median(rates[(library, "without updates")])

@@ -56,7 +56,7 @@ HYPOTHESES = (
 )
 """results/study2/PLAN.md's hypotheses, each tested on both metrics."""
 
-SENSITIVITY = tuple(Hypothesis(f"γ' {x[4:]}", f"{x} against {y}", x, y)
+SENSITIVITY = tuple(Hypothesis(f"{x} − {y}", f"{x} against {y}", x, y)
                     for x in ("npv-0.5", "npv-0.9") for y in ("npv", "dqn"))
 """The plan's exploratory γ' sensitivity: each other γ' against NPV-DQN (γ' 0.7) and DQN."""
 

@@ -171,10 +171,15 @@ def step_flops(config: Config, obs_size: int, num_actions: int) -> tuple[float, 
     return act, act + update
 
 
+def updates_made(config: Config) -> int:
+    """The gradient steps of one seed's whole run: the steps where `learns_at` says so."""
+    return int(np.sum(learns_at(config, np.arange(config.steps))))
+
+
 def useful_flops(config: Config, obs_size: int, num_actions: int) -> float:
     """Useful matrix FLOPs of one seed's whole run (an update where `learns_at` says so)."""
     act, with_update = step_flops(config, obs_size, num_actions)
-    updates = int(np.sum(learns_at(config, np.arange(config.steps))))
+    updates = updates_made(config)
     return (config.steps - updates) * act + updates * with_update
 
 
