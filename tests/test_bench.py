@@ -199,6 +199,7 @@ def test_same_round_ratios_divide_this_rounds_rows_by_purejaxrls_faster_setting(
                 "workers": workers, "sps": sps}
 
     rows = [row("dqn", 1, 1, 12_000.0), row("npv", 1, 1, 6_000.0),
+            row("npv-shared", 1, 1, 11_400.0), row("npv-shared", 10, 1, 99_000.0),
             row("dqn", 10, 1, 15_000.0), row("npv", 10, 2, 30_000.0),
             row("dqn", 1, 1, 40_000.0, "study")]
     reference = [reference_row("issue", 1, "one", 10_000.0, True),
@@ -206,15 +207,18 @@ def test_same_round_ratios_divide_this_rounds_rows_by_purejaxrls_faster_setting(
                  reference_row("issue", 10, "one", 12_000.0, True),
                  reference_row("study", 1, "default", 50_000.0, True)]
     # 12,000 / 10,000 (not / 8,000: the slower setting) = 1.2; 15,000 / 12,000 = 1.25;
-    # 6,000 / 12,000 = 0.5; 30,000 (2 processes) / 12,000 = 2.5; 12,000 / 500 = 24;
+    # 6,000 / 12,000 = 0.5; NPV-shared 1 seed (not its 10 seeds) 11,400 / 12,000 = 0.95;
+    # 30,000 (2 processes) / 12,000 = 2.5; 12,000 / 500 = 24;
     # 30,000 / 500 = 60; study: 40,000 / 50,000 = 0.8.
     assert same_round_ratios(rows, reference, {"sps": 500.0}, processes=2) == {
         "dqn_1seed / purejaxrl_1seed": 1.2, "dqn_10seeds_1process / purejaxrl_10seeds": 1.25,
-        "npv_1seed / dqn_1seed": 0.5, "npv_10seeds_workers / purejaxrl_10seeds": 2.5,
-        "dqn_1seed / sb3": 24.0, "npv_10seeds_workers / sb3": 60.0,
+        "npv_1seed / dqn_1seed": 0.5, "npv-shared_1seed / dqn_1seed": 0.95,
+        "npv_10seeds_workers / purejaxrl_10seeds": 2.5, "dqn_1seed / sb3": 24.0,
+        "npv_10seeds_workers / sb3": 60.0,
         "study dqn_1seed / purejaxrl_1seed": 0.8}
-    # Without PureJaxRL and SB3 only NPV / DQN is left.
-    assert same_round_ratios(rows, [], None, processes=2) == {"npv_1seed / dqn_1seed": 0.5}
+    # Without PureJaxRL and SB3 only the ratios to DQN are left.
+    assert same_round_ratios(rows, [], None, processes=2) == {
+        "npv_1seed / dqn_1seed": 0.5, "npv-shared_1seed / dqn_1seed": 0.95}
 
 
 def test_summarise_rounds_gives_each_ratio_and_row_its_median_min_and_max():

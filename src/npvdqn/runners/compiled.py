@@ -41,6 +41,10 @@ from npvdqn.runners.greedy import GreedyCarry, play_greedy
 from npvdqn.runners.step import EpisodeStats, Learner, StepRecord, make_step, zero_episode
 from npvdqn.runners.threefry import unrolled_threefry
 
+COMPILER_OPTIONS = {"xla_cpu_copy_insertion_use_region_analysis": True}
+"""XLA options of the period program: with region analysis, copy insertion leaves out the
+copies of the carry around the step's conditional (the same bits)."""
+
 
 @flax.struct.dataclass
 class RunnerState:
@@ -152,7 +156,7 @@ def compile_period(trainer: Trainer, runners: RunnerState, keys: jax.Array):
     hashes straight-line code (`threefry.py`: the same numbers, fewer thunks)."""
     with unrolled_threefry():
         lowered = jax.jit(trainer.period, donate_argnums=0).lower(runners, keys, jnp.int32(0))
-    return lowered.compile()
+    return lowered.compile(compiler_options=COMPILER_OPTIONS)
 
 
 class CompiledRunner:

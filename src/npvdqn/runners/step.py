@@ -16,8 +16,11 @@ Keys: a seed's `Learner.key` is split into (next key, act key, env step key, env
 too and leaves them unused, so its key stream stays that of the compiled runner.
 
 `act` and `observe` are per seed and per transition (vmap them over seeds); `update` takes
-the batch of all seeds, so that "learning has started" and "copy the targets now" are real
-branches (`lax.cond` on the global step, a scalar outside the vmap), not selects.
+the batch of all seeds, so that "learning has started" is a real branch (`lax.cond` on the
+global step, a scalar outside the vmap), not a select. "Copy the targets now" is a select on
+that scalar: as a branch, its other side (taken on all but one step in `target_update_every`)
+copied every target parameter into the conditional's result, and a select is written in
+place. Either way the numbers are the same.
 """
 
 from __future__ import annotations
@@ -173,16 +176,18 @@ def make_step(config: Config, agent: Agent, obs_shape: tuple[int, ...]) -> Train
         return learner.replace(agent=state), metrics
 
     def copy_targets(learner: Learner) -> Learner:
-        with jax.named_scope("target_copy"):
-            return learner.replace(agent=agent.copy_targets(learner.agent))
+        return learner.replace(agent=agent.copy_targets(learner.agent))
 
     def update(learners: Learner, step) -> tuple[Learner, UpdateMetrics]:
         """After 0-based step `step`, for every seed [S]: maybe learn, maybe copy targets."""
         learners, metrics = jax.lax.cond(learns_at(config, step),
                                          jax.vmap(learn, in_axes=(0, None)),
                                          jax.vmap(skip_learn, in_axes=(0, None)), learners, step)
-        learners = jax.lax.cond(copies_targets_at(config, step), jax.vmap(copy_targets),
-                                lambda same: same, learners)
+        with jax.named_scope("target_copy"):
+            copy_now = copies_targets_at(config, step)
+            copied = jax.vmap(copy_targets)(learners)
+            learners = jax.tree.map(lambda new, old: jnp.where(copy_now, new, old), copied,
+                                    learners)
         return learners, metrics
 
     return TrainStep(functools.partial(init_learner, config, agent, obs_shape), act, observe,

@@ -491,6 +491,7 @@ def same_round_ratios(rows: list[dict], reference: list[dict], sb3: dict | None,
             "dqn_1seed / purejaxrl_1seed": (sps("dqn", 1, 1), purejaxrl.get(1)),
             "dqn_10seeds_1process / purejaxrl_10seeds": (sps("dqn", 10, 1), purejaxrl.get(10)),
             "npv_1seed / dqn_1seed": (sps("npv", 1, 1), sps("dqn", 1, 1)),
+            "npv-shared_1seed / dqn_1seed": (sps("npv-shared", 1, 1), sps("dqn", 1, 1)),
             "npv_10seeds_workers / purejaxrl_10seeds": (sps("npv", 10, processes),
                                                         purejaxrl.get(10)),
         }

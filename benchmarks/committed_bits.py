@@ -1,0 +1,101 @@
+"""Train committed runs again with this checkout and compare their files byte for byte:
+
+    python benchmarks/committed_bits.py [RUN_FOLDER ...] [--processes 2]
+
+A change that is meant to keep every committed run's episodes (a faster step, a refactor) is
+checked with this before it lands. Each run folder's config.json is trained again in a
+temporary folder (one process per run, `--processes` runs at a time), and its episodes.csv,
+evals.csv and train_log.csv must equal the committed ones byte for byte. Without folders it
+trains `RUNS`: one committed run of every kind of config in results/ (the compiled and the
+Gymnasium runner; DQN and NPV-DQN, separate and shared; the paper, intent and gap selectors;
+`largest`, `mix`, `perturb`, `hyperbolic`, three heads; an update every 1, 4 and 10 steps;
+time limits as terminations), about 40 minutes of one core. Prints one line per run and
+`identical=N differing=M`; exits with 1 where a run differs.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import tempfile
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import tyro
+
+ROOT = Path(__file__).resolve().parents[1]
+FILES = ("episodes.csv", "evals.csv", "train_log.csv")
+RUNS = (
+    "results/study2/tuning/frozenlake/steps-10000",
+    "results/study2/pilot/catch/npv",
+    "results/study2/tuning/discountingchain/start",
+    "results/study2/runs/discountingchain/perturb",
+    "results/study2/runs/discountingchain/mix",
+    "results/study2/runs/discountingchain/largest",
+    "results/study2/pilot/frozenlake/npv",
+    "results/study2/tuning/discountingchain/grid-6",
+    "results/study/pilot/runs/deepsea/npv",
+    "results/study/runs/deepsea/dqn",
+    "results/study2/pilot/gridworld/npv",
+    "results/study/runs/catch/hyperbolic",
+    "results/study/runs/catch/heads3",
+    "results/study2/pilot/cartpole/npv",
+    "results/paper/cartpole/dqn",
+    "results/paper/gridworld/dqn",
+    "results/paper/cartpole/npv",
+    "results/paper/selectors/cartpole-intent-gap",
+    "results/paper/cartpole-literal/dqn",
+    "results/study2/runs/cliffwalking/mix",
+    "results/paper/gridworld/npv-0.7",
+)
+
+
+def retrain(run: str, out: str) -> None:
+    """The child: train `run`'s stored config into `out` (one process, one XLA thread)."""
+    from npvdqn.api import train
+    from npvdqn.config import Config
+    from npvdqn.runners.threads import one_xla_thread
+
+    one_xla_thread()
+    stored = json.loads((Path(run) / "config.json").read_text())["config"]
+    train(Config.from_dict(stored), out=out, workers=1)
+
+
+def differing_files(run: Path) -> list[str]:
+    """The files of `run` that training its config again does not give byte for byte."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "run"
+        subprocess.run([sys.executable, __file__, "--child", str(run), str(out)], check=True,
+                       capture_output=True)
+        return [name for name in FILES if (out / name).read_bytes() != (run / name).read_bytes()]
+
+
+def main(runs: tuple[str, ...] = RUNS, processes: int = 2) -> None:
+    """Train committed runs again and compare them byte for byte.
+
+    Args:
+        runs: Run folders (relative to the repository's root, or absolute).
+        processes: Runs trained at the same time.
+    """
+    folders = [ROOT / run for run in runs]  # an absolute `run` stays itself
+    missing = [str(f) for f in folders if not (f / "config.json").is_file()]
+    if missing:
+        print(f"committed_bits: runs: {missing[0]} is not a run folder (it holds no "
+              "config.json)", file=sys.stderr)
+        sys.exit(2)
+    differing = 0
+    with ThreadPoolExecutor(max(1, processes)) as pool:
+        for run, bad in zip(folders, pool.map(differing_files, folders), strict=True):
+            differing += bool(bad)
+            print(f"{'identical' if not bad else 'DIFFERS: ' + ', '.join(bad)}  {run}",
+                  flush=True)
+    print(f"identical={len(folders) - differing} differing={differing}")
+    sys.exit(1 if differing else 0)
+
+
+if __name__ == "__main__":
+    if sys.argv[1:2] == ["--child"]:
+        retrain(*sys.argv[2:4])
+    else:
+        tyro.cli(main)

@@ -1,0 +1,29 @@
+"""A committed run trained again gives its committed files byte for byte.
+
+A change to the step that is meant to keep every result (a faster program, a refactor) must
+pass this; `python benchmarks/committed_bits.py` checks one committed run of every kind of
+config in the same way (about 40 minutes), and a change should pass that too before it lands.
+The run here is the cheapest one of the compiled runner: NPV-DQN with a shared trunk, the
+intent rule and the gap measure, an update every 10 steps (the second study's pilot on
+bsuite's Catch, 5 seeds of 10,000 steps).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from npvdqn.api import train
+from npvdqn.config import Config
+
+RUN = Path(__file__).resolve().parents[1] / "results" / "study2" / "pilot" / "catch" / "npv"
+FILES = ("episodes.csv", "evals.csv", "train_log.csv")
+
+
+def test_a_committed_run_trained_again_is_byte_for_byte_the_same(tmp_path):
+    config = Config.from_dict(json.loads((RUN / "config.json").read_text())["config"])
+    train(config, out=tmp_path / "run")
+    for name in FILES:
+        assert (tmp_path / "run" / name).read_bytes() == (RUN / name).read_bytes(), (
+            f"{name} of {RUN.relative_to(RUN.parents[3])} differs when its config is trained "
+            "again: the change alters committed results")
