@@ -7,8 +7,9 @@ Each case is the bench's DQN row (`jobs.bench.timed_config`, one process, one XL
 PureJaxRL's in `purejaxrl_config`'s matched settings, one XLA thread), once as it is and once
 with learning starting `steps − 10` steps in (so 10 updates of `steps` instead of
 `steps − 1,000`). The second time is the step without its update: acting, the environment,
-the replay's add, the records, the loop. The difference, per update made, is the update's own
-time (sampling, the gradient step, Adam, the target copy's branch). Every case runs in a fresh
+the replay's add, the records, the loop and the target copy (npvdqn's select, PureJaxRL's
+conditional: both every step, learning or not). The difference, per update made, is the
+update's own time (sampling, the gradient step, Adam). Every case runs in a fresh
 process; `--rounds` rounds, the four cases in turn within each; medians with min and max.
 """
 
