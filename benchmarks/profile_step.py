@@ -3,15 +3,15 @@ programs alone (nothing is timed):
 
     python benchmarks/profile_step.py [--purejaxrl PATH/TO/dqn.py --python VENV/bin/python]
 
-npvdqn: the period program of the bench's DQN row (`timed_config`: CartPole, 1 seed, evaluations
-off), compiled as `runners.compiled.compile_period` compiles it; its step's parts are the named
-scopes of `runners.step.PARTS`. PureJaxRL: `jax.vmap(train)` of its `dqn.py` in the matched
-config (`jobs.bench.purejaxrl_config`), built in `--python` by benchmarks/profile_hlo.py. Both in
-the bench's two settings: `issue` (an update every step, batch 32) and `study` (an update
-every 10 steps, batch 128). Per part: jaxpr equations, HLO instructions outside fusions,
-fusions, instructions inside them, while and conditional ops, and estimated flops and bytes
-(profile_hlo.py says how each is counted), all of the training scan's body; then XLA's
-cost_analysis of each whole program.
+npvdqn: the period program of the bench's DQN row (`timed_config`: CartPole, 1 seed or
+`--seeds`, evaluations off), compiled as `runners.compiled.compile_period` compiles it; its
+step's parts are the named scopes of `runners.step.PARTS`. PureJaxRL: `jax.vmap(train)` of its
+`dqn.py` in the matched config (`jobs.bench.purejaxrl_config`), built in `--python` by
+benchmarks/profile_hlo.py. Both in the bench's two settings: `issue` (an update every step,
+batch 32) and `study` (an update every 10 steps, batch 128). Per part: jaxpr equations, HLO
+instructions outside fusions, fusions, instructions inside them, while and conditional ops, and
+estimated flops and bytes (profile_hlo.py says how each is counted), all of the training scan's
+body; then XLA's cost_analysis of each whole program.
 """
 
 from __future__ import annotations
@@ -35,8 +35,8 @@ FIELDS = ("jaxpr", "hlo", "fusions", "fused", "while", "conditional", "flops", "
 CHILD = Path(__file__).resolve().with_name("profile_hlo.py")
 
 
-def npvdqn_profile(settings: str, steps: int) -> dict:
-    config = timed_config(settings, "cartpole", "dqn", 1, steps)
+def npvdqn_profile(settings: str, steps: int, seeds: int = 1) -> dict:
+    config = timed_config(settings, "cartpole", "dqn", seeds, steps)
     trainer, keys = make_trainer(config), seed_keys(config)
     runners = init_runners(trainer, keys)
     with unrolled_threefry():
@@ -45,9 +45,10 @@ def npvdqn_profile(settings: str, steps: int) -> dict:
                        compiled=compile_period(trainer, runners, keys))
 
 
-def purejaxrl_profile(settings: str, steps: int, path: str, python: str) -> dict:
-    config = purejaxrl_config(timed_config(settings, "cartpole", "dqn", 1, steps))
-    request = {"path": path, "config": config, "seeds": 1}
+def purejaxrl_profile(settings: str, steps: int, path: str, python: str, seeds: int = 1
+                      ) -> dict:
+    config = purejaxrl_config(timed_config(settings, "cartpole", "dqn", seeds, steps))
+    request = {"path": path, "config": config, "seeds": seeds}
     done = subprocess.run([python, str(CHILD), json.dumps(request)], capture_output=True,
                           text=True, check=True)
     return json.loads(done.stdout.splitlines()[-1])
@@ -69,7 +70,7 @@ def table(name: str, result: dict) -> list[str]:
 
 
 def main(purejaxrl: str | None = None, python: str = sys.executable,
-         settings: tuple[str, ...] = ("issue", "study"), steps: int = 20_000,
+         settings: tuple[str, ...] = ("issue", "study"), steps: int = 20_000, seeds: int = 1,
          json_out: bool = False) -> None:
     """Profile npvdqn's compiled DQN step, and PureJaxRL's beside it.
 
@@ -78,17 +79,19 @@ def main(purejaxrl: str | None = None, python: str = sys.executable,
         python: The Python that builds PureJaxRL's program (JAX, gymnax, flashbax, chex).
         settings: The bench's settings to profile (issue, study).
         steps: Environment steps per seed (the scan's length; the body does not depend on it).
+        seeds: Seeds of the run (the bench's rows have 1 or 10; the counts are of all of them).
         json_out: Print the counts as JSON.
     """
-    results = {s: {"npvdqn": npvdqn_profile(s, steps)} for s in settings}
+    results = {s: {"npvdqn": npvdqn_profile(s, steps, seeds)} for s in settings}
     if purejaxrl:
         for s in settings:
-            results[s]["purejaxrl"] = purejaxrl_profile(s, steps, purejaxrl, python)
+            results[s]["purejaxrl"] = purejaxrl_profile(s, steps, purejaxrl, python, seeds)
     if json_out:
         print(json.dumps(results))
         return
-    print(f"CartPole DQN, 1 seed; the training scan's body, per part (jax {jax.__version__}; "
-          "flops and bytes: estimates, both branches of every conditional counted)")
+    print(f"CartPole DQN, {seeds} seed{'s' * (seeds > 1)}; the training scan's body, per part "
+          f"(jax {jax.__version__}; flops and bytes: estimates, both branches of every "
+          "conditional counted)")
     for s, programs in results.items():
         print(f"{s}:")
         for name, result in programs.items():
