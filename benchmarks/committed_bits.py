@@ -1,6 +1,6 @@
 """Train committed runs again with this checkout and compare their files byte for byte:
 
-    python benchmarks/committed_bits.py [RUN_FOLDER ...] [--processes 2]
+    python benchmarks/committed_bits.py [--runs RUN_FOLDER ...] [--processes 2]
 
 A change that is meant to keep every committed run's episodes (a faster step, a refactor) is
 checked with this before it lands. Each run folder's config.json is trained again in a
@@ -8,9 +8,9 @@ temporary folder (one process per run, `--processes` runs at a time), and its ep
 evals.csv and train_log.csv must equal the committed ones byte for byte. Without folders it
 trains `RUNS`: one committed run of every kind of config in results/ (the compiled and the
 Gymnasium runner; DQN and NPV-DQN, separate and shared; the paper, intent and gap selectors;
-`largest`, `mix`, `perturb`, `hyperbolic`, three heads; an update every 1, 4 and 10 steps;
-time limits as terminations), about 40 minutes of one core. Prints one line per run and
-`identical=N differing=M`; exits with 1 where a run differs.
+`largest`, `mix`, `perturb`, `hyperbolic`, three heads; an update every 1, 4 and 10 steps; time
+limits as terminations): about 25 minutes on a 2-core machine, two at a time. Prints one line
+per run and `identical=N differing=M`; exits with 1 where a run differs.
 """
 
 from __future__ import annotations

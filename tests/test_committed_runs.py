@@ -2,9 +2,9 @@
 
 A change to the step that is meant to keep every result (a faster program, a refactor) must
 pass this; `python benchmarks/committed_bits.py` checks one committed run of every kind of
-config in the same way (about 40 minutes), and a change should pass that too before it lands.
-The run here is the cheapest one of the compiled runner: NPV-DQN with a shared trunk, the
-intent rule and the gap measure, an update every 10 steps (the second study's pilot on
+config in the same way (about 25 minutes on 2 cores), and a change should pass that too before
+it lands. The run here is the cheapest one of the compiled runner: NPV-DQN with a shared trunk,
+the intent rule and the gap measure, an update every 10 steps (the second study's pilot on
 bsuite's Catch, 5 seeds of 10,000 steps).
 """
 
