@@ -13,28 +13,32 @@ import pytest
 from npvdqn.runners.threads import ONE_THREAD_XLA_FLAGS, one_thread_environment, one_xla_thread
 
 # In a fresh interpreter: the XLA pool's threads, XLA_FLAGS and every thread's cores after
-# make_runner, and the cores before it.
+# make_runner, and the cores before it (a thread that ends while it is read is skipped).
 PROBE = """
 import collections, json, os
 cores = sorted(os.sched_getaffinity(0))
 import npvdqn
 from npvdqn.runners import make_runner
 make_runner(npvdqn.Config(env="cartpole", steps=2_000, eval_every=1_000), workers=1)
-tasks = os.listdir("/proc/self/task")
-names = collections.Counter(open(f"/proc/self/task/{t}/comm").read().strip() for t in tasks)
+names, thread_cores = collections.Counter(), set()
+for t in os.listdir("/proc/self/task"):
+    try:  # a thread that ended after the listing is left out
+        name = open(f"/proc/self/task/{t}/comm").read().strip()
+        thread_cores.add(tuple(sorted(os.sched_getaffinity(int(t)))))
+    except (FileNotFoundError, ProcessLookupError):
+        continue
+    names[name] += 1
 print(json.dumps({"xla_threads": names["tf_XLAEigen"], "flags": os.environ["XLA_FLAGS"],
-                  "cores": cores,
-                  "thread_cores": sorted({tuple(sorted(os.sched_getaffinity(int(t))))
-                                          for t in tasks})}))
+                  "cores": cores, "thread_cores": sorted(thread_cores)}))
 """
 
 
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="one core: one thread anyway")
 def test_a_one_process_run_gets_one_xla_thread_and_keeps_its_cores():
     env = {**os.environ, "XLA_FLAGS": "--xla_cpu_enable_fast_math=false"}
-    out = subprocess.run([sys.executable, "-c", PROBE], env=env, capture_output=True,
-                         text=True, check=True).stdout
-    probe = json.loads(out.splitlines()[-1])
+    done = subprocess.run([sys.executable, "-c", PROBE], env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-3000:]
+    probe = json.loads(done.stdout.splitlines()[-1])
     assert probe["xla_threads"] == 1  # the default is one per core (2 or more here)
     assert probe["flags"] == f"--xla_cpu_enable_fast_math=false {ONE_THREAD_XLA_FLAGS}"
     assert probe["thread_cores"] == [probe["cores"]]  # no thread left pinned to one core
