@@ -24,8 +24,9 @@ from pathlib import Path
 
 import tyro
 
+from npvdqn.io.results import CSV_FILES
+
 ROOT = Path(__file__).resolve().parents[1]
-FILES = ("episodes.csv", "evals.csv", "train_log.csv")
 RUNS = (
     "results/study2/tuning/frozenlake/steps-10000",
     "results/study2/pilot/catch/npv",
@@ -68,7 +69,8 @@ def differing_files(run: Path) -> list[str]:
         out = Path(tmp) / "run"
         subprocess.run([sys.executable, __file__, "--child", str(run), str(out)], check=True,
                        capture_output=True)
-        return [name for name in FILES if (out / name).read_bytes() != (run / name).read_bytes()]
+        return [name for name in CSV_FILES
+                if (out / name).read_bytes() != (run / name).read_bytes()]
 
 
 def main(runs: tuple[str, ...] = RUNS, processes: int = 2) -> None:

@@ -19,7 +19,7 @@ from PIL import Image
 import npvdqn
 from npvdqn.cli import main
 from npvdqn.config import Config, ConfigError
-from npvdqn.io import checkpoint
+from npvdqn.io import checkpoint, results
 from npvdqn.runners import host, make_runner
 from npvdqn.runners.compiled import make_trainer, seed_keys
 
@@ -28,7 +28,7 @@ from npvdqn.runners.compiled import make_trainer, seed_keys
 RUN = ["--env", "gridworld", "--seeds", "2", "--steps", "5000", "--eval-every", "500",
        "--learning-starts", "200", "--eval-episodes", "2", "--grid-max-steps", "200",
        "--checkpoint-every", "1000", "--workers", "1", "--quiet"]
-COMPARED = ("episodes.csv", "evals.csv", "train_log.csv")
+COMPARED = results.CSV_FILES
 CARTPOLE = Config(env="cartpole", seeds=2, steps=2000, eval_every=1000, learning_starts=200)
 
 

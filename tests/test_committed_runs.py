@@ -15,15 +15,15 @@ from pathlib import Path
 
 from npvdqn.api import train
 from npvdqn.config import Config
+from npvdqn.io.results import CSV_FILES
 
 RUN = Path(__file__).resolve().parents[1] / "results" / "study2" / "pilot" / "catch" / "npv"
-FILES = ("episodes.csv", "evals.csv", "train_log.csv")
 
 
 def test_a_committed_run_trained_again_is_byte_for_byte_the_same(tmp_path):
     config = Config.from_dict(json.loads((RUN / "config.json").read_text())["config"])
     train(config, out=tmp_path / "run")
-    for name in FILES:
+    for name in CSV_FILES:
         assert (tmp_path / "run" / name).read_bytes() == (RUN / name).read_bytes(), (
             f"{name} of {RUN.relative_to(RUN.parents[3])} differs when its config is trained "
             "again: the change alters committed results")
