@@ -385,14 +385,32 @@ def test_quick_json_has_the_keys(capsys):
     assert {(p["batch"], p["processes"]) for p in result["peaks"]} == {(32, 1), (128, 1)}
 
 
-def test_a_small_run_without_the_family_finds_its_rows(capsys):
+def test_a_small_run_without_the_family_finds_its_rows(monkeypatch, capsys):
     # 10 seeds x 2,000 steps is below runners.parallel.AUTO_MIN_TOTAL_STEPS: every row trains
     # in one process, and the summary must look its rows up with that count (it once asked
     # for the two processes of a full-size run and found no row: a TypeError after the timing).
+    # The rows' timings are stand-ins (real ones: test_quick_json_has_the_keys), so that the
+    # table and the ratios can be checked by hand: steps/s = 1,000 x seeds / heads.
+    import npvdqn.jobs.bench as bench
+    from npvdqn.runners.parallel import resolve_workers
+
+    def time_project(config, *, repeats, workers):
+        sps = 1_000.0 * config.seeds / config.num_horizons
+        return {"sps": sps, "sps_min": sps, "sps_max": sps, "compile_seconds": 0.0,
+                "workers": resolve_workers(workers, config.seeds, config.seeds * config.steps)}
+
+    def matmul_peak(bed, hidden, *, batch, processes, repetitions, iterations):
+        return {"bed": bed, "batch": batch, "processes": processes, "gflops": 100.0,
+                "gflops_min": 100.0, "gflops_max": 100.0, "repetitions": repetitions}
+
+    monkeypatch.setattr(bench, "time_project", time_project)
+    monkeypatch.setattr(bench, "matmul_peak", matmul_peak)
     argv = ["bench", "--steps", "2000", "--repeats", "1", "--sb3-repeats", "0", "--no-family",
             "--no-study", "--matmul-repeats", "1"]
     assert main(argv) == 0
     printed = capsys.readouterr().out
     assert "SB3: not asked (--sb3-repeats 0)" in printed
     assert "| issue | gridworld | npv-shared | 10 | 1 |" in printed
-    assert "same-round ratio npv_1seed / dqn_1seed:" in printed
+    assert "| issue | cartpole | dqn | 10 | 2 |" not in printed  # no worker rows at this size
+    assert "same-round ratio npv_1seed / dqn_1seed: 0.50" in printed
+    assert "same-round ratio npv-shared_1seed / dqn_1seed: 0.50" in printed
