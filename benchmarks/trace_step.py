@@ -16,8 +16,8 @@ thunks that do the same work, not these times with the bench's. The trace keeps 
 number of events: where it dropped some, a thunk's executions are fewer than the steps, and
 its time per execution is still its mean over those recorded.
 
-This file imports JAX only at the top, so that PureJaxRL's Python (which need not have
-npvdqn) runs it as its child: `python trace_step.py --child REQUEST_JSON`.
+This file imports only the standard library at the top, so that PureJaxRL's Python (which
+need not have npvdqn) runs it as its child: `python trace_step.py --child REQUEST_JSON`.
 """
 
 from __future__ import annotations
@@ -33,8 +33,8 @@ import tempfile
 import time
 from pathlib import Path
 
-RUNNERS = Path(__file__).resolve().parents[1] / "src" / "npvdqn" / "runners"
-BENCH = RUNNERS.parent / "jobs" / "bench"
+# npvdqn's PureJaxRL child (stdlib and JAX only), for its script loader and thread flags.
+PUREJAXRL_CHILD = Path(__file__).resolve().parents[1] / "src/npvdqn/jobs/bench/purejaxrl.py"
 LEARNING_STARTS = 100
 
 
@@ -86,33 +86,35 @@ def purejaxrl_child(request: dict) -> dict:
     """In PureJaxRL's Python: its train, vmapped over seeds, profiled."""
     import importlib.util
 
-    def module(name, path):
-        spec = importlib.util.spec_from_file_location(name, path)
-        loaded = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(loaded)
-        return loaded
-
-    module("threads", RUNNERS / "threads.py").one_xla_thread()
+    spec = importlib.util.spec_from_file_location("purejaxrl_child", PUREJAXRL_CHILD)
+    child = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(child)
+    child._module("npvdqn_threads", child.THREADS).one_xla_thread()
     import jax
 
-    script = module("purejaxrl_child", BENCH / "purejaxrl.py").load_script(request["path"])
+    script = child.load_script(request["path"])
     keys = jax.random.split(jax.random.PRNGKey(0), request["seeds"])
     train = jax.jit(jax.vmap(script.make_train(request["config"])))
     return profile(lambda: train(keys), train.lower(keys).compile().as_text())
 
 
-def npvdqn_profile(seeds: int, steps: int) -> dict:
-    """npvdqn's period program (as `compile_period` compiles it), profiled."""
+def traced_config(seeds: int, steps: int):
+    """The bench's CartPole DQN config, learning from step LEARNING_STARTS."""
     import dataclasses
 
+    from npvdqn.jobs.bench import timed_config
+
+    return dataclasses.replace(timed_config("issue", "cartpole", "dqn", seeds, steps),
+                               learning_starts=LEARNING_STARTS)
+
+
+def npvdqn_profile(config) -> dict:
+    """npvdqn's period program of `config` (as `compile_period` compiles it), profiled."""
     import jax.numpy as jnp
 
-    from npvdqn.jobs.bench import timed_config
     from npvdqn.runners.base import seed_keys
     from npvdqn.runners.compiled import compile_period, init_runners, make_trainer
 
-    config = dataclasses.replace(timed_config("issue", "cartpole", "dqn", seeds, steps),
-                                 learning_starts=LEARNING_STARTS)
     trainer, keys = make_trainer(config), seed_keys(config)
     period = compile_period(trainer, init_runners(trainer, keys), keys)
     return profile(lambda: period(init_runners(trainer, keys), keys, jnp.int32(0)),
@@ -135,16 +137,13 @@ def main(seeds: int = 10, steps: int = 2_000, top: int = 20, purejaxrl: str | No
     from npvdqn.runners.threads import one_xla_thread
 
     one_xla_thread()
+    config = traced_config(seeds, steps)  # a ConfigError before anything is printed
     print(f"CartPole DQN, issue settings, {seeds} seed(s) in one process, one XLA thread, "
           f"learning from step {LEARNING_STARTS}")
-    print_profile("npvdqn", npvdqn_profile(seeds, steps), steps=steps, top=top)
+    print_profile("npvdqn", npvdqn_profile(config), steps=steps, top=top)
     if purejaxrl:
-        import dataclasses
+        from npvdqn.jobs.bench import purejaxrl_config
 
-        from npvdqn.jobs.bench import purejaxrl_config, timed_config
-
-        config = dataclasses.replace(timed_config("issue", "cartpole", "dqn", seeds, steps),
-                                     learning_starts=LEARNING_STARTS)
         request = {"path": purejaxrl, "config": purejaxrl_config(config), "seeds": seeds}
         done = subprocess.run([python, __file__, "--child", json.dumps(request)],
                               stdout=subprocess.PIPE, text=True, check=True)
@@ -158,4 +157,10 @@ if __name__ == "__main__":
     else:
         import tyro
 
-        tyro.cli(main)
+        from npvdqn.errors import ConfigError
+
+        try:
+            tyro.cli(main)
+        except ConfigError as error:  # bad input: one line, exit code 2
+            print(f"trace_step: {error}", file=sys.stderr)
+            raise SystemExit(2) from None
