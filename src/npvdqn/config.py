@@ -17,7 +17,7 @@ from npvdqn.envs.registry import GYMNASIUM_PREFIX, check_env_name
 from npvdqn.errors import ConfigError
 
 # Each set of allowed values once: the type of its field, and the tuple validation reads.
-Algo = Literal["dqn", "npv"]
+Algo = Literal["dqn", "npv", "ppo", "npv-ppo"]
 Rule = Literal["paper", "intent"]
 Ambiguity = Literal["range", "gap"]
 Layout = Literal["separate", "shared"]
@@ -28,6 +28,17 @@ ALGOS, RULES, AMBIGUITIES, LAYOUTS, LOSSES, ACTINGS, PRIORITIES = (
     get_args(t) for t in (Algo, Rule, Ambiguity, Layout, Loss, Acting, Priority))
 OnDivergence = Literal["stop", "warn"]
 ON_DIVERGENCE = get_args(OnDivergence)
+Activation = Literal["tanh", "relu"]
+ACTIVATIONS = get_args(Activation)
+SHORT_HORIZON_ALGOS = ("npv", "npv-ppo")  # the algos that learn the discounts of gamma_short
+PPO_ALGOS = ("ppo", "npv-ppo")
+PPO_ACTINGS = ("npv", "largest", "mix", "perturb")  # docs/decisions.md, "PPO's two horizons"
+DQN_ONLY = ("hidden", "lr", "loss", "huber_delta", "double_q", "dueling", "n_step", "per",
+            "per_alpha", "per_beta", "per_priority", "hyperbolic_k", "buffer_size",
+            "batch_size", "learning_starts", "train_every", "target_update_every",
+            "truncation_is_termination", "eps_start", "eps_end", "exploration_fraction")
+"""The fields that mean nothing for PPO (replay, targets, ε-greedy, the Q-network's own size
+and rate): a PPO config refuses any of them away from its default."""
 INT32_MAX = 2**31 - 1  # the compiled program counts steps and replay slots in int32
 
 __all__ = ["Config", "ConfigError", "validate"]
@@ -43,7 +54,9 @@ class Config:
     `gymnax:ID` (a gymnax env, compiled like the built-in beds)."""
     algo: Algo = "npv"
     """`dqn`: one Q-function; `npv`: adds the short-horizon heads (`gamma_short`) and an acting
-    rule (`acting`) over all heads."""
+    rule (`acting`) over all heads; `ppo`: PPO for discrete actions (the `ppo_*` fields,
+    PureJaxRL's `ppo.py`); `npv-ppo`: PPO with a critic per discount of `gamma_short` too, each
+    with its own GAE, and the acting rule translated to policies (docs/decisions.md)."""
     seeds: int = 10
     """Number of independent runs (restarts), batched in one compiled program. >= 1."""
     seed: int = 0
@@ -149,6 +162,40 @@ class Config:
     """`npvdqn train` saves the whole training state in OUT/checkpoint every this many steps
     and always at the end; 0: only at the end. 0 or a multiple of `eval_every`."""
 
+    ppo_lr: float = 2.5e-4
+    """PPO: Adam's learning rate (PureJaxRL's CartPole `LR` 2.5e-4), > 0; Adam's ε is 1e-5, as
+    there."""
+    ppo_anneal_lr: bool = True
+    """PPO: the rate falls linearly to 0 over the run's updates (PureJaxRL's `ANNEAL_LR` True)."""
+    ppo_hidden: tuple[int, ...] = (64, 64)
+    """PPO: hidden layer sizes of the actor's and of the critic's MLP (PureJaxRL's (64, 64));
+    each >= 1."""
+    ppo_activation: Activation = "tanh"
+    """PPO: the MLPs' activation, `tanh` or `relu` (PureJaxRL's `ACTIVATION` tanh)."""
+    ppo_num_envs: int = 4
+    """PPO: environments per seed, stepped together in the compiled program (PureJaxRL's
+    `NUM_ENVS` 4); `steps` and `eval_every` count all their transitions, so `eval_every` must
+    be a multiple of it. >= 1."""
+    ppo_num_steps: int = 128
+    """PPO: steps of each environment per rollout (PureJaxRL's `NUM_STEPS` 128); an update
+    every `ppo_num_envs * ppo_num_steps` transitions. >= 1."""
+    ppo_epochs: int = 4
+    """PPO: passes over each rollout (PureJaxRL's `UPDATE_EPOCHS` 4). >= 1."""
+    ppo_minibatches: int = 4
+    """PPO: minibatches per pass (PureJaxRL's `NUM_MINIBATCHES` 4); must divide
+    `ppo_num_envs * ppo_num_steps`. >= 1."""
+    ppo_gae_lambda: float = 0.95
+    """PPO: GAE's λ (PureJaxRL's `GAE_LAMBDA` 0.95), in [0, 1]."""
+    ppo_clip_eps: float = 0.2
+    """PPO: ε of the clipped objective and of the clipped value loss (PureJaxRL's `CLIP_EPS`
+    0.2). > 0."""
+    ppo_ent_coef: float = 0.01
+    """PPO: weight of the entropy bonus (PureJaxRL's `ENT_COEF` 0.01). >= 0."""
+    ppo_vf_coef: float = 0.5
+    """PPO: weight of the value loss (PureJaxRL's `VF_COEF` 0.5), each critic head's. >= 0."""
+    ppo_max_grad_norm: float = 0.5
+    """PPO: the gradient's global norm is clipped to this (PureJaxRL's `MAX_GRAD_NORM` 0.5). > 0."""
+
     grid_half_width: int = 3
     """Gridworld: half-width of the grid (positions in [-w, w]²). >= 1."""
     grid_goals: int = 20
@@ -160,7 +207,23 @@ class Config:
     @property
     def num_horizons(self) -> int:
         """1 for DQN (Q only), 1 + the short discounts' number for NPV-DQN (2 in the paper)."""
-        return 1 + len(self.gamma_short) if self.algo == "npv" else 1
+        return 1 + len(self.gamma_short) if self.algo in SHORT_HORIZON_ALGOS else 1
+
+    @property
+    def is_ppo(self) -> bool:
+        """An actor-critic run (`ppo`, `npv-ppo`): the rollout runner, not replay."""
+        return self.algo in PPO_ALGOS
+
+    @property
+    def ppo_batch(self) -> int:
+        """PPO: transitions per rollout, all of a seed's environments together."""
+        return self.ppo_num_envs * self.ppo_num_steps
+
+    @property
+    def ppo_updates(self) -> int:
+        """PPO: rollouts learnt from in the run (PureJaxRL's `NUM_UPDATES`: a last rollout cut
+        short by the run's end is not learnt from)."""
+        return self.steps // self.ppo_batch
 
     @property
     def gammas(self) -> tuple[float, ...]:
@@ -216,8 +279,9 @@ class Config:
             raise ConfigError(unknown[0], data[unknown[0]],
                               f"unknown field; known: {sorted(known)}")
         data = dict(data)
-        if "hidden" in data:
-            data["hidden"] = tuple(data["hidden"])
+        for name in ("hidden", "ppo_hidden"):
+            if name in data:
+                data[name] = tuple(data[name])
         return cls(**data)
 
 
@@ -279,8 +343,9 @@ def validate(cfg: Config) -> None:
     _in_range(cfg, "gamma", 0.0, 1.0, low_open=True, high_open=False)
     _short_discounts(cfg)
     _choice(cfg, "acting", ACTINGS)
-    if cfg.acting != "npv" and cfg.algo != "npv":
-        raise ConfigError("acting", cfg.acting, "needs algo=npv (short-horizon heads)")
+    if cfg.acting != "npv" and cfg.algo not in SHORT_HORIZON_ALGOS:
+        raise ConfigError("acting", cfg.acting, "needs algo=npv or npv-ppo (short-horizon "
+                          "heads)")
     if cfg.acting == "hyperbolic" and cfg.num_horizons < 2:
         raise ConfigError("acting", cfg.acting, "needs at least two heads (algo=npv)")
     _in_range(cfg, "mix_p", 0.0, 1.0, low_open=False, high_open=False)
@@ -321,9 +386,12 @@ def validate(cfg: Config) -> None:
     if cfg.checkpoint_every % cfg.eval_every:
         raise ConfigError("checkpoint_every", cfg.checkpoint_every,
                           f"must be 0 or a multiple of eval_every={cfg.eval_every}")
-    _at_least(cfg, "steps", cfg.learning_starts + 1, " (learning_starts + 1)")
+    # PPO learns from its first rollout on (_validate_ppo), DQN after learning_starts.
+    _at_least(cfg, "steps", 1 if cfg.is_ppo else cfg.learning_starts + 1,
+              "" if cfg.is_ppo else " (learning_starts + 1)")
     if cfg.steps % cfg.eval_every:
         raise ConfigError("steps", cfg.steps, f"must be a multiple of eval_every={cfg.eval_every}")
+    _validate_ppo(cfg)
     _at_least(cfg, "grid_half_width", 1)
     _at_least(cfg, "grid_goals", 1)
     _at_least(cfg, "grid_max_steps", 1)
@@ -335,3 +403,50 @@ def validate(cfg: Config) -> None:
         raise ConfigError("seeds", cfg.seeds, f"must be <= {INT32_MAX - cfg.seed + 1:,} with "
                           f"seed={cfg.seed:,}: the last seed, seed + seeds - 1, must be <= "
                           f"{INT32_MAX:,} (the seed keys' int32)")
+
+
+def _validate_ppo(cfg: Config) -> None:
+    """PPO's fields; a field of the other kind set away from its default is refused."""
+    defaults = Config.__dataclass_fields__
+    if not cfg.is_ppo:
+        for field in (f for f in defaults if f.startswith("ppo_")):
+            if getattr(cfg, field) != defaults[field].default:
+                raise ConfigError(field, getattr(cfg, field), "is for algo=ppo or npv-ppo, "
+                                  f"not algo={cfg.algo}")
+        return
+    for field in DQN_ONLY:
+        if getattr(cfg, field) != defaults[field].default:
+            raise ConfigError(field, getattr(cfg, field), f"is for algo=dqn or npv, not "
+                              f"algo={cfg.algo} (PPO's own fields are the ppo_* ones)")
+    if cfg.algo == "ppo" and cfg.gamma_short != defaults["gamma_short"].default:
+        raise ConfigError("gamma_short", cfg.gamma_short, "is for algo=npv-ppo (a critic per "
+                          "discount), not algo=ppo (one critic, gamma's)")
+    if cfg.on_host:
+        raise ConfigError("env", cfg.env, "PPO runs compiled environments only (cartpole, "
+                          "gridworld, gymnax:ID, toytext:ID), not gymnasium: ones")
+    _choice(cfg, "acting", PPO_ACTINGS)
+    if cfg.ambiguity != "range":
+        raise ConfigError("ambiguity", cfg.ambiguity, "PPO's selector reads log-probabilities, "
+                          "not values in reward units: allowed: range")
+    _in_range(cfg, "ppo_lr", 0.0, float("inf"), low_open=True, high_open=True)
+    if not cfg.ppo_hidden or any(isinstance(h, bool) or not isinstance(h, int) or h < 1
+                                 for h in cfg.ppo_hidden):
+        raise ConfigError("ppo_hidden", cfg.ppo_hidden, "must be one or more integers >= 1")
+    _choice(cfg, "ppo_activation", ACTIVATIONS)
+    for field in ("ppo_num_envs", "ppo_num_steps", "ppo_epochs", "ppo_minibatches"):
+        _at_least(cfg, field, 1)
+        _at_most(cfg, field, INT32_MAX, " (the compiled program's int32 counters)")
+    if cfg.ppo_batch % cfg.ppo_minibatches:
+        raise ConfigError("ppo_minibatches", cfg.ppo_minibatches,
+                          f"must divide ppo_num_envs * ppo_num_steps = {cfg.ppo_batch:,}")
+    if cfg.eval_every % cfg.ppo_num_envs:
+        raise ConfigError("eval_every", cfg.eval_every,
+                          f"must be a multiple of ppo_num_envs={cfg.ppo_num_envs}")
+    if cfg.steps < cfg.ppo_batch:
+        raise ConfigError("steps", cfg.steps, f"must be >= ppo_num_envs * ppo_num_steps = "
+                          f"{cfg.ppo_batch:,} (one rollout)")
+    _in_range(cfg, "ppo_gae_lambda", 0.0, 1.0, low_open=False, high_open=False)
+    _in_range(cfg, "ppo_clip_eps", 0.0, float("inf"), low_open=True, high_open=True)
+    _in_range(cfg, "ppo_ent_coef", 0.0, float("inf"), low_open=False, high_open=True)
+    _in_range(cfg, "ppo_vf_coef", 0.0, float("inf"), low_open=False, high_open=True)
+    _in_range(cfg, "ppo_max_grad_norm", 0.0, float("inf"), low_open=True, high_open=True)

@@ -33,6 +33,7 @@ import numpy as np
 import pandas as pd
 
 from npvdqn.config import Config, ConfigError
+from npvdqn.core.actor_critic import PPO_SHARED_METRICS
 from npvdqn.core.agent import HEAD_METRICS, SHARED_METRICS
 from npvdqn.core.schedules import epsilon_at
 from npvdqn.errors import RunFolderError
@@ -147,7 +148,8 @@ def metric_columns(config: Config) -> list[MetricColumn]:
     each head's (`HEAD_METRICS`, head by head, long first), then the shared ones."""
     per_head = [MetricColumn(field, head, h) for h, head in enumerate(head_names(config))
                 for field in HEAD_METRICS]
-    return [*per_head, *(MetricColumn(field, None, None) for field in SHARED_METRICS)]
+    shared = PPO_SHARED_METRICS if config.is_ppo else SHARED_METRICS  # PPOMetrics' own
+    return [*per_head, *(MetricColumn(field, None, None) for field in shared)]
 
 
 def train_log_table(config: Config, output) -> pd.DataFrame:
@@ -170,8 +172,15 @@ def train_log_table(config: Config, output) -> pd.DataFrame:
                 row[name] = np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
         rows.append(pd.DataFrame(row))
     table = pd.concat(rows, ignore_index=True)
-    table["epsilon"] = np.asarray(epsilon_at(config, table["step"].to_numpy() - 1))
+    table["epsilon"] = epsilon_column(config, table["step"].to_numpy())
     return table
+
+
+def epsilon_column(config: Config, steps: np.ndarray) -> np.ndarray:
+    """ε after each 1-based step of `steps`; NaN for PPO, which samples its policy instead."""
+    if config.is_ppo:
+        return np.full(len(steps), np.nan)
+    return np.asarray(epsilon_at(config, steps - 1))
 
 
 LARGE_Q = 1e6

@@ -95,7 +95,9 @@ class TensorBoardLogger:
                               step)
             writer.add_scalar("policy/short_differ_rate",
                               float(steps.differed[s, low:high].mean()), step)
-            writer.add_scalar("policy/epsilon", float(epsilon_at(self.config, step - 1)), step)
+            if not self.config.is_ppo:  # PPO samples its policy: no ε
+                writer.add_scalar("policy/epsilon", float(epsilon_at(self.config, step - 1)),
+                                  step)
 
     def close(self) -> None:
         """Flush and close every seed's event file (also done after the run's last period)."""

@@ -11,6 +11,7 @@ the same `TrainOutput`.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from functools import partial
 from typing import Any, NamedTuple, Protocol
 
 import jax
@@ -40,6 +41,18 @@ class PeriodOutput(NamedTuple):
     metrics: UpdateMetrics  # [S, eval_every, ...]
     eval_returns: jax.Array  # [S, eval_episodes]
     eval_lengths: jax.Array  # [S, eval_episodes]
+
+
+class Trainer(NamedTuple):
+    """A run as two pure functions: `init(keys[S])` and `period(runners, keys, p)`.
+
+    `period` advances every seed by `eval_every` environment steps, then evaluates; a whole run
+    is `init` followed by `period` for p = 0 … num_evals − 1. The CLI calls the compiled
+    `period` from Python once per period (progress bar, checkpoints); `make_train` scans it.
+    """
+
+    init: Callable[[jax.Array], Any]
+    period: Callable[[Any, jax.Array, jax.Array], tuple[Any, PeriodOutput]]
 
 
 class PeriodObserver(Protocol):
@@ -99,6 +112,20 @@ def eval_period_keys(keys: jax.Array, period) -> jax.Array:
     """The greedy episodes' keys of evaluation `period`, [S, E] from the seed keys [S]: a
     stream of its own, so the evaluation settings never change training."""
     return jax.vmap(lambda k: jax.random.fold_in(jax.random.fold_in(k, 1 << 30), period))(keys)
+
+
+def evaluate_greedy(config: Config, play: Callable, params: Any, keys: jax.Array, period
+                    ) -> tuple[jax.Array, jax.Array]:
+    """Evaluation `period`'s greedy episodes of every seed: returns and lengths [S, E], each
+    episode `play(params, key)` (`greedy.play_greedy`) with its keys of `eval_period_keys`."""
+    episode_keys = jax.vmap(partial(jax.random.split, num=config.eval_episodes))(
+        eval_period_keys(keys, period))
+
+    def per_seed(params_of_seed, keys_of_seed):
+        ends = jax.vmap(play, in_axes=(None, 0))(params_of_seed, keys_of_seed)
+        return ends.episode_return, ends.length
+
+    return jax.vmap(per_seed)(params, episode_keys)
 
 
 def join_periods(outputs: PeriodOutput, final: Any) -> TrainOutput:

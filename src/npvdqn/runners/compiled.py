@@ -8,6 +8,8 @@ steps followed by one evaluation. Seeds are a `vmap` inside the step; the global
 stays a scalar outside it.
 
 DQN is the same program with one horizon (H = 1); NPV-DQN has two (H = 2, long first).
+PPO (`config.is_ppo`) has a program of its own shape, `runners.rollout`'s, behind the same
+`Trainer`: `make_trainer` picks it once, and everything here and in `parallel.py` runs either.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from functools import partial
-from typing import Any, NamedTuple
+from typing import Any
 
 import flax.struct
 import jax
@@ -29,15 +31,17 @@ from npvdqn.runners.base import (
     PeriodObserver,
     PeriodOutput,
     Spaces,
+    Trainer,
     TrainOutput,
-    eval_period_keys,
+    evaluate_greedy,
     join_periods,
     loop_periods,
     seed_keys,
     stack_periods,
 )
 from npvdqn.runners.environment import env_for
-from npvdqn.runners.greedy import GreedyCarry, play_greedy
+from npvdqn.runners.greedy import GreedyCarry, greedy_act, play_greedy
+from npvdqn.runners.rollout import make_rollout_trainer
 from npvdqn.runners.step import EpisodeStats, Learner, StepRecord, make_step, zero_episode
 from npvdqn.runners.threefry import unrolled_threefry
 
@@ -56,20 +60,11 @@ class RunnerState:
     obs: jax.Array  # [D]
 
 
-class Trainer(NamedTuple):
-    """A run as two pure functions: `init(keys[S])` and `period(runners, keys, p)`.
-
-    `period` advances every seed by `eval_every` environment steps, then evaluates; a whole run
-    is `init` followed by `period` for p = 0 … num_evals − 1. The CLI calls the compiled
-    `period` from Python once per period (progress bar, checkpoints); `make_train` scans it.
-    """
-
-    init: Callable[[jax.Array], RunnerState]
-    period: Callable[[RunnerState, jax.Array, jax.Array], tuple[RunnerState, PeriodOutput]]
-
-
 def make_trainer(config: Config) -> Trainer:
-    """Build the run's pure functions for the config (jit them; they hold no Python per step)."""
+    """Build the run's pure functions for the config (jit them; they hold no Python per step):
+    the replay step's here, an actor-critic's (`config.is_ppo`) the rollout runner's."""
+    if config.is_ppo:
+        return make_rollout_trainer(config)
     env, env_params = env_for(config)
     obs_shape = env.observation_shape(env_params)
     agent = make_agent(config, env.num_actions(env_params))
@@ -103,16 +98,8 @@ def make_trainer(config: Config) -> Trainer:
         return runners.replace(learner=learners), (record, metrics)
 
     def evaluate(runners: RunnerState, keys, period) -> tuple[jax.Array, jax.Array]:
-        episode_keys = jax.vmap(partial(jax.random.split, num=config.eval_episodes))(
-            eval_period_keys(keys, period))
-
-        play = partial(play_greedy, env, env_params, agent.act)
-
-        def per_seed(params, keys_of_seed):
-            ends = jax.vmap(play, in_axes=(None, 0))(params, keys_of_seed)
-            return ends.episode_return, ends.length
-
-        return jax.vmap(per_seed)(runners.learner.agent.params, episode_keys)
+        return evaluate_greedy(config, partial(play_greedy, env, env_params, agent.act),
+                               runners.learner.agent.params, keys, period)
 
     def init(keys: jax.Array) -> RunnerState:
         return jax.vmap(init_runner)(keys)
@@ -204,8 +191,8 @@ class CompiledRunner:
 
     def _play(self, *, record: bool):
         env, env_params = self._env
-        agent = make_agent(self.config, self.spaces.num_actions)
-        return partial(play_greedy, env, env_params, agent.act, record=record)
+        act = greedy_act(self.config, self.spaces.num_actions)
+        return partial(play_greedy, env, env_params, act, record=record)
 
     def greedy_episodes(self, params, *, episodes: int, seed: int
                         ) -> tuple[np.ndarray, np.ndarray]:
