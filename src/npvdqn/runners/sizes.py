@@ -22,6 +22,7 @@ from npvdqn.errors import ConfigError
 
 STEP_RECORD_BYTES = 24  # 4 bools, 3 float32, 2 int32 (runners.step.StepRecord)
 METRICS_BYTES, METRICS_BYTES_PER_HEAD = 5, 12  # updated, sameq; loss, target_var, q_mean [H]
+PPO_METRICS_BYTES = 9  # updated, policy_loss, entropy (core.actor_critic.PPOMetrics)
 
 
 def _nbytes(tree) -> int:
@@ -38,8 +39,9 @@ def _nbytes(tree) -> int:
 
 
 def estimate(config: Config) -> dict[str, int]:
-    """Bytes the run needs at least, by part: `replay`, `networks` (online, target, Adam),
-    `other` state (environments, episode totals, keys), `outputs` (every step's records)."""
+    """Bytes the run needs at least, by part: `replay` (PPO: the rollout being filled),
+    `networks` (online, target, Adam), `other` state (environments, episode totals, keys),
+    `outputs` (every step's records)."""
     import jax
 
     from npvdqn.runners.base import seed_keys
@@ -48,7 +50,7 @@ def estimate(config: Config) -> dict[str, int]:
     state = jax.eval_shape(make_trainer(config).init, seed_keys(config))
     learner = state.learner
     replay, networks = _nbytes(learner.buffer), _nbytes(learner.agent)
-    per_step = (STEP_RECORD_BYTES + METRICS_BYTES
+    per_step = (STEP_RECORD_BYTES + (PPO_METRICS_BYTES if config.is_ppo else METRICS_BYTES)
                 + METRICS_BYTES_PER_HEAD * config.num_horizons)
     return {"replay": replay, "networks": networks,
             "other": _nbytes(state) - replay - networks,
