@@ -27,7 +27,11 @@ from pathlib import Path
 
 
 def _stand_in(name: str, **attributes) -> None:
-    if importlib.util.find_spec(name.split(".")[0]) is not None:
+    """An empty module `name` with `attributes`, unless its package is really installed."""
+    top = sys.modules.get(name.split(".")[0])
+    installed = (top.__spec__ is not None if top is not None
+                 else importlib.util.find_spec(name.split(".")[0]) is not None)
+    if installed:
         return
     module = types.ModuleType(name)
     module.__dict__.update(attributes)
