@@ -405,6 +405,14 @@ def validate(cfg: Config) -> None:
                           f"{INT32_MAX:,} (the seed keys' int32)")
 
 
+def used_fields(cfg: Config) -> tuple[str, ...]:
+    """The fields that mean something for `cfg`'s algo, in field order: a PPO config's
+    without the DQN-only ones, any other's without the `ppo_*` ones (a report lists these)."""
+    unused = DQN_ONLY if cfg.is_ppo else ()
+    return tuple(f.name for f in dataclasses.fields(cfg) if f.name not in unused
+                 and (cfg.is_ppo or not f.name.startswith("ppo_")))
+
+
 def _validate_ppo(cfg: Config) -> None:
     """PPO's fields; a field of the other kind set away from its default is refused."""
     defaults = Config.__dataclass_fields__

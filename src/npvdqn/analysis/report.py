@@ -33,7 +33,7 @@ from npvdqn.analysis.stats import (
     td_target_variance,
     verdict,
 )
-from npvdqn.config import Config
+from npvdqn.config import Config, used_fields
 from npvdqn.envs import discounted_optimal_return, optimal_return, random_policy_return
 from npvdqn.io.results import RunResult
 from npvdqn.jobs.presets import EXPERIMENTS, quick, read_experiments, read_manifest
@@ -487,7 +487,9 @@ def paper_settings_section(experiments: Experiments) -> list[str]:
     """Fields equal in every run once, then each run's own values of the others."""
     configs = {f"{e}/{r}": res.config.to_dict() for e, runs in experiments.items()
                for r, res in runs.items()}
-    fields = [f.name for f in dataclasses.fields(Config)]
+    used = {f for runs in experiments.values() for res in runs.values()
+            for f in used_fields(res.config)}
+    fields = [f.name for f in dataclasses.fields(Config) if f.name in used]
     shared = [f for f in fields if len({json.dumps(c[f]) for c in configs.values()}) == 1]
     varying = [f for f in fields if f not in shared]
     first = next(iter(configs.values()))
