@@ -128,3 +128,13 @@ def test_run_seconds_sums_every_runs_own_seconds(tmp_path):
             json.dumps({"compile_seconds": compile_s, "run_seconds": run_s}))
     (tmp_path / "d").mkdir()  # a run that never finished has no summary: not counted
     assert scores.run_seconds(tmp_path) == (2, 32.0)
+
+
+def test_the_q_bound_is_what_the_rewards_allow():
+    # +1 a step at γ = 0.99: Σ 0.99^t = 1 / 0.01 = 100 (CartPole; perturb's Q 102.37 is above).
+    assert scores.q_bound(1.0, 0.99).value == pytest.approx(100.0)
+    # Every reward ≤ −1: a return is at most its first reward, −1 (MountainCar).
+    assert scores.q_bound(-1.0, 0.99).value == -1.0
+    # One reward ≤ 1.1 an episode, the others ≤ 0: at most 1.1 (DiscountingChain).
+    assert scores.q_bound(1.1, 0.99, once=True).value == 1.1
+    assert scores.q_bound(None, 0.99) is None

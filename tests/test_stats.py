@@ -256,3 +256,12 @@ def test_paired_differences_need_the_same_seeds():
     assert [list(t) for t in stats.paired_differences([[1.0, 2.0]], [[0.5, 3.0]])] == [[0.5, -1.0]]
     with pytest.raises(ValueError, match="same seeds"):
         stats.paired_differences([[1.0, 2.0]], [[1.0]])
+
+
+def test_leave_one_out_is_d_over_the_other_tasks():
+    # Task means 1, 2, 6: without task 0 D = (2 + 6) / 2 = 4, without 1: (1 + 6) / 2 = 3.5,
+    # without 2: (1 + 2) / 2 = 1.5.
+    d = [np.array([1.0, 1.0]), np.array([1.0, 3.0]), np.array([6.0, 6.0])]
+    assert [i.estimate for i in stats.leave_one_out(d)] == [4.0, 3.5, 1.5]
+    (alone,) = stats.leave_one_out([np.array([1.0, 2.0])])
+    assert np.isnan(alone.estimate) and np.isnan(alone.low)

@@ -21,7 +21,7 @@ from npvdqn.analysis.markdown import interval, number, p_value, table, write_rep
 from npvdqn.analysis.plots import FIGURES_DIR, _save, curve_panels, figures_folder
 from npvdqn.analysis.scores import METRICS
 from npvdqn.io.results import RunResult, is_complete, read_run
-from npvdqn.jobs.presets import POWERED_AGENTS, STUDY_MANIFEST, SUITES, SuiteEnv
+from npvdqn.jobs.presets import MAX_REWARDS, POWERED_AGENTS, STUDY_MANIFEST, SUITES, SuiteEnv
 
 MARGIN = 0.05
 """The plan's equivalence margin δ (normalised)."""
@@ -41,18 +41,24 @@ class Hypothesis:
     claim: str
     x: str
     y: str
+    caveat: str = ""
+    """What a reader must know beside the verdict (not part of the registered plan)."""
+
+
+PERTURB_CAVEAT = ("agents keep their acting rule in evaluation, so `perturb`'s final score is "
+                  "that of an agent still deviating at random at its rate")
 
 
 HYPOTHESES = (
     Hypothesis("H1", "NPV-DQN differs from DQN", "npv", "dqn"),
     Hypothesis("H2", "the selector's information matters: NPV differs from random deviation "
-               "at its rate", "npv", "perturb"),
+               "at its rate", "npv", "perturb", PERTURB_CAVEAT),
     Hypothesis("H3", "the ambiguity signal matters: NPV differs from a fixed-rate short head",
                "npv", "mix"),
     Hypothesis("H4", "the auxiliary task matters: a short head that only learns changes DQN",
                "largest", "dqn"),
     Hypothesis("H5", "plain perturbation matters: random deviation changes the agent with the "
-               "auxiliary head", "perturb", "largest"),
+               "auxiliary head", "perturb", "largest", PERTURB_CAVEAT),
 )
 """results/study2/PLAN.md's hypotheses, each tested on both metrics."""
 
@@ -176,15 +182,17 @@ def answer_section(data: StudyData, rows: list[TestRow]) -> list[str]:
     lines = [f"**The answer.** {len(envs)} of {len(data.envs)} candidate environments admitted "
              f"(DQN learns there: {', '.join(e.name for e in envs)}), "
              f"{data.power.get('seeds')} seeds per cell; D is the mean over those environments "
-             "of the per-environment mean difference of normalised scores (1 = the best known "
-             f"score, 0 = random); δ = {MARGIN}."]
+             "of the per-environment mean difference of normalised scores (0 = random, 1 = "
+             "the environment's reference score, named in its table below"
+             f"{above_reference(data)}); δ = {MARGIN}."]
     for row in rows:
         if row.metric != "final":
             continue
         auc = next(r for r in rows if r.hypothesis is row.hypothesis and r.metric == "auc")
         lines.append(f"{row.hypothesis.key} ({row.hypothesis.x} − {row.hypothesis.y}): final "
                      f"D = {interval(row.difference, 3)}, {row.verdict}; "
-                     f"auc D = {interval(auc.difference, 3)}, {auc.verdict}.")
+                     f"auc D = {interval(auc.difference, 3)}, {auc.verdict}"
+                     + (f" ({row.hypothesis.caveat})." if row.hypothesis.caveat else "."))
     mde = data.power.get("mde", {})
     lines.append(f"With these seeds the smallest difference the tests find with power 0.8 at "
                  f"Holm's first level is {number(mde.get('final'), 3)} (final) and "
@@ -192,18 +200,35 @@ def answer_section(data: StudyData, rows: list[TestRow]) -> list[str]:
     return [" ".join(lines), ""]
 
 
+def above_reference(data: StudyData) -> str:
+    """"; it is not a best where … exceeds 1: ENV (agent score, …)", or "" where none does."""
+    found = []
+    for env in data.envs:
+        means = {a: float(np.mean(data.scores(env, a, "final"))) for a in POWERED_AGENTS
+                 if (env.name, a) in data.runs}
+        above = [f"{a} {v:.3f}" for a, v in means.items() if v > 1]
+        if above:
+            found.append(f"{env.name} ({', '.join(above)})")
+    return ("; it is not a best where an agent's mean final exceeds 1: " + "; ".join(found)
+            if found else "")
+
+
 def tests_section(rows: list[TestRow]) -> list[str]:
     cells = [[r.hypothesis.key, r.hypothesis.claim, r.metric,
               f"{r.hypothesis.x} − {r.hypothesis.y}", interval(r.difference, 3), p_value(r.p),
               p_value(r.p_holm), interval(r.interval90, 3), p_value(r.p_tost),
-              p_value(r.p_tost_holm), r.verdict] for r in rows]
+              p_value(r.p_tost_holm), r.verdict + (" †" if r.hypothesis.caveat else "")]
+             for r in rows]
+    caveats = sorted({(r.hypothesis.key, r.hypothesis.caveat) for r in rows if r.hypothesis.caveat})
     return ["## The pre-registered hypotheses (results/study2/PLAN.md)", "",
             "D: mean over the confirmatory environments of the seed-paired mean difference, "
             "with its 95% paired stratified-bootstrap interval. p: two-sided sign-flip test "
             "(9,999 draws); TOST: two one-sided sign-flip tests against ±δ, beside D's 90% "
             "interval. Holm within each family of ten.", "",
             *table(["", "claim", "metric", "pair", "D [95% CI]", "p", "p (Holm)",
-                     "D [90% CI]", "p TOST", "p TOST (Holm)", "verdict"], cells)]
+                     "D [90% CI]", "p TOST", "p TOST (Holm)", "verdict"], cells),
+            *([f"† {' and '.join(k for k, _ in caveats)}: {caveats[0][1]} (the plan stands as "
+               "registered).", ""] if caveats else [])]
 
 
 def secondary_section(data: StudyData) -> list[str]:
@@ -229,7 +254,14 @@ def exploratory_section(data: StudyData) -> list[str]:
                            for m in METRICS)] for h in pairs]
     iqm_rows = [[label(a), *(interval(stats.aggregate_iqm_ci(
         [data.scores(e, a, m) for e in envs]), 3) for m in METRICS)] for a in agents]
+    loo = [row for h in HYPOTHESES if envs and data.complete(envs, h.x, h.y)
+           for row in scores.leave_one_out_rows(
+               h.key, f"{h.x} − {h.y}", [e.name for e in envs],
+               {m: stats.task_means_ci(differences(data, h, m, envs)) for m in METRICS},
+               {m: stats.leave_one_out(differences(data, h, m, envs)) for m in METRICS})]
     return ["## Exploratory (no tests, no verdicts)", "",
+            scores.LEAVE_ONE_OUT_INTRO, "",
+            *table(["", "pair", "left out", *(f"D {m} [95% CI]" for m in METRICS)], loo),
             "γ' sensitivity: D (as above, seed-paired, 95% interval) of NPV-DQN at γ' 0.5 and "
             "0.9 against NPV-DQN at γ' 0.7 and against DQN.", "",
             *table(["x", "y", *(f"D {m} [95% CI]" for m in METRICS)], d_rows),
@@ -266,9 +298,9 @@ def admission_section(data: StudyData) -> list[str]:
 PER_ENV_INTRO = (
     "Normalised final and auc (mean [95% CI] over seeds); differs: the share of training steps "
     "whose action was not argmax Q (ε-random steps count as not differing); Q: the mean "
-    "predicted Q of the taken actions in the last training bin (seed mean), against the best "
-    "return: ↑ marks a Q above it, which no return can reach where the rewards are never "
-    "negative.")
+    "predicted Q of the taken actions in the last training bin (seed mean); ↑ marks a Q above "
+    "the bound that the environment's rewards put on every discounted return (printed under "
+    "its heading), which no return can reach.")
 
 
 def per_env_rows(data: StudyData, env: SuiteEnv) -> list[list[str]]:
@@ -281,17 +313,26 @@ def per_env_rows(data: StudyData, env: SuiteEnv) -> list[list[str]]:
                      interval(stats.mean_ci(data.scores(env, agent, "final")), 3),
                      interval(stats.mean_ci(data.scores(env, agent, "auc")), 3),
                      f"{100 * float(run.summary.get('short_differ_frac', 0.0)):.1f}%",
-                     scores.q_cell(run, data.normalisation[env.name]["best"])])
+                     scores.q_cell(run, env_q_bound(env, run.config.gamma))])
     return rows
+
+
+def env_q_bound(env: SuiteEnv, gamma: float) -> scores.QBound | None:
+    """The Q bound of `env` (its rewards in `presets.MAX_REWARDS`), or None."""
+    found = MAX_REWARDS.get(env.env)
+    return scores.q_bound(found[0], gamma, once=found[1]) if found else None
 
 
 def per_env_table(data: StudyData, env: SuiteEnv) -> scores.EnvTable:
     entry, tuning = data.normalisation[env.name], data.tuning[env.name]
     kind = "confirmatory" if tuning["admitted"] else "not admitted"
     steps = tuning["settings"].get("steps", env.steps)
+    gamma = next(r.config.gamma for (name, _), r in data.runs.items() if name == env.name)
     return scores.EnvTable(f"{env.name} (`{env.env}`, {steps:,} steps, {kind})",
-                           f"Random {entry['random']:.3f}, best {entry['best']:.3f} "
-                           f"({entry['best_source']}). {scores.sentence(env.why)}",
+                           f"Random {entry['random']:.3f}; 1 = the reference "
+                           f"{entry['best']:.3f} ({entry['best_source']}). "
+                           f"{scores.sentence(env.why)} "
+                           f"{scores.q_bound_sentence(env_q_bound(env, gamma))}",
                            ["agent", "seeds", "final", "auc", "differs", "Q"],
                            per_env_rows(data, env))
 

@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from npvdqn.analysis.markdown import number, table
+from npvdqn.analysis.markdown import interval, number, table
 from npvdqn.io.results import RunResult
 
 METRICS = {"final": "final greedy score", "auc": "area under the greedy curve"}
@@ -42,11 +42,37 @@ def last_q(run: RunResult) -> float:
     return float(run.train_log.groupby("seed")["q_mean_long"].last().mean())
 
 
-def q_cell(run: RunResult, best: float) -> str:
-    """`last_q`, marked ↑ when above the best return (no return can reach it where the rewards
-    are never negative)."""
+class QBound(NamedTuple):
+    """An upper bound on every discounted return of an environment, and why it holds."""
+
+    value: float
+    why: str
+
+
+def q_bound(max_reward: float | None, gamma: float, *, once: bool = False) -> QBound | None:
+    """The bound on Q that the rewards give: with every reward ≤ r ≤ 0, a return is at most its
+    first reward, so Q ≤ r; with one positive reward of at most r an episode and the others
+    ≤ 0, Q ≤ r; otherwise Σ γ^t r = r / (1 − γ). None where the largest reward is unknown."""
+    if max_reward is None:
+        return None
+    if max_reward <= 0:
+        return QBound(max_reward, f"every reward ≤ {max_reward:g}")
+    if once:
+        return QBound(max_reward, f"one reward ≤ {max_reward:g} an episode, the others ≤ 0")
+    return QBound(max_reward / (1 - gamma), f"1/(1−γ) × {max_reward:g}, γ = {gamma:g}")
+
+
+def q_cell(run: RunResult, bound: QBound | None) -> str:
+    """`last_q`, marked ↑ when above `bound` (no discounted return can reach it)."""
     q = last_q(run)
-    return number(q) + (" ↑" if q > best else "")
+    return number(q) + (" ↑" if bound is not None and q > bound.value else "")
+
+
+def q_bound_sentence(bound: QBound | None) -> str:
+    """What the per-environment paragraph says of the Q bound."""
+    if bound is None:
+        return "Q bound: none known (no ↑ marks)."
+    return f"Q ≤ {number(bound.value)} ({bound.why})."
 
 
 def agent_cell(label: str, run: RunResult) -> str:
@@ -87,3 +113,20 @@ def per_env_section(intro: str, envs: Iterable[EnvTable]) -> list[str]:
 def sentence(text: str) -> str:
     """`text` with a capital first letter and a full stop."""
     return f"{text[:1].upper()}{text[1:]}."
+
+
+LEAVE_ONE_OUT_INTRO = (
+    "Leave one environment out: each hypothesis's D over the confirmatory environments but one, "
+    "with its 95% interval, for each environment left out in turn (`all`: none left out). A "
+    "verdict that holds only with one environment in rests on that environment.")
+
+
+def leave_one_out_rows(key: str, pair: str, envs: list[str], everything: dict,
+                       without: dict) -> list[list[str]]:
+    """The leave-one-out table's rows of one hypothesis: D over all environments, then without
+    each; `everything` and `without` map each metric to its interval, and to one per env."""
+    metrics = list(everything)
+    rows = [[key, pair, "all", *(interval(everything[m], 3) for m in metrics)]]
+    rows += [[key, pair, env, *(interval(without[m][i], 3) for m in metrics)]
+             for i, env in enumerate(envs)]
+    return rows

@@ -521,6 +521,15 @@ def task_means_ci(per_task: Sequence[Sequence[float]], confidence: float = CONFI
     return _bootstrap(tasks, statistic, float(mean_of_task_means(tasks)), confidence)
 
 
+def leave_one_out(per_task: Sequence[Sequence[float]], confidence: float = CONFIDENCE
+                  ) -> list[Interval]:
+    """For each task, D over the other tasks (`task_means_ci`): how much D rests on that one
+    task. With one task there is nothing left: its interval is all NaN."""
+    nan = Interval(float("nan"), float("nan"), float("nan"))
+    return [task_means_ci([t for j, t in enumerate(per_task) if j != i], confidence)
+            if len(per_task) > 1 else nan for i in range(len(per_task))]
+
+
 def _all_signs(size: int) -> np.ndarray:
     """Every vector of ±1 of this size, [2**size, size]."""
     bits = (np.arange(2**size)[:, None] >> np.arange(size)) & 1

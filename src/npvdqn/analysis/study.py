@@ -31,12 +31,14 @@ from npvdqn.analysis.scores import (
     greedy_curves,
     normalise,
     per_env_section,
+    q_bound,
+    q_bound_sentence,
     q_cell,
     sentence,
     training_minutes,
 )
 from npvdqn.io.results import RunResult, is_complete, read_run
-from npvdqn.jobs.presets import AGENTS, STUDY_MANIFEST, SUITES
+from npvdqn.jobs.presets import AGENTS, MAX_REWARDS, STUDY_MANIFEST, SUITES
 
 
 @dataclass(frozen=True)
@@ -328,8 +330,8 @@ PER_ENV_INTRO = (
     "Raw: the mean final greedy return over seeds. Normalised final score: mean, IQM and 95% "
     "bootstrap interval of the mean over seeds. Q' acted, differs: shares of training steps, "
     "as above. Q: the mean predicted Q of the taken actions in the last training bin (seed "
-    "mean), beside the best return; ↑ marks a Q above the best return, which no return can "
-    "reach where the rewards are never negative.")
+    "mean); ↑ marks a Q above the bound that the environment's rewards put on every discounted "
+    "return (printed under its heading), which no return can reach.")
 PER_ENV_HEADER = ["agent", "raw final", "final (mean [95% CI])", "final IQM",
                   "AUC (mean [95% CI])", "Q' acted", "differs", "Q"]
 
@@ -346,15 +348,23 @@ def per_env_rows(data: StudyData, env: str) -> list[list[str]]:
                      interval(stats.mean_ci(final)), number(float(stats.iqm(final))),
                      interval(stats.mean_ci(scores(data, env, agent, "auc"))),
                      f"{100 * acting_rate(run):.1f}%", f"{100 * differ_rate(run):.1f}%",
-                     q_cell(run, data.normalisation[env]["best"])])
+                     q_cell(run, env_q_bound(data, env, run.config.gamma))])
     return rows
+
+
+def env_q_bound(data: StudyData, env: str, gamma: float):
+    """The Q bound of `env` (its rewards in `presets.MAX_REWARDS`), or None."""
+    found = MAX_REWARDS.get(data.normalisation[env]["env"])
+    return q_bound(found[0], gamma, once=found[1]) if found else None
 
 
 def per_env_table(data: StudyData, env: str) -> EnvTable:
     entry = data.normalisation[env]
+    gamma = data.runs[next(k for k in data.runs if k[0] == env)].config.gamma
     return EnvTable(f"{env} (`{entry['env']}`, {entry['steps']:,} steps)",
                     f"Random {entry['random']:.3f}, best {entry['best']:.3f}. "
-                    f"{sentence(entry['why'])}", PER_ENV_HEADER, per_env_rows(data, env))
+                    f"{sentence(entry['why'])} {q_bound_sentence(env_q_bound(data, env, gamma))}",
+                    PER_ENV_HEADER, per_env_rows(data, env))
 
 
 def study_settings_section(data: StudyData) -> list[str]:

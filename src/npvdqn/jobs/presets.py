@@ -233,6 +233,26 @@ SUITES["powered"] = (
 """The second study's candidates (results/study2/PLAN.md): which of them are confirmatory is
 decided by the admission rule on DQN's tuning runs."""
 
+MAX_REWARDS: dict[str, tuple[float, bool]] = {
+    "cartpole": (1.0, False),  # +1 a step
+    "gridworld": (0.0, False),  # minus the distance to the goal
+    "gymnax:Acrobot-v1": (0.0, False),  # −1 a step, 0 on the swing-up
+    "gymnax:MountainCar-v0": (-1.0, False),  # −1 every step
+    "gymnax:Catch-bsuite": (1.0, True),  # ±1 when the ball lands, 0 before
+    "gymnax:DiscountingChain-bsuite(mapping_seed=2)": (1.1, True),  # one chain's payment
+    "gymnax:FourRooms-misc": (1.0, True),  # +1 on reaching the goal, which ends the episode
+    "toytext:CliffWalking-v1": (-1.0, False),  # −1 a step, −100 into the cliff
+    "toytext:Taxi-v4": (20.0, True),  # +20 for the drop-off that ends it; −1, −10 otherwise
+    "toytext:FrozenLake-v1": (1.0, True),  # +1 at the goal, which ends the episode
+    **{f"gymnax:{game}-MinAtar": (1.0, False)
+       for game in ("Asterix", "Breakout", "Freeway", "SpaceInvaders")},  # +1 an event
+}
+"""Each study environment's largest one-step reward, and whether a positive reward is paid at
+most once an episode with every other reward ≤ 0 (`analysis.scores.q_bound`: the bound that
+the per-environment tables' ↑ marks read). DeepSea (its noisy rewards) and UmbrellaChain (its
+±1 distractors) have none here: no ↑ marks there."""
+
+
 RANDOM_EPISODES = 10_000
 """Episodes of the uniform random policy that measure each environment's random score."""
 
