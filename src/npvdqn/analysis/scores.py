@@ -12,6 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from npvdqn.analysis import stats
 from npvdqn.analysis.markdown import interval, number, table
 from npvdqn.io.results import RunResult
 
@@ -116,7 +117,7 @@ def sentence(text: str) -> str:
 
 
 LEAVE_ONE_OUT_INTRO = (
-    "Leave one environment out: each hypothesis's D over the confirmatory environments but one, "
+    "Leave one environment out: each hypothesis's D over its environments but one, "
     "with its 95% interval, for each environment left out in turn (`all`: none left out). A "
     "verdict that holds only with one environment in rests on that environment.")
 
@@ -125,8 +126,11 @@ def leave_one_out_rows(key: str, pair: str, envs: list[str], everything: dict,
                        without: dict) -> list[list[str]]:
     """The leave-one-out table's rows of one hypothesis: D over all environments, then without
     each; `everything` and `without` map each metric to its interval, and to one per env."""
+    def cell(i: stats.Interval) -> str:
+        return interval(i, 3) if np.isfinite(i.estimate) else "—"
+
     metrics = list(everything)
-    rows = [[key, pair, "all", *(interval(everything[m], 3) for m in metrics)]]
-    rows += [[key, pair, env, *(interval(without[m][i], 3) for m in metrics)]
+    rows = [[key, pair, "all", *(cell(everything[m]) for m in metrics)]]
+    rows += [[key, pair, env, *(cell(without[m][i]) for m in metrics)]
              for i, env in enumerate(envs)]
     return rows

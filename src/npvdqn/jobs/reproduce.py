@@ -20,6 +20,7 @@ from typing import Annotated
 
 import tyro
 
+from npvdqn.analysis.spec import SPEC_FILE
 from npvdqn.config import Config
 from npvdqn.io.results import holds_this_run, provenance, write_json
 from npvdqn.jobs.presets import (
@@ -166,7 +167,11 @@ def report(out: Path = Path("results/paper")) -> Path:
         from npvdqn.jobs.study import check_readable
 
         check_readable(Path(out))  # a damaged study.json or normalisation.json: one line
-        if (Path(out) / "tuning.json").is_file():  # the second, powered study
+        if (Path(out) / SPEC_FILE).is_file():  # a study from a spec (npvdqn study --spec)
+            from npvdqn.analysis.spec_report import write_spec_report
+
+            path = write_spec_report(Path(out))
+        elif (Path(out) / "tuning.json").is_file():  # the second, powered study
             from npvdqn.analysis.powered import write_powered_report
 
             path = write_powered_report(Path(out))

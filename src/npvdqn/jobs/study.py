@@ -27,6 +27,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
+import numpy as np
+
+from npvdqn.analysis.spec import SPEC_FILE, EnvSpec, StudySpec, load_spec
 from npvdqn.config import Config, ConfigError
 from npvdqn.errors import Interrupted, RunFolderError
 from npvdqn.io.results import holds_this_run, provenance, read_run, write_json
@@ -253,7 +256,10 @@ def check_readable(out: Path) -> dict:
     cells = manifest.get("cells", {})
     bad = [label for label, cell in cells.items() if not isinstance(cell, dict)
            or not all(isinstance(cell.get(k), str) for k in ("env", "agent", "path"))]
-    if manifest.get("suite") not in SUITES or bad:
+    if manifest.get("suite") == "spec" and not (Path(out) / SPEC_FILE).is_file():
+        raise RunFolderError(f"invalid out={str(out)!r}: a spec study without its {SPEC_FILE}; "
+                             "run `npvdqn study --spec FILE` again")
+    if manifest.get("suite") not in (*SUITES, "spec") or bad:
         what = f"cell {bad[0]!r} lacks env, agent or path" if bad else \
             f"suite {manifest.get('suite')!r} is not one of {', '.join(SUITES)}"
         raise RunFolderError(f"{path} is damaged ({what}); remove it and run the study again")
@@ -279,10 +285,14 @@ def _check_kind(out: Path, manifest: dict | None, kind: dict, *, overwrite: bool
     return {**kind, "cells": {}}
 
 
+DEFAULT_OUT = Path("results/study")
+
+
 @holds_folder("out")  # one process per folder (npvdqn.util.lock)
 def study(suite: Suite = "core", agents: tuple[str, ...] = (),
-          out: Path = Path("results/study"), quick: bool = False, pilot: bool = False,
-          address: str | None = None, overwrite: bool = False) -> Path:
+          out: Path = DEFAULT_OUT, quick: bool = False, pilot: bool = False,
+          address: str | None = None, overwrite: bool = False, spec: Path | None = None
+          ) -> Path:
     """Train every agent on every environment of a suite (10 seeds a cell), then report.
 
     Args:
@@ -300,7 +310,15 @@ def study(suite: Suite = "core", agents: tuple[str, ...] = (),
         address: A Ray cluster's address (`auto`: the one this machine belongs to); default:
             a local Ray on this machine's cores.
         overwrite: Retrain finished cells, and replace a study of another suite or budget.
+        spec: A study file (TOML: environments, agents, seeds, hypotheses; docs/studies.md)
+            to run instead of a suite; give it its own --out.
     """
+    if spec is not None:
+        given = [f"--{k}" for k, v in (("suite", suite != "core"), ("agents", agents),
+                                       ("quick", quick), ("pilot", pilot)) if v]
+        if given:
+            raise ConfigError("spec", str(spec), f"names its own study; drop {' '.join(given)}")
+        return _spec_study(spec, out, address=address, overwrite=overwrite)
     if suite == "powered":
         raise ConfigError("suite", suite, "is run by npvdqn.jobs.powered.powered_study (npvdqn "
                                           "study --suite powered)")
@@ -389,3 +407,139 @@ def _pilot_table(cells: list[Cell], out: Path) -> None:
               f"{table[cell.env.name]['short_frac_of_greedy_steps']:.4f} of the greedy ones "
               f"(seeds {PILOT_SEED}-{PILOT_SEED + PILOT_SEEDS - 1})", flush=True)
     write_json(Path(out) / "pilot.json", table)
+
+
+# ---- a study from a spec (`npvdqn study --spec FILE`, npvdqn.analysis.spec) ----
+
+SPEC_PILOT_SEED = 1000
+"""The power rule's pilot seeds start here (the study's own seeds start at 0)."""
+SPEC_PILOT = "pilot"
+
+
+def _spec_env(env: EnvSpec) -> SuiteEnv:
+    """The spec's environment as the engine's cells name it."""
+    return SuiteEnv(env.name, env.env, env.steps, env.best, env.best_source, "",
+                    tuple(env.fields.items()))
+
+
+def _spec_cells(spec: StudySpec, seeds: int, *, seed: int = 0, stage: str = RUNS_DIR,
+                agents: tuple[str, ...] = ()) -> list[Cell]:
+    chosen = [a for a in spec.agents if not agents or a.name in agents]
+    cells = [Cell(_spec_env(e), a.name, spec.config(e, a, seeds=seeds, seed=seed), stage)
+             for e in spec.environments for a in chosen]
+    return sorted(cells, key=lambda c: -c.work)
+
+
+def _spec_normalisation(spec: StudySpec, cells: list[Cell], out: Path) -> dict:
+    """normalisation.json: the spec's random score where it gives one, else measured."""
+    given = {e.name: e for e in spec.environments if e.random is not None}
+    table = measure_random([c for c in cells if c.env.name not in given], out) \
+        if len(given) < len(spec.environments) else {}
+    for name, env in given.items():
+        table[name] = {"env": env.env, "given": True, "random": env.random, "random_se": 0.0,
+                       "best": env.best, "best_source": env.best_source, "steps": env.steps}
+    write_json(Path(out) / NORMALISATION, table)
+    return table
+
+
+def _spec_seeds(spec: StudySpec, out: Path, normalisation: dict, record: dict) -> int:
+    """The seeds of a cell: the spec's number, or its power rule from a pilot of every
+    hypothesis's agents (power.json): the smallest N in [min, max] whose minimum detectable
+    D, at power 0.8 and Holm's first level over the largest family, is at most each
+    hypothesis's δ, from the pilot's per-environment variances of its metric."""
+    rule = spec.seeds
+    if not rule.pilot:
+        return rule.count
+    from npvdqn.analysis import stats
+    from npvdqn.analysis.scores import greedy_curves, normalise
+
+    agents = tuple(dict.fromkeys(a for h in spec.hypotheses for a in (h.x, h.y)))
+    cells = _spec_cells(spec, rule.pilot, seed=SPEC_PILOT_SEED, stage=SPEC_PILOT, agents=agents)
+    todo = [c for c in cells if not is_finished(c, out)]
+    failed = run_cells(todo, out, record=record) if todo else []
+    if failed:
+        raise RunFolderError(f"{len(failed)} pilot run(s) failed: {', '.join(failed)}; run "
+                             "the same command again to retry them")
+    variances: dict[str, dict[str, float]] = {}
+    for metric in {h.metric for h in spec.hypotheses}:
+        for env in spec.environments:
+            per_agent = []
+            for cell in (c for c in cells if c.env.name == env.name):
+                curves = normalise(greedy_curves(read_run(cell.path(out)))[1],
+                                   normalisation[env.name])
+                values = curves[:, -1] if metric == "final" else curves.mean(axis=1)
+                per_agent.append(float(np.var(values, ddof=1)))
+            variances.setdefault(metric, {})[env.name] = float(np.mean(per_agent))
+    families = [h.family for h in spec.hypotheses]
+    alpha = stats.ALPHA / max(families.count(f) for f in families)
+    seeds = max(stats.seeds_for(list(variances[h.metric].values()), h.delta, alpha=alpha,
+                                low=rule.low, high=rule.high) for h in spec.hypotheses)
+    write_json(Path(out) / "power.json", {"variances": variances, "alpha": alpha, "power": 0.8,
+                                          "seeds": seeds, "pilot_seeds": rule.pilot})
+    print(f"study: power rule: {seeds} seeds a cell (pilot of {rule.pilot} seeds)", flush=True)
+    return seeds
+
+
+def _spec_study(spec: Path | dict | StudySpec, out: Path, *, address: str | None = None,
+                overwrite: bool = False) -> Path:
+    """The body of `spec_study`, under the folder's lock."""
+    start = time.perf_counter()
+    spec = spec if isinstance(spec, StudySpec) else load_spec(spec)
+    out = Path(out)
+    if out == DEFAULT_OUT:
+        raise ConfigError("out", str(out), "is the core study's folder; give a spec study its "
+                                           "own --out")
+    if out.exists() and not out.is_dir():
+        raise ConfigError("out", str(out), "is a file; give a folder path")
+    kind = {"suite": "spec", "name": spec.name, "quick": False, "pilot": False}
+    manifest = _check_kind(out, _read_manifest(out), kind, overwrite=overwrite)
+    if address:
+        reach(address)  # within 30 s, or one line, and nothing created (npvdqn.util.cluster)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / SPEC_FILE, spec.source)
+    print(f"study: {spec.name}, {len(spec.environments)} environment(s) × "
+          f"{len(spec.agents)} agents -> {out}", flush=True)
+    finished = spec.seeds.count and all(is_finished(c, out, overwrite=overwrite)
+                                        for c in _spec_cells(spec, spec.seeds.count))
+    if not finished:  # Ray only where something may train
+        start_ray(address, out)
+    record = manifest.setdefault("train_seconds", {})
+    manifest.update(provenance())
+    failed: list[str] = []
+    try:
+        probes = _spec_cells(spec, 1)
+        normalisation = _spec_normalisation(spec, probes, out)
+        cells = _spec_cells(spec, _spec_seeds(spec, out, normalisation, record))
+        manifest["cells"] = {c.label: {"env": c.env.name, "agent": c.agent,
+                                       "path": str(c.path(out).relative_to(out))}
+                             for c in cells}
+        write_json(out / STUDY_MANIFEST, manifest)
+        todo = [c for c in cells if not is_finished(c, out, overwrite=overwrite)]
+        print(f"study: {len(cells)} cells, {len(cells) - len(todo)} finished already",
+              flush=True)
+        if todo:
+            failed = run_cells(todo, out, record=record)
+    except KeyboardInterrupt:
+        write_json(out / STUDY_MANIFEST, manifest)
+        raise Interrupted(f"study interrupted in {out}; the same command goes on from "
+                          "there") from None
+    finally:
+        _stop_ray()
+    manifest["last_call"] = {"wall_seconds": time.perf_counter() - start, "address": address,
+                             "failed": failed}
+    write_json(out / STUDY_MANIFEST, manifest)
+    from npvdqn.analysis.spec_report import write_spec_report
+
+    report = write_spec_report(out)
+    print(f"study: report {report}, {time.perf_counter() - start:.0f} s", flush=True)
+    if failed:
+        raise RunFolderError(f"{len(failed)} cell(s) failed: {', '.join(failed)}; run the "
+                             "same command again to retry them")
+    return out
+
+
+spec_study = holds_folder("out")(_spec_study)
+"""Run a study from its spec (a TOML file's path, or a dict of the same shape) in `out`:
+the random scores, the power rule's pilot if it has one, every (environment, agent) cell as a
+Ray task (a finished cell is skipped, so a stopped study goes on where it was), the report.
+One process per folder (npvdqn.util.lock); `address`: a Ray cluster's."""

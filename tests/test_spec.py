@@ -1,0 +1,168 @@
+"""A study as a file (`npvdqn study --spec`, npvdqn.analysis.spec): the issue's shape works as
+written, a bad spec is one line and exit code 2 before anything is written, and a small spec
+study runs end to end (Ray tasks, resumable, `npvdqn report`)."""
+
+from __future__ import annotations
+
+import copy
+import json
+import tomllib
+
+import pytest
+from conftest import requires
+
+from npvdqn.analysis.spec import load_spec
+from npvdqn.cli import main
+from npvdqn.errors import ConfigError
+
+TWO_AGENTS = '''
+name = "two-agents"
+seeds = 3                 # or [seeds] with a power rule
+delta = 0.05              # equivalence margin, normalised
+[base]                    # Config fields every agent shares
+train_every = 10
+[[environments]]
+env = "gymnax:Acrobot-v1"
+steps = 3000
+random = -500.0           # normalisation; computed (random policy) when absent
+best = -80.0              # required unless the environment knows its own
+[[agents]]
+name = "dqn"
+algo = "dqn"
+[[agents]]
+name = "npv"
+algo = "npv"
+gamma_short = 0.7
+[[hypotheses]]
+x = "npv"
+y = "dqn"
+metric = "final"          # or "auc"
+test = "difference"       # or "equivalence"
+'''
+SOURCE = tomllib.loads(TWO_AGENTS)
+
+
+def test_the_issues_spec_works_as_written(tmp_path):
+    path = tmp_path / "two.toml"
+    path.write_text(TWO_AGENTS)
+    spec = load_spec(path)
+    assert spec == load_spec(SOURCE)  # a dict of the same shape is the same spec
+    (env,), (dqn, npv) = spec.environments, spec.agents
+    assert (env.name, env.steps, env.random, env.best) == ("acrobot-v1", 3000, -500.0, -80.0)
+    (h,) = spec.hypotheses
+    assert (h.key, h.x, h.y, h.metric, h.test, h.delta, h.family) == (
+        "H1", "npv", "dqn", "final", "difference", 0.05, "difference")
+    config = spec.config(env, npv, seeds=3)
+    assert (config.env, config.steps, config.seeds, config.train_every, config.gamma_short) == (
+        "gymnax:Acrobot-v1", 3000, 3, 10, (0.7,))
+    # Learning starts at max(batch size 32, 2% of 3,000 = 60) = 60, inside the budget.
+    assert config.learning_starts == 60 and config.eval_every == 300
+    assert spec.config(env, dqn, seeds=3).algo == "dqn"
+
+
+def test_an_environment_that_knows_its_best_needs_none():
+    source = copy.deepcopy(SOURCE)
+    source["environments"] = [{"env": "cartpole", "steps": 1000}]
+    (env,) = load_spec(source).environments
+    assert env.best == 500.0 and env.random is None
+
+
+def _edited(edit) -> dict:
+    source = copy.deepcopy(SOURCE)
+    edit(source)
+    return source
+
+
+@pytest.mark.parametrize("edit, words", [
+    (lambda s: s.update(colour="red"), "invalid spec.colour='red': unknown key"),
+    (lambda s: s["agents"][1].update(gamma_shrt=0.7),
+     "invalid agents[1].gamma_shrt=0.7: unknown key"),
+    (lambda s: s["hypotheses"][0].update(y="ppo"),
+     "invalid hypotheses[0].y='ppo': names no agent of the spec"),
+    (lambda s: s["environments"][0].pop("best"),
+     "invalid environments[0].best=None: required: gymnax:Acrobot-v1 does not know its best"),
+    (lambda s: s["hypotheses"][0].update(test="bigger"), "invalid hypotheses[0].test='bigger'"),
+    (lambda s: s["agents"][1].update(gamma_short=1.5), "invalid agents[npv].gamma_short"),
+    (lambda s: s["base"].update(steps=10), "invalid base.steps=10: set by the spec itself"),
+])
+def test_a_bad_spec_is_refused_naming_it(edit, words):
+    with pytest.raises(ConfigError) as error:
+        load_spec(_edited(edit))
+    assert words in str(error.value) and "\n" not in str(error.value), str(error.value)
+
+
+@pytest.mark.parametrize("text, words", [
+    (TWO_AGENTS.replace('name = "npv"', 'name = "npv"\nlr_typo = 1'),
+     "invalid agents[1].lr_typo=1: unknown key"),
+    (TWO_AGENTS.replace('steps = 3000', 'steps = 3000 ]'), "is not TOML"),
+])
+def test_a_bad_spec_file_is_one_line_and_exit_2_before_anything(tmp_path, capsys, text, words):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    out = tmp_path / "out"
+    assert main(["study", "--spec", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert words in err and err.count("\n") == 0, err
+    assert not out.exists()
+
+
+def test_a_spec_refuses_the_suites_flags(tmp_path, capsys):
+    path = tmp_path / "two.toml"
+    path.write_text(TWO_AGENTS)
+    assert main(["study", "--spec", str(path), "--out", str(tmp_path / "o"), "--quick"]) == 2
+    assert "names its own study; drop --quick" in capsys.readouterr().err
+
+
+SMALL = '''
+name = "small"
+seeds = 2
+[base]
+hidden = [16]
+[[environments]]
+env = "cartpole"
+steps = 600
+random = 22.0
+max_reward = 1.0
+[[agents]]
+name = "dqn"
+algo = "dqn"
+[[agents]]
+name = "npv"
+algo = "npv"
+rule = "intent"
+ambiguity = "gap"
+[[hypotheses]]
+x = "npv"
+y = "dqn"
+[[hypotheses]]
+x = "npv"
+y = "dqn"
+metric = "auc"
+test = "equivalence"
+delta = 0.1
+'''
+
+
+@requires("ray", "sweep")
+def test_a_small_spec_study_end_to_end(tmp_path, capsys):
+    path, out = tmp_path / "small.toml", tmp_path / "study"
+    path.write_text(SMALL)
+    assert main(["study", "--spec", str(path), "--out", str(out)]) == 0
+    report = (out / "report.md").read_text()
+    assert report.startswith("# small\n\n**The answer.** 1 environment (cartpole), 2 seeds")
+    for line in ("| H1 | npv differs from dqn | final | npv − dqn | difference |",
+                 "| H2 | npv is within ±δ of dqn | auc | npv − dqn | equivalence (δ = 0.1) |",
+                 "| H1 | npv − dqn | cartpole | — | — |"):
+        assert line in report
+    assert "Q ≤ 100.00 (1/(1−γ) × 1, γ = 0.99)." in report
+    for name in ("differences", "per_env"):
+        assert (out / "figures" / f"{name}.png").stat().st_size > 5_000
+    assert json.loads((out / "normalisation.json").read_text())["cartpole"]["random"] == 22.0
+    # Run again: both cells are finished, nothing trains, the report is the same.
+    capsys.readouterr()
+    assert main(["study", "--spec", str(path), "--out", str(out)]) == 0
+    assert "2 cells, 2 finished already" in capsys.readouterr().out
+    before = report.split("## Settings")[0]
+    assert (out / "report.md").read_text().split("## Settings")[0] == before
+    assert main(["report", "--out", str(out)]) == 0
+    assert (out / "report.md").read_text().split("## Settings")[0] == before
