@@ -91,7 +91,7 @@ def test_a_cell_whose_worker_dies_is_trained_again(tmp_path, monkeypatch, capfd)
     try:
         failed = study.run_cells(cells, tmp_path, record=record)
     finally:
-        study._stop_ray()
+        study.stop_ray()
     assert failed == [] and record == {cells[0].label: {"train_seconds": 1.5}}
     assert Path(f"{cells[0].path(tmp_path).resolve()}.tried").exists()  # it died once
     # Ray's lines on the dead worker and the retry are in OUT/ray.log, not the output.

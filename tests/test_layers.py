@@ -173,3 +173,15 @@ def test_only_the_analysis_draws_figures():
            and any(target.split(".")[0] == ONLY_THE_ANALYSIS_IMPORTS
                    for target in imports_of(path, everything))]
     assert not bad, bad
+
+
+def test_no_module_imports_another_modules_private_name():
+    known = set(modules())
+    found = []
+    for name, path in modules().items():
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("npvdqn"):
+                found += [f"{name} imports {node.module}.{alias.name}" for alias in node.names
+                          if alias.name.startswith("_") and not alias.name.startswith("__")
+                          and node.module != name and node.module in known]
+    assert not found, found

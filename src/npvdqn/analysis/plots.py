@@ -120,7 +120,8 @@ def _style(ax: Axes, title: str, xlabel: str, ylabel: str) -> None:
     ax.legend(fontsize=7)
 
 
-def _save(fig: Figure, path: Path) -> Path:
+def save_figure(fig: Figure, path: Path) -> Path:
+    """`fig` laid out and written to `path` (PNG, 110 dpi); `path`."""
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     return path
@@ -158,7 +159,7 @@ def curve_panels(panels: list[tuple[str, list[Curve]]], path: Path, *, xlabel: s
     for ax in axes[len(panels):]:
         ax.set_visible(False)
     axes[0].legend(fontsize=6)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def _grid_references(ax: Axes, result: RunResult) -> None:
@@ -217,7 +218,7 @@ def returns_by_episode(runs: Runs, path: Path, title: str,
     draw_returns_by_episode(ax, runs, window)
     _style(ax, f"{title}\n({seeds_note(runs)}){identical_note(runs)}", "training episode",
            "return")
-    return _save(ax.figure, path)
+    return save_figure(ax.figure, path)
 
 
 def fig4(runs: Runs, path: Path, title: str) -> Path:
@@ -234,7 +235,7 @@ def fig4(runs: Runs, path: Path, title: str) -> Path:
     fig = whole.figure
     fig.suptitle(f"{title} ({seeds_note(runs)})\n{coverage_note(runs)}{identical_note(runs)}",
                  fontsize=9)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def returns_by_step(runs: Runs, path: Path, title: str) -> Path:
@@ -249,7 +250,7 @@ def returns_by_step(runs: Runs, path: Path, title: str) -> Path:
         _grid_references(ax, first)
     _style(ax, f"{title}\n({seeds_note(runs)}){identical_note(runs)}", "environment step",
            "return of episodes ending in the bin")
-    return _save(ax.figure, path)
+    return save_figure(ax.figure, path)
 
 
 def greedy_evaluations(runs: Runs, path: Path, title: str) -> Path:
@@ -257,7 +258,7 @@ def greedy_evaluations(runs: Runs, path: Path, title: str) -> Path:
     draw_greedy_evaluations(ax, runs)
     _style(ax, f"{title}\n({seeds_note(runs)}){identical_note(runs)}", "environment step",
            "greedy evaluation return")
-    return _save(ax.figure, path)
+    return save_figure(ax.figure, path)
 
 
 def short_selection(runs: Runs, path: Path, title: str) -> Path:
@@ -269,7 +270,7 @@ def short_selection(runs: Runs, path: Path, title: str) -> Path:
         # (docs/decisions.md).
         title += "\n(CartPole with the range ambiguity: Q' never acts, so its curve is flat 0)"
     _style(ax, title, "training episode", "fraction of steps acting on Q'")
-    return _save(ax.figure, path)
+    return save_figure(ax.figure, path)
 
 
 def target_variances(runs: Runs, path: Path, title: str) -> Path:
@@ -289,7 +290,7 @@ def target_variances(runs: Runs, path: Path, title: str) -> Path:
         _style(ax, label(run, result), "environment step", "")
     axes[0][0].set_ylabel("TD-target variance (minibatch, mean over seeds)")
     fig.suptitle(f"{title} — Propositions 1–2")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def per_bed(runs_by_bed: dict[str, Runs], draw: Callable[[Axes, Runs], None], path: Path,
@@ -300,7 +301,7 @@ def per_bed(runs_by_bed: dict[str, Runs], draw: Callable[[Axes, Runs], None], pa
         draw(ax, runs)
         _style(ax, f"{bed} ({seeds_note(runs)}){identical_note(runs)}", xlabel, ylabel)
     axes[0].figure.suptitle(title)
-    return _save(axes[0].figure, path)
+    return save_figure(axes[0].figure, path)
 
 
 def selector_runs(experiments: dict[str, Runs], *, with_dqn: bool) -> dict[str, Runs]:

@@ -18,7 +18,7 @@ from matplotlib.figure import Figure
 
 from npvdqn.analysis import scores, stats
 from npvdqn.analysis.markdown import interval, number, p_value, table, write_report_file
-from npvdqn.analysis.plots import FIGURES_DIR, _save, curve_panels, figures_folder
+from npvdqn.analysis.plots import FIGURES_DIR, curve_panels, figures_folder, save_figure
 from npvdqn.analysis.scores import METRICS
 from npvdqn.io.results import RunResult, is_complete, read_run
 from npvdqn.jobs.presets import MAX_REWARDS, POWERED_AGENTS, STUDY_MANIFEST, SUITES, SuiteEnv
@@ -389,7 +389,7 @@ def differences_figure(rows: list[TestRow], path: Path) -> Path:
         ax.set(title=f"D, {METRICS[metric]}", xlabel="difference of normalised scores")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="best")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def per_env_figure(data: StudyData, path: Path) -> Path:

@@ -20,7 +20,7 @@ from matplotlib.figure import Figure
 
 from npvdqn.analysis import scores, stats
 from npvdqn.analysis.markdown import interval, number, p_value, table, write_report_file
-from npvdqn.analysis.plots import FIGURES_DIR, _save, curve_panels, figures_folder
+from npvdqn.analysis.plots import FIGURES_DIR, curve_panels, figures_folder, save_figure
 from npvdqn.analysis.spec import SPEC_FILE, EnvSpec, HypothesisSpec, StudySpec, parse_spec
 from npvdqn.io.results import RunResult, is_complete, read_run
 
@@ -251,7 +251,7 @@ def differences_figure(rows: list[SpecTest], path: Path) -> Path:
                       for r in rows])
     ax.set(title="D per hypothesis (grey: ±δ)", xlabel="difference of normalised scores")
     ax.grid(alpha=0.3)
-    return _save(ax.figure, path)
+    return save_figure(ax.figure, path)
 
 
 def per_env_figure(data: SpecStudy, path: Path) -> Path:

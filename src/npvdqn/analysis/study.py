@@ -23,7 +23,7 @@ from matplotlib.figure import Figure
 
 from npvdqn.analysis import measures, stats
 from npvdqn.analysis.markdown import interval, number, p_value, table, write_report_file
-from npvdqn.analysis.plots import FIGURES_DIR, _save, curve_panels, figures_folder
+from npvdqn.analysis.plots import FIGURES_DIR, curve_panels, figures_folder, save_figure
 from npvdqn.analysis.scores import (
     METRICS,
     EnvTable,
@@ -428,7 +428,7 @@ def aggregate_figure(data: StudyData, path: Path) -> Path:
         ax.errorbar(est, y, xerr=err, fmt="o", capsize=3)
         ax.set_yticks(y, [AGENTS[a].label for a in agents] if metric == "final" else [])
         _labelled(ax, f"IQM of the {METRICS[metric]}", "normalised score", "")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def profiles_figure(data: StudyData, path: Path) -> Path:
@@ -444,7 +444,7 @@ def profiles_figure(data: StudyData, path: Path) -> Path:
     _labelled(ax, "Performance profiles (final score, all environments)", "normalised score τ",
               "fraction of runs > τ")
     ax.legend(fontsize=7)
-    return _save(ax.figure, path)
+    return save_figure(ax.figure, path)
 
 
 def sample_efficiency_figure(data: StudyData, path: Path) -> Path:
@@ -463,7 +463,7 @@ def sample_efficiency_figure(data: StudyData, path: Path) -> Path:
     _labelled(ax, "Sample efficiency: IQM over the budget", "fraction of the budget",
               "IQM of the normalised greedy score")
     ax.legend(fontsize=7)
-    return _save(ax.figure, path)
+    return save_figure(ax.figure, path)
 
 
 def per_env_figure(data: StudyData, path: Path) -> Path:

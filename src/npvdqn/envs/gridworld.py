@@ -102,7 +102,7 @@ class PatrolGrid:
         return _observation(next_state, params), next_state, reward, terminated, truncated
 
 
-def _check_params(half_width: int, num_goals: int, max_steps: int) -> None:
+def check_params(half_width: int, num_goals: int, max_steps: int) -> None:
     for name, value in (
         ("half_width", half_width),
         ("num_goals", num_goals),
@@ -144,7 +144,7 @@ def _backward_induction(params: PatrolGridParams | None, backup) -> float:
 
 @functools.lru_cache(maxsize=32)
 def _cached_backward_induction(half_width: int, num_goals: int, max_steps: int, backup) -> float:
-    _check_params(half_width, num_goals, max_steps)
+    check_params(half_width, num_goals, max_steps)
     reward, next_cell, next_collected, start_cell = _transition_tables(half_width, num_goals)
     # Row num_goals is the terminal state, worth 0 at every time; so is everything at max_steps.
     value = np.zeros((num_goals + 1, reward.shape[1]))
@@ -211,7 +211,7 @@ def _evaluate_deterministic_policy(
 def _cached_discounted_optimal_return(
     gamma: float, half_width: int, num_goals: int, max_steps: int
 ) -> float:
-    _check_params(half_width, num_goals, max_steps)
+    check_params(half_width, num_goals, max_steps)
     reward, next_cell, next_collected, start_cell = _transition_tables(half_width, num_goals)
     num_cells = reward.shape[1]
     terminal = num_goals * num_cells

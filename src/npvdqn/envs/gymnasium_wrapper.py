@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 from gymnasium import spaces
 
-from npvdqn.envs.gridworld import PatrolGrid, PatrolGridParams, _check_params
+from npvdqn.envs.gridworld import PatrolGrid, PatrolGridParams, check_params
 
 
 class GymnasiumEnv(gymnasium.Env):
@@ -82,7 +82,7 @@ class PatrolGridGymnasium(GymnasiumEnv):
     """
 
     def __init__(self, half_width: int = 3, num_goals: int = 20, max_steps: int = 1000):
-        _check_params(half_width, num_goals, max_steps)
+        check_params(half_width, num_goals, max_steps)
         params = PatrolGridParams(half_width=half_width, num_goals=num_goals, max_steps=max_steps)
         # Observations are coordinates divided by the half-width, so they lie in [-1, 1].
         box = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)

@@ -55,14 +55,14 @@ from npvdqn.jobs.presets import (
 )
 from npvdqn.jobs.study import (
     Cell,
-    _check_kind,
-    _read_manifest,
-    _stop_ray,
+    check_kind,
     greedy_share,
     is_finished,
     measure_random,
+    read_study_record,
     run_cells,
     start_ray,
+    stop_ray,
 )
 from npvdqn.util.cluster import reach
 from npvdqn.util.lock import holds_folder
@@ -240,7 +240,7 @@ def powered_study(out: Path, *, quick: bool = False, address: str | None = None,
         raise ConfigError("out", str(out), "is a file; give a folder path")
     envs = suite(quick)
     kind = {"suite": "powered", "quick": quick, "pilot": False}
-    manifest = _check_kind(out, _read_manifest(out), kind, overwrite=overwrite)
+    manifest = check_kind(out, read_study_record(out), kind, overwrite=overwrite)
     if address:
         reach(address)  # within 30 s, or one line, and nothing created (npvdqn.util.cluster)
     out.mkdir(parents=True, exist_ok=True)
@@ -266,7 +266,7 @@ def powered_study(out: Path, *, quick: bool = False, address: str | None = None,
         raise Interrupted(f"study interrupted in {out}; the same command goes on from "
                           "there") from None
     finally:
-        _stop_ray()
+        stop_ray()
     manifest["last_call"] = {"wall_seconds": time.perf_counter() - start, "address": address}
     write_json(out / STUDY_MANIFEST, manifest)
     report = analysis.write_powered_report(out)

@@ -215,7 +215,8 @@ def run_cells(cells: list[Cell], out: Path, *, record: dict) -> list[str]:
 
 # ---- the job ----
 
-def _read_manifest(out: Path) -> dict | None:
+def read_study_record(out: Path) -> dict | None:
+    """OUT/study.json, or None where there is none; RunFolderError (one line) if damaged."""
     path = Path(out) / STUDY_MANIFEST
     if not path.is_file():
         return None
@@ -249,7 +250,7 @@ def check_readable(out: Path) -> dict:
     """The study record of `out`, checked (a JSON map whose cells name env, agent and path,
     of a known suite) with its normalisation.json; RunFolderError (one line) otherwise."""
     path = Path(out) / STUDY_MANIFEST
-    manifest = _read_manifest(out)
+    manifest = read_study_record(out)
     if manifest is None:
         raise RunFolderError(f"invalid out={str(out)!r}: no {STUDY_MANIFEST}; run `npvdqn "
                              "study` first")
@@ -271,7 +272,7 @@ def check_readable(out: Path) -> dict:
     return manifest
 
 
-def _check_kind(out: Path, manifest: dict | None, kind: dict, *, overwrite: bool) -> dict:
+def check_kind(out: Path, manifest: dict | None, kind: dict, *, overwrite: bool) -> dict:
     """Refuse to mix studies of another suite or budget in one folder (unless overwrite,
     which clears the folder's runs)."""
     if manifest is None or {k: manifest.get(k) for k in kind} == kind:
@@ -328,7 +329,7 @@ def study(suite: Suite = "core", agents: tuple[str, ...] = (),
     if out.exists() and not out.is_dir():
         raise ConfigError("out", str(out), "is a file; give a folder path")
     kind = {"suite": suite, "quick": quick, "pilot": pilot}
-    manifest = _check_kind(out, _read_manifest(out), kind, overwrite=overwrite)
+    manifest = check_kind(out, read_study_record(out), kind, overwrite=overwrite)
     todo = [c for c in cells if not is_finished(c, out, overwrite=overwrite)]
     if address and todo:
         reach(address)  # within 30 s, or one line, and nothing created (npvdqn.util.cluster)
@@ -340,7 +341,7 @@ def study(suite: Suite = "core", agents: tuple[str, ...] = (),
     try:
         measure_random(cells, out)
     except BaseException:
-        _stop_ray()
+        stop_ray()
         raise
     manifest.setdefault("cells", {}).update(
         {c.label: {"env": c.env.name, "agent": c.agent,
@@ -358,7 +359,7 @@ def study(suite: Suite = "core", agents: tuple[str, ...] = (),
         raise Interrupted(f"study interrupted: {done} of {len(cells)} cells finished in {out}; "
                           "the same command goes on from there") from None
     finally:
-        _stop_ray()
+        stop_ray()
     manifest["last_call"] = {"cells": len(cells), "trained": len(todo) - len(failed),
                              "failed": failed, "wall_seconds": time.perf_counter() - start,
                              "address": address}
@@ -378,7 +379,8 @@ def study(suite: Suite = "core", agents: tuple[str, ...] = (),
     return out
 
 
-def _stop_ray() -> None:
+def stop_ray() -> None:
+    """Shut down the Ray that `start_ray` started, if it is running."""
     import ray
 
     if ray.is_initialized():
@@ -492,7 +494,7 @@ def _spec_study(spec: Path | dict | StudySpec, out: Path, *, address: str | None
     if out.exists() and not out.is_dir():
         raise ConfigError("out", str(out), "is a file; give a folder path")
     kind = {"suite": "spec", "name": spec.name, "quick": False, "pilot": False}
-    manifest = _check_kind(out, _read_manifest(out), kind, overwrite=overwrite)
+    manifest = check_kind(out, read_study_record(out), kind, overwrite=overwrite)
     if address:
         reach(address)  # within 30 s, or one line, and nothing created (npvdqn.util.cluster)
     out.mkdir(parents=True, exist_ok=True)
@@ -524,7 +526,7 @@ def _spec_study(spec: Path | dict | StudySpec, out: Path, *, address: str | None
         raise Interrupted(f"study interrupted in {out}; the same command goes on from "
                           "there") from None
     finally:
-        _stop_ray()
+        stop_ray()
     manifest["last_call"] = {"wall_seconds": time.perf_counter() - start, "address": address,
                              "failed": failed}
     write_json(out / STUDY_MANIFEST, manifest)
