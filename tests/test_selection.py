@@ -487,19 +487,27 @@ def test_exploring_steps_are_credited_to_no_short_head():
     assert (np.asarray(head) == 0).all() and not np.asarray(differed).any()
 
 
-def test_two_heads_is_select_action():
+def test_two_heads_take_q_primes_action_at_eq_10s_hand_worked_rate():
+    """Q = (1.0, 1.1, 0.5), Q' = (0.0, 1.0, 4.0); intent rule, k = 0.5, gap ambiguity, τ = 1.
+    r = exp(−(1 − 0.99) · (1.1 − 1.0)) = exp(−0.001) = 0.99900; r' = exp(−(1 − 0.7) · (4 − 1))
+    = exp(−0.9) = 0.40657; r' < r, so P = (r / (r + r'))^0.5 = (0.99900 / 1.40557)^0.5 = 0.84306.
+    Greedy: Q' acts (action 2, head 1, differs from argmax Q = 1) with probability 0.843, else Q
+    (action 1); 2,000 draws put the rate within 0.843 ± 0.03 (3.7 standard errors of 0.0081)."""
     q = jnp.array([[1.0, 1.1, 0.5], [0.0, 1.0, 4.0]])
+    settings = paper(rule="intent", k=0.5, ambiguity="gap")
     select = make_head_selector(acting="npv", gammas=(0.99, 0.7),
-                                probability=make_short_probability(
-                                    **paper(rule="intent", k=0.5, ambiguity="gap")),
+                                probability=make_short_probability(**settings),
                                 measure="gap", tau=1.0)
-    for seed in range(20):
-        key = jax.random.key(seed)
-        action, head, differed = select(key, q, 0.3)
-        expected = select_action(key, q[0], q[1], 0.3,
-                                 **paper(rule="intent", k=0.5, ambiguity="gap"))
-        assert (int(action), bool(head > 0), bool(differed)) == tuple(
-            x.item() for x in expected)
+    keys = jax.random.split(jax.random.key(0), 2_000)
+    action, head, differed = (np.asarray(x) for x in
+                              jax.vmap(select, in_axes=(0, None, None))(keys, q, 0.0))
+    assert set(action.tolist()) == {1, 2}
+    assert ((action == 2) == (head == 1)).all() and ((action == 2) == differed).all()
+    assert abs(float((head == 1).mean()) - 0.84306) < 0.03
+    assert float(short_probability(q[0], q[1], **settings)) == pytest.approx(0.84306, abs=1e-4)
+    # ε = 1: every step explores, no head acts, nothing differs.
+    _, head, differed = jax.vmap(select, in_axes=(0, None, None))(keys, q, 1.0)
+    assert (np.asarray(head) == 0).all() and not np.asarray(differed).any()
 
 
 def test_perturb_at_zero_is_largest():
