@@ -24,7 +24,7 @@ from pathlib import Path
 
 import tyro
 
-from npvdqn.io.results import CSV_FILES
+from npvdqn.io.tables import CSV_FILES
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = (

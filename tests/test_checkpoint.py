@@ -19,7 +19,7 @@ from PIL import Image
 import npvdqn
 from npvdqn.cli import main
 from npvdqn.config import Config, ConfigError
-from npvdqn.io import checkpoint, results
+from npvdqn.io import checkpoint, tables
 from npvdqn.runners import host, make_runner
 from npvdqn.runners.compiled import make_trainer, seed_keys
 
@@ -28,7 +28,7 @@ from npvdqn.runners.compiled import make_trainer, seed_keys
 RUN = ["--env", "gridworld", "--seeds", "2", "--steps", "5000", "--eval-every", "500",
        "--learning-starts", "200", "--eval-episodes", "2", "--grid-max-steps", "200",
        "--checkpoint-every", "1000", "--workers", "1", "--quiet"]
-COMPARED = results.CSV_FILES
+COMPARED = tables.CSV_FILES
 CARTPOLE = Config(env="cartpole", seeds=2, steps=2000, eval_every=1000, learning_starts=200)
 
 
@@ -161,7 +161,7 @@ def test_killed_and_resumed_run_equals_the_uninterrupted_one(finished_run, cache
 # are looked up when called, so replacing them here reaches the Checkpointer and write_run).
 KILL_ITSELF_AT = """
 import os, signal, sys
-from npvdqn.io import checkpoint, results
+from npvdqn.io import checkpoint, folders
 from npvdqn.cli import main
 
 def die(*args, **kwargs):
@@ -179,11 +179,11 @@ elif point == "the second state file":
         return write(path, data)
     checkpoint.write_atomic = write_or_die
 elif point == "the swap":
-    swap = results.swap_in
+    swap = folders.swap_in
     def swap_then_die(new, out):
         swap(new, out)
         die()
-    results.swap_in = swap_then_die
+    folders.swap_in = swap_then_die
 sys.exit(main(sys.argv[2:]))
 """
 
@@ -221,7 +221,7 @@ def test_a_killed_overwrite_leaves_the_old_run_whole_or_the_new_one_resumable(
     args = [*RUN, "--seed", "7", "--overwrite", "--out", str(out)]
     if point.startswith("a polled moment"):
         train_and_kill_after_the_first_checkpoint(args[:-2], out, cache_env,
-                                                  saved_in=npvdqn.io.results.staging_folder(out))
+                                                  saved_in=npvdqn.io.folders.staging_folder(out))
     else:
         train_and_kill_itself(point, args, cache_env)
     if point == "the swap":  # killed after the new run was swapped in
@@ -230,11 +230,11 @@ def test_a_killed_overwrite_leaves_the_old_run_whole_or_the_new_one_resumable(
         assert npvdqn.read_run(out).config.seed == 7
         assert checkpoint.load(out, with_outputs=False).config.seed == 7
         assert main(["train", "--resume", str(out)]) == 2  # finished; the debris is removed
-        assert not npvdqn.io.results.staging_folder(out).exists()
+        assert not npvdqn.io.folders.staging_folder(out).exists()
         return
     assert files_of(out) == old  # the old run, whole, checkpoint included
     resumable = point != "the first checkpoint"
-    assert npvdqn.io.results.staging_folder(out).exists() == resumable
+    assert npvdqn.io.folders.staging_folder(out).exists() == resumable
     proc = npvdqn_cli(["train", "--resume", str(out)], cache_env)
     _, err = proc.communicate(timeout=300)
     if not resumable:
@@ -245,7 +245,7 @@ def test_a_killed_overwrite_leaves_the_old_run_whole_or_the_new_one_resumable(
     for name in COMPARED:
         assert (out / name).read_bytes() == (finished_seed_7 / name).read_bytes(), name
     assert checkpoint.load(out, with_outputs=False).config.seed == 7
-    assert not npvdqn.io.results.staging_folder(out).exists()
+    assert not npvdqn.io.folders.staging_folder(out).exists()
 
 
 def test_resume_given_the_checkpoint_folder_writes_the_run_folder(finished_run, cache_env,

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from npvdqn.api import train
 from npvdqn.config import Config
-from npvdqn.io.results import CSV_FILES
+from npvdqn.io.tables import CSV_FILES
 
 RUN = Path(__file__).resolve().parents[1] / "results" / "study2" / "pilot" / "catch" / "npv"
 

@@ -17,7 +17,7 @@ from conftest import requires
 
 from npvdqn.cli import main
 from npvdqn.config import Config, ConfigError
-from npvdqn.io.results import read_run
+from npvdqn.io.folders import read_run
 
 TINY = ["--env", "cartpole", "--seeds", "1", "--steps", "2000", "--eval-every", "1000",
         "--learning-starts", "500", "--quiet"]

@@ -141,7 +141,7 @@ def test_every_module_is_in_a_layer():
 
 def test_a_module_belongs_to_the_longest_layer_name_that_holds_it():
     assert layer_of("npvdqn.io.render") == 6
-    assert layer_of("npvdqn.io.results") == layer_of("npvdqn.io") == 5
+    assert layer_of("npvdqn.io.folders") == layer_of("npvdqn.io") == 5
     assert layer_of("npvdqn.jobs.presets") == 7 and layer_of("npvdqn.jobs.sweep") == 9
     assert layer_of("npvdqn") == layer_of("npvdqn.cli") == 10
     with pytest.raises(AssertionError, match="in no layer"):

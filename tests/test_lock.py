@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from npvdqn.io.checkpoint import load
-from npvdqn.io.results import read_run
+from npvdqn.io.folders import read_run
 from npvdqn.util import lock
 
 NPVDQN = [sys.executable, "-m", "npvdqn.cli"]

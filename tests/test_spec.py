@@ -95,6 +95,8 @@ def test_a_bad_spec_is_refused_naming_it(edit, words):
     (TWO_AGENTS.replace('name = "npv"', 'name = "npv"\nlr_typo = 1'),
      "invalid agents[1].lr_typo=1: unknown key"),
     (TWO_AGENTS.replace('steps = 3000', 'steps = 3000 ]'), "is not TOML"),
+    (TWO_AGENTS.replace('gymnax:Acrobot-v1', 'gymnax:Acrobat-v1'),
+     "invalid environments[acrobat-v1].env='gymnax:Acrobat-v1': not a gymnax id"),
 ])
 def test_a_bad_spec_file_is_one_line_and_exit_2_before_anything(tmp_path, capsys, text, words):
     path = tmp_path / "bad.toml"

@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 from conftest import requires
 
-from npvdqn.io.results import RUN_FILES
+from npvdqn.io.folders import RUN_FILES
 from npvdqn.jobs.sweep import SweepError, read_sweep
 
 TINY_BASE = """

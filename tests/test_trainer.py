@@ -10,7 +10,7 @@ import pytest
 
 import npvdqn
 from npvdqn.core.agent import HEAD_METRICS, SHARED_METRICS, UpdateMetrics
-from npvdqn.io import results
+from npvdqn.io import tables
 from npvdqn.runners.base import PeriodOutput, TrainOutput
 from npvdqn.runners.compiled import make_train, seed_keys
 from npvdqn.runners.step import StepRecord
@@ -77,19 +77,19 @@ def test_tables_have_the_promised_columns(grid_npv):
 
 def test_the_tables_columns_are_named_from_the_outputs_own_fields(grid_npv):
     config, result = grid_npv
-    assert tuple(result.episodes.columns) == results.EPISODE_COLUMNS
-    assert tuple(result.evals.columns) == results.EVAL_COLUMNS
-    assert tuple(result.train_log.columns) == results.train_log_columns(config)
-    assert set(results.EPISODE_FIELDS.values()) <= set(StepRecord._fields)
-    assert set(results.EVAL_FIELDS.values()) <= set(PeriodOutput._fields) & set(
+    assert tuple(result.episodes.columns) == tables.EPISODE_COLUMNS
+    assert tuple(result.evals.columns) == tables.EVAL_COLUMNS
+    assert tuple(result.train_log.columns) == tables.train_log_columns(config)
+    assert set(tables.EPISODE_FIELDS.values()) <= set(StepRecord._fields)
+    assert set(tables.EVAL_FIELDS.values()) <= set(PeriodOutput._fields) & set(
         TrainOutput._fields)
     assert {*HEAD_METRICS, *SHARED_METRICS, "updated"} == set(UpdateMetrics._fields)
     three = npvdqn.Config(algo="npv", gamma_short=(0.9, 0.7))
     heads = [f"{m}_{h}" for h in ("long", "short1", "short2")
              for m in ("loss", "target_var", "q_mean")]
-    assert results.train_log_columns(three) == ("seed", "step", "updates", *heads,
+    assert tables.train_log_columns(three) == ("seed", "step", "updates", *heads,
                                                 "target_var_short_sameq", "epsilon")
-    assert [c.tag for c in results.metric_columns(three)][2:5] == [
+    assert [c.tag for c in tables.metric_columns(three)][2:5] == [
         "q_mean/long", "loss/short1", "target_var/short1"]
 
 

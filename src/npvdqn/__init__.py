@@ -14,8 +14,9 @@ from npvdqn import envs  # noqa: F401  (registers npvdqn/PatrolGrid-v0)
 from npvdqn.api import resume, train
 from npvdqn.config import Config
 from npvdqn.errors import CheckpointError, ConfigError
+from npvdqn.io.folders import read_run, write_run
 from npvdqn.io.render import render_gif
-from npvdqn.io.results import RunResult, read_run, write_run
+from npvdqn.io.tables import RunResult
 from npvdqn.policy import Policy, greedy_episodes, greedy_rollout, load_agent
 from npvdqn.runners import make_train
 

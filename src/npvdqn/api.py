@@ -33,18 +33,17 @@ from npvdqn.io.checkpoint import (
     resume_folders,
     run_folder,
 )
-from npvdqn.io.results import (
+from npvdqn.io.divergence import describe_bad_value, first_bad_value
+from npvdqn.io.folders import (
     CHECKPOINT_DIR,
-    RunResult,
     check_output_dir,
-    describe_bad_value,
-    first_bad_value,
-    from_output,
     holds_files,
     is_complete,
     staging_folder,
     write_run,
 )
+from npvdqn.io.summary import from_output
+from npvdqn.io.tables import RunResult
 from npvdqn.runners import PeriodObserver, PeriodOutput, Runner, make_runner
 from npvdqn.runners.sizes import check_fits
 from npvdqn.util.lock import hold
@@ -129,7 +128,7 @@ def train(config: Config, *, out: str | Path | None = None, overwrite: bool = Fa
     The folder is checked before training starts (an existing non-empty one is refused
     unless `overwrite`; so are the working folder, a folder above it and one this process
     cannot write), so a refused run costs nothing and writes nothing. A run that replaces
-    another trains in a staging folder beside it (`results.staging_folder`) and is swapped in
+    another trains in a staging folder beside it (`folders.staging_folder`) and is swapped in
     only when it has finished: a kill at any moment leaves the old run whole. `checkpoints`:
     save the training state (in OUT/checkpoint, or the staging folder) every
     `config.checkpoint_every` steps and at the end, so that `resume` can continue a killed

@@ -29,7 +29,7 @@ from npvdqn.errors import (
     WorkerLost,
 )
 from npvdqn.io.checkpoint import read_progress, resume_folders, run_folder
-from npvdqn.io.results import OutputDirError
+from npvdqn.io.folders import OutputDirError
 from npvdqn.jobs.bench import bench
 from npvdqn.jobs.reproduce import ReproduceError, plot, report, reproduce
 from npvdqn.jobs.study import study as run_study

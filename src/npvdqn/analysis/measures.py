@@ -21,7 +21,7 @@ from npvdqn.envs import (
     optimal_return,
     random_policy_return,
 )
-from npvdqn.io.results import RunResult
+from npvdqn.io.tables import RunResult
 
 EPISODE_COLUMNS = ("seed", "episode", "step", "return", "length", "terminated")
 """What makes two runs' episodes the same (short_frac differs by construction between algos)."""

@@ -20,7 +20,7 @@ from matplotlib.ticker import FuncFormatter, MaxNLocator
 
 from npvdqn.analysis import measures
 from npvdqn.analysis.stats import band
-from npvdqn.io.results import RunResult
+from npvdqn.io.tables import RunResult
 from npvdqn.jobs.presets import read_experiments
 
 FIGURES_DIR = "figures"

@@ -20,7 +20,8 @@ from npvdqn.analysis import scores, stats
 from npvdqn.analysis.markdown import interval, number, p_value, table, write_report_file
 from npvdqn.analysis.plots import FIGURES_DIR, curve_panels, figures_folder, save_figure
 from npvdqn.analysis.scores import METRICS
-from npvdqn.io.results import RunResult, is_complete, read_run
+from npvdqn.io.folders import is_complete, read_run
+from npvdqn.io.tables import RunResult
 from npvdqn.jobs.presets import MAX_REWARDS, POWERED_AGENTS, STUDY_MANIFEST, SUITES, SuiteEnv
 
 MARGIN = 0.05

@@ -14,7 +14,7 @@ import numpy as np
 
 from npvdqn.analysis import stats
 from npvdqn.analysis.markdown import interval, number, table
-from npvdqn.io.results import RunResult
+from npvdqn.io.tables import RunResult
 
 METRICS = {"final": "final greedy score", "auc": "area under the greedy curve"}
 """The per-seed metrics: the last evaluation's mean score, and the mean over the evaluations."""

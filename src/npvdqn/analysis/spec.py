@@ -113,7 +113,7 @@ class StudySpec:
                                  "seed": seed, **fields})
 
 
-def _table(value, where: str, allowed: set[str]) -> dict:
+def _table(value, where: str) -> dict:
     if not isinstance(value, dict):
         raise ConfigError(where, value, "must be a table")
     return value
@@ -175,7 +175,7 @@ def known_best(env: str) -> tuple[float, str] | None:
 
 def _environment(table, index: int) -> EnvSpec:
     where = f"environments[{index}]"
-    table = _table(table, where, _ENV)
+    table = _table(table, where)
     _unknown(table, where, _ENV, config_fields=True)
     env = _name(table, "env", where).strip()
     name = _name(table, "name", where, env.split(":")[-1].split("(")[0].lower())
@@ -200,7 +200,7 @@ def _environment(table, index: int) -> EnvSpec:
 
 def _agent(table, index: int) -> AgentSpec:
     where = f"agents[{index}]"
-    table = _table(table, where, _AGENT)
+    table = _table(table, where)
     _unknown(table, where, _AGENT, config_fields=True)
     name = _name(table, "name", where)
     return AgentSpec(name, str(table.get("label", name)),
@@ -209,7 +209,7 @@ def _agent(table, index: int) -> AgentSpec:
 
 def _hypothesis(table, index: int, agents: set[str], delta: float) -> HypothesisSpec:
     where = f"hypotheses[{index}]"
-    table = _table(table, where, _HYPOTHESIS)
+    table = _table(table, where)
     _unknown(table, where, _HYPOTHESIS)
     for side in ("x", "y"):
         if table.get(side) not in agents:
@@ -245,13 +245,13 @@ def _seeds(value) -> SeedRule:
 def parse_spec(source: dict) -> StudySpec:
     """The spec of `source` (a TOML document's tables), checked whole; every cell's Config is
     built once here, so a bad field value is refused before anything trains."""
-    _table(source, "spec", _TOP)
+    _table(source, "spec")
     _unknown(source, "spec", _TOP)
     for key in ("environments", "agents", "hypotheses"):
         if not isinstance(source.get(key), list) or not source[key]:
             raise ConfigError(f"spec.{key}", source.get(key), "must list one or more tables "
                                                              f"([[{key}]])")
-    base = _table(source.get("base", {}), "base", set())
+    base = _table(source.get("base", {}), "base")
     _unknown(base, "base", set(), config_fields=True)
     delta = _number(source, "delta", "spec", 0.05, low=0.0)
     environments = tuple(_environment(t, i) for i, t in enumerate(source["environments"]))

@@ -22,7 +22,8 @@ from npvdqn.analysis import scores, stats
 from npvdqn.analysis.markdown import interval, number, p_value, table, write_report_file
 from npvdqn.analysis.plots import FIGURES_DIR, curve_panels, figures_folder, save_figure
 from npvdqn.analysis.spec import SPEC_FILE, EnvSpec, HypothesisSpec, StudySpec, parse_spec
-from npvdqn.io.results import RunResult, is_complete, read_run
+from npvdqn.io.folders import is_complete, read_run
+from npvdqn.io.tables import RunResult
 
 STUDY_RECORD = "study.json"
 NORMALISATION = "normalisation.json"

@@ -37,7 +37,8 @@ from npvdqn.analysis.scores import (
     sentence,
     training_minutes,
 )
-from npvdqn.io.results import RunResult, is_complete, read_run
+from npvdqn.io.folders import is_complete, read_run
+from npvdqn.io.tables import RunResult
 from npvdqn.jobs.presets import AGENTS, MAX_REWARDS, STUDY_MANIFEST, SUITES
 
 

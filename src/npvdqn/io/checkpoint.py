@@ -44,7 +44,7 @@ import numpy as np
 
 from npvdqn.config import Config
 from npvdqn.errors import CheckpointError
-from npvdqn.io.results import CHECKPOINT_DIR, staging_folder
+from npvdqn.io.folders import CHECKPOINT_DIR, staging_folder
 from npvdqn.runners import PeriodOutput, Runner, make_runner
 from npvdqn.runners.base import seed_keys
 
@@ -321,7 +321,7 @@ def resume_folders(path: str | Path) -> tuple[Path, Path]:
 
     PATH may be the run folder, its checkpoint folder or the state file (`out` is the run
     folder in each case, so results never land inside `checkpoint/`). `work` is `out`, or
-    the staging folder beside it (`results.staging_folder`) where an `--overwrite` run that
+    the staging folder beside it (`folders.staging_folder`) where an `--overwrite` run that
     was stopped before it finished left its checkpoint: that run is the one continued, and it
     replaces `out` when it finishes. A staging folder whose run had finished is left-over
     debris of the final swap and is removed.

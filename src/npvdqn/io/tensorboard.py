@@ -33,7 +33,7 @@ import numpy as np
 
 from npvdqn.config import Config, ConfigError
 from npvdqn.core.schedules import epsilon_at
-from npvdqn.io.results import EPISODE_FIELDS, EVAL_FIELDS, metric_columns
+from npvdqn.io.tables import EPISODE_FIELDS, EVAL_FIELDS, metric_columns
 from npvdqn.runners import PeriodOutput
 
 

@@ -33,7 +33,8 @@ from npvdqn.analysis import stats
 from npvdqn.analysis.scores import METRICS
 from npvdqn.config import ConfigError
 from npvdqn.errors import Interrupted, RunFolderError
-from npvdqn.io.results import provenance, read_run, write_json
+from npvdqn.io.folders import read_run, write_json
+from npvdqn.io.provenance import provenance
 from npvdqn.jobs.presets import (
     ADMIT_AUC,
     ADMIT_FINAL,

@@ -19,7 +19,8 @@ from npvdqn.config import Config
 from npvdqn.envs.gridworld import discounted_optimal_return as _gridworld_discounted
 from npvdqn.envs.gridworld import optimal_return as _gridworld_optimum
 from npvdqn.envs.toytext import optimal_return as _toytext_best
-from npvdqn.io.results import RunResult, is_complete, read_run
+from npvdqn.io.folders import is_complete, read_run
+from npvdqn.io.tables import RunResult
 
 MANIFEST = "reproduce.json"
 """The reproduction's record in OUT: quick or full, provenance, wall times."""
@@ -66,14 +67,18 @@ EXPERIMENTS: dict[str, Experiment] = {
 }
 
 
-def quick(config: Config) -> Config:
-    """A smoke-test budget: 2 seeds, 4,000 steps, gridworld episodes cut at 100 steps.
-
-    Every preset then trains end to end in seconds; the grid itself (7×7, 20 goals) is kept.
-    """
-    return dataclasses.replace(config, seeds=2, steps=4_000, learning_starts=500,
-                               eval_every=2_000, eval_episodes=2, log_every=500,
+def smoke(config: Config, steps: int) -> Config:
+    """A smoke-test budget of `steps`: 2 seeds, learning from step 500, two evaluations of 2
+    episodes, gridworld episodes cut at 100 steps (the grid itself, 7×7, 20 goals, is kept)."""
+    return dataclasses.replace(config, seeds=2, steps=steps, learning_starts=500,
+                               eval_every=steps // 2, eval_episodes=2, log_every=500,
                                grid_max_steps=100)
+
+
+def quick(config: Config) -> Config:
+    """`npvdqn reproduce --quick`: the smoke budget at 4,000 steps; every preset then trains
+    end to end in seconds."""
+    return smoke(config, 4_000)
 
 
 def experiment_runs(experiment: Experiment, *, is_quick: bool) -> dict[str, Config]:
@@ -324,11 +329,7 @@ def study_config(env: SuiteEnv, agent: str, *, quick: bool = False, pilot: bool 
                     on_divergence="warn", **dict(env.fields), **fields)
     if pilot:
         config = dataclasses.replace(config, seeds=PILOT_SEEDS, seed=PILOT_SEED)
-    if quick:
-        config = dataclasses.replace(config, seeds=2, steps=2_000, learning_starts=500,
-                                     eval_every=1_000, eval_episodes=2, log_every=500,
-                                     grid_max_steps=100)
-    return config
+    return smoke(config, 2_000) if quick else config
 
 
 # ---- the second study (`npvdqn study --suite powered`, results/study2/PLAN.md) ----

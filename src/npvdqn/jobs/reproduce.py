@@ -22,7 +22,8 @@ import tyro
 
 from npvdqn.analysis.spec import SPEC_FILE
 from npvdqn.config import Config
-from npvdqn.io.results import holds_this_run, provenance, write_json
+from npvdqn.io.folders import holds_this_run, write_json
+from npvdqn.io.provenance import provenance
 from npvdqn.jobs.presets import (
     EXPERIMENTS,
     MANIFEST,

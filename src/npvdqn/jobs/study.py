@@ -32,7 +32,8 @@ import numpy as np
 from npvdqn.analysis.spec import SPEC_FILE, EnvSpec, StudySpec, load_spec
 from npvdqn.config import Config, ConfigError
 from npvdqn.errors import Interrupted, RunFolderError
-from npvdqn.io.results import holds_this_run, provenance, read_run, write_json
+from npvdqn.io.folders import holds_this_run, read_run, write_json
+from npvdqn.io.provenance import provenance
 from npvdqn.jobs.presets import (
     AGENTS,
     PILOT_SEED,
@@ -159,7 +160,7 @@ def _train_cell(config: dict, path: str) -> float:
 
 
 def is_finished(cell: Cell, out: Path, *, overwrite: bool = False) -> bool:
-    """True if the cell's folder holds this very run (`results.holds_this_run`)."""
+    """True if the cell's folder holds this very run (`folders.holds_this_run`)."""
     return holds_this_run(cell.path(out), cell.config, overwrite=overwrite,
                           whose="this study's cell", again=f"study: training {cell.label} again")
 
@@ -482,6 +483,19 @@ def _spec_seeds(spec: StudySpec, out: Path, normalisation: dict, record: dict) -
     return seeds
 
 
+def _check_environments(spec: StudySpec) -> None:
+    """Build each environment once (an id that does not exist: one line, before anything is
+    written)."""
+    from npvdqn.runners import env_for
+
+    for env in spec.environments:
+        try:
+            env_for(spec.config(env, spec.agents[0], seeds=1))
+        except ConfigError as error:
+            raise ConfigError(f"environments[{env.name}].env", error.value,
+                              error.allowed) from None
+
+
 def _spec_study(spec: Path | dict | StudySpec, out: Path, *, address: str | None = None,
                 overwrite: bool = False) -> Path:
     """The body of `spec_study`, under the folder's lock."""
@@ -493,6 +507,7 @@ def _spec_study(spec: Path | dict | StudySpec, out: Path, *, address: str | None
                                            "own --out")
     if out.exists() and not out.is_dir():
         raise ConfigError("out", str(out), "is a file; give a folder path")
+    _check_environments(spec)
     kind = {"suite": "spec", "name": spec.name, "quick": False, "pilot": False}
     manifest = check_kind(out, read_study_record(out), kind, overwrite=overwrite)
     if address:

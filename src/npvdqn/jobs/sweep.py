@@ -54,7 +54,7 @@ import pandas as pd
 import tyro
 
 from npvdqn.config import Config, ConfigError
-from npvdqn.io.results import check_output_dir, is_complete, read_run
+from npvdqn.io.folders import check_output_dir, is_complete, read_run
 from npvdqn.util.cluster import reach
 from npvdqn.util.lock import holds_folder
 
