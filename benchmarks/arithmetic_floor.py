@@ -1,5 +1,5 @@
 """What issue 15's targets ask of the machine's matrix arithmetic, from the useful FLOPs
-(`npvdqn.jobs.bench.step_flops`, the network's products only) and a measured matmul rate:
+(`npvdqn.jobs.bench.arithmetic.step_flops`, the network's products only) and a measured matmul rate:
 
     python benchmarks/arithmetic_floor.py --peak-1 57.9 --peak-all 113.5
 
@@ -14,7 +14,8 @@ arguments (defaults: the medians of 3 rounds of 2026-12-14 on the 2-core machine
 from __future__ import annotations
 
 from npvdqn.config import Config
-from npvdqn.jobs.bench import BEDS, step_flops, useful_flops
+from npvdqn.jobs.bench.arithmetic import step_flops, useful_flops
+from npvdqn.jobs.bench.cases import BEDS
 from npvdqn.jobs.presets import EXPERIMENTS
 
 

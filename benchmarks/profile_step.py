@@ -6,7 +6,7 @@ programs alone (nothing is timed):
 npvdqn: the period program of the bench's DQN row (`timed_config`: CartPole, 1 seed or
 `--seeds`, evaluations off), compiled as `runners.compiled.compile_period` compiles it; its
 step's parts are the named scopes of `runners.step.PARTS`. PureJaxRL: `jax.vmap(train)` of its
-`dqn.py` in the matched config (`jobs.bench.purejaxrl_config`), built in `--python` by
+`dqn.py` in the matched config (`jobs.bench.peers.purejaxrl_config`), built in `--python` by
 benchmarks/profile_hlo.py. Both in the bench's two settings: `issue` (an update every step,
 batch 32) and `study` (an update every 10 steps, batch 128). Per part: jaxpr equations, HLO
 instructions outside fusions, fusions, instructions inside them, while and conditional ops, and
@@ -26,7 +26,8 @@ import jax.numpy as jnp
 import tyro
 from profile_hlo import COLUMNS, profile
 
-from npvdqn.jobs.bench import purejaxrl_config, timed_config
+from npvdqn.jobs.bench.cases import timed_config
+from npvdqn.jobs.bench.peers import purejaxrl_config
 from npvdqn.runners.base import seed_keys
 from npvdqn.runners.compiled import compile_period, init_runners, make_trainer
 from npvdqn.runners.threefry import unrolled_threefry

@@ -18,7 +18,8 @@ import sys
 
 import tyro
 
-from npvdqn.jobs.bench import time_purejaxrl_cases, timed_config
+from npvdqn.jobs.bench.cases import timed_config
+from npvdqn.jobs.bench.peers import time_purejaxrl_cases
 
 
 def main(path: str, /, python: str = sys.executable, seeds: tuple[int, ...] = (1, 10),

@@ -13,7 +13,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from npvdqn.jobs.bench import rounds_table, summarise_rounds
+from npvdqn.jobs.bench.rounds import summarise_rounds
+from npvdqn.jobs.bench.tables import rounds_table
 
 
 def main(saved: list[Path], /) -> None:

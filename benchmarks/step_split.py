@@ -4,7 +4,7 @@ updates and without them.
     python benchmarks/step_split.py --purejaxrl PATH/dqn.py --python VENV/bin/python
     python benchmarks/step_split.py --purejaxrl PATH/dqn.py --python VENV/bin/python --seeds 10
 
-Each case is the bench's DQN row (`jobs.bench.timed_config`, `--seeds` seeds in one process,
+Each case is the bench's DQN row (`jobs.bench.cases.timed_config`, `--seeds` seeds in one process,
 one XLA thread; PureJaxRL's in `purejaxrl_config`'s matched settings, its seeds vmapped in one
 process, with one XLA thread or, `--threads default`, XLA's default ones), once as it is and once
 with learning starting `steps − 10` steps in (so 10 updates of `steps` instead of
@@ -26,14 +26,16 @@ from typing import Literal
 
 import tyro
 
-from npvdqn.jobs.bench import time_purejaxrl, timed_config, updates_made
+from npvdqn.jobs.bench.arithmetic import updates_made
+from npvdqn.jobs.bench.cases import timed_config
+from npvdqn.jobs.bench.peers import time_purejaxrl
 
 NPVDQN_CHILD = """
 import json, sys
 from npvdqn.runners.threads import one_xla_thread
 one_xla_thread()
 from npvdqn.config import Config
-from npvdqn.jobs.bench import time_project
+from npvdqn.jobs.bench.peers import time_project
 config = Config.from_dict(json.loads(sys.argv[1]))
 print(json.dumps(time_project(config, repeats=int(sys.argv[2]), workers=1)))
 """

@@ -2,7 +2,7 @@
 
     python benchmarks/trace_step.py --seeds 10 [--purejaxrl PATH/dqn.py --python VENV/bin/python]
 
-Each side runs the bench's CartPole DQN (`jobs.bench.timed_config`, issue settings, `--seeds`
+Each side runs the bench's CartPole DQN (`jobs.bench.cases.timed_config`, issue settings, `--seeds`
 seeds in one process, one XLA thread; PureJaxRL's `jax.vmap(train)` in `purejaxrl_config`'s
 matched settings) with learning from step 100, so that nearly every step updates: once to
 compile and once untraced (its seconds are printed), then once under `jax.profiler.trace`.
@@ -102,7 +102,7 @@ def traced_config(seeds: int, steps: int):
     """The bench's CartPole DQN config, learning from step LEARNING_STARTS."""
     import dataclasses
 
-    from npvdqn.jobs.bench import timed_config
+    from npvdqn.jobs.bench.cases import timed_config
 
     return dataclasses.replace(timed_config("issue", "cartpole", "dqn", seeds, steps),
                                learning_starts=LEARNING_STARTS)
@@ -142,7 +142,7 @@ def main(seeds: int = 10, steps: int = 2_000, top: int = 20, purejaxrl: str | No
           f"learning from step {LEARNING_STARTS}")
     print_profile("npvdqn", npvdqn_profile(config), steps=steps, top=top)
     if purejaxrl:
-        from npvdqn.jobs.bench import purejaxrl_config
+        from npvdqn.jobs.bench.peers import purejaxrl_config
 
         request = {"path": purejaxrl, "config": purejaxrl_config(config), "seeds": seeds}
         done = subprocess.run([python, __file__, "--child", json.dumps(request)],

@@ -20,26 +20,21 @@ from conftest import requires
 from npvdqn.cli import main
 from npvdqn.config import Config, ConfigError
 from npvdqn.core.schedules import learns_at
-from npvdqn.jobs.bench import (
-    FAMILY,
-    ONE_THREAD_XLA_FLAGS,
+from npvdqn.jobs.bench import purejaxrl as purejaxrl_child
+from npvdqn.jobs.bench.arithmetic import format_share, share_of_peak, step_flops, useful_flops
+from npvdqn.jobs.bench.cases import FAMILY, timed_config
+from npvdqn.jobs.bench.peers import (
     _child_env,
-    format_share,
     purejaxrl_config,
-    round_table,
-    same_round_ratios,
     sb3_kwargs,
-    share_of_peak,
-    step_flops,
-    summarise_rounds,
     time_purejaxrl,
     time_sb3,
-    timed_config,
-    useful_flops,
 )
-from npvdqn.jobs.bench import purejaxrl as purejaxrl_child
 from npvdqn.jobs.bench.purejaxrl import step_values, unpack_mismatch
+from npvdqn.jobs.bench.rounds import same_round_ratios, summarise_rounds
+from npvdqn.jobs.bench.tables import round_table
 from npvdqn.runners import make_runner
+from npvdqn.runners.threads import ONE_THREAD_XLA_FLAGS
 
 needs_gymnax = requires("gymnax", "gymnax")
 SETTINGS = ("issue", "study")
@@ -391,7 +386,7 @@ def test_a_small_run_without_the_family_finds_its_rows(monkeypatch, capsys):
     # for the two processes of a full-size run and found no row: a TypeError after the timing).
     # The rows' timings are stand-ins (real ones: test_quick_json_has_the_keys), so that the
     # table and the ratios can be checked by hand: steps/s = 1,000 x seeds / heads.
-    import npvdqn.jobs.bench as bench
+    from npvdqn.jobs.bench import rounds
     from npvdqn.runners.parallel import resolve_workers
 
     def time_project(config, *, repeats, workers):
@@ -403,8 +398,8 @@ def test_a_small_run_without_the_family_finds_its_rows(monkeypatch, capsys):
         return {"bed": bed, "batch": batch, "processes": processes, "gflops": 100.0,
                 "gflops_min": 100.0, "gflops_max": 100.0, "repetitions": repetitions}
 
-    monkeypatch.setattr(bench, "time_project", time_project)
-    monkeypatch.setattr(bench, "matmul_peak", matmul_peak)
+    monkeypatch.setattr(rounds, "time_project", time_project)
+    monkeypatch.setattr(rounds, "matmul_peak", matmul_peak)
     argv = ["bench", "--steps", "2000", "--repeats", "1", "--sb3-repeats", "0", "--no-family",
             "--no-study", "--matmul-repeats", "1"]
     assert main(argv) == 0
