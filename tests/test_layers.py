@@ -13,7 +13,7 @@ layer 6 although the rest of `io` is in layer 5):
 | 2 | config | the frozen Config |
 | 3 | core | the maths: losses, targets, selection, networks, replay, schedules, agent |
 | 4 | runners | one training step, the greedy loop, compiled / parallel / host runners, sizes |
-| 5 | io (results, checkpoint) | run folders, saved training states |
+| 5 | io (tables, divergence, provenance, summary, folders, checkpoint) | run tables and folders, saved training states |
 | 6 | api, policy, io.render, io.tensorboard | train / resume, saved agents, GIFs, logging |
 | 7 | jobs.presets | the paper's experiments, the studies' suites and agents |
 | 8 | analysis | statistics, report, figures: they read run folders and never train |
