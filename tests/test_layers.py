@@ -13,7 +13,7 @@ layer 6 although the rest of `io` is in layer 5):
 | 2 | config | the frozen Config |
 | 3 | core | the maths: losses, targets, selection, networks, replay, schedules, agent |
 | 4 | runners | one training step, the greedy loop, compiled / parallel / host runners, sizes |
-| 5 | io (results, checkpoint) | run folders, saved training states |
+| 5 | io (tables, divergence, provenance, summary, folders, checkpoint) | run files, states |
 | 6 | api, policy, io.render, io.tensorboard | train / resume, saved agents, GIFs, logging |
 | 7 | jobs.presets | the paper's experiments, the studies' suites and agents |
 | 8 | analysis | statistics, report, figures: they read run folders and never train |
@@ -141,7 +141,7 @@ def test_every_module_is_in_a_layer():
 
 def test_a_module_belongs_to_the_longest_layer_name_that_holds_it():
     assert layer_of("npvdqn.io.render") == 6
-    assert layer_of("npvdqn.io.results") == layer_of("npvdqn.io") == 5
+    assert layer_of("npvdqn.io.folders") == layer_of("npvdqn.io") == 5
     assert layer_of("npvdqn.jobs.presets") == 7 and layer_of("npvdqn.jobs.sweep") == 9
     assert layer_of("npvdqn") == layer_of("npvdqn.cli") == 10
     with pytest.raises(AssertionError, match="in no layer"):
@@ -173,3 +173,15 @@ def test_only_the_analysis_draws_figures():
            and any(target.split(".")[0] == ONLY_THE_ANALYSIS_IMPORTS
                    for target in imports_of(path, everything))]
     assert not bad, bad
+
+
+def test_no_module_imports_another_modules_private_name():
+    known = set(modules())
+    found = []
+    for name, path in modules().items():
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("npvdqn"):
+                found += [f"{name} imports {node.module}.{alias.name}" for alias in node.names
+                          if alias.name.startswith("_") and not alias.name.startswith("__")
+                          and node.module != name and node.module in known]
+    assert not found, found

@@ -19,7 +19,8 @@ from npvdqn.config import Config
 from npvdqn.envs.gridworld import discounted_optimal_return as _gridworld_discounted
 from npvdqn.envs.gridworld import optimal_return as _gridworld_optimum
 from npvdqn.envs.toytext import optimal_return as _toytext_best
-from npvdqn.io.results import RunResult, is_complete, read_run
+from npvdqn.io.folders import is_complete, read_run
+from npvdqn.io.tables import RunResult
 
 MANIFEST = "reproduce.json"
 """The reproduction's record in OUT: quick or full, provenance, wall times."""
@@ -66,14 +67,18 @@ EXPERIMENTS: dict[str, Experiment] = {
 }
 
 
-def quick(config: Config) -> Config:
-    """A smoke-test budget: 2 seeds, 4,000 steps, gridworld episodes cut at 100 steps.
-
-    Every preset then trains end to end in seconds; the grid itself (7×7, 20 goals) is kept.
-    """
-    return dataclasses.replace(config, seeds=2, steps=4_000, learning_starts=500,
-                               eval_every=2_000, eval_episodes=2, log_every=500,
+def smoke(config: Config, steps: int) -> Config:
+    """A smoke-test budget of `steps`: 2 seeds, learning from step 500, two evaluations of 2
+    episodes, gridworld episodes cut at 100 steps (the grid itself, 7×7, 20 goals, is kept)."""
+    return dataclasses.replace(config, seeds=2, steps=steps, learning_starts=500,
+                               eval_every=steps // 2, eval_episodes=2, log_every=500,
                                grid_max_steps=100)
+
+
+def quick(config: Config) -> Config:
+    """`npvdqn reproduce --quick`: the smoke budget at 4,000 steps; every preset then trains
+    end to end in seconds."""
+    return smoke(config, 4_000)
 
 
 def experiment_runs(experiment: Experiment, *, is_quick: bool) -> dict[str, Config]:
@@ -233,6 +238,26 @@ SUITES["powered"] = (
 """The second study's candidates (results/study2/PLAN.md): which of them are confirmatory is
 decided by the admission rule on DQN's tuning runs."""
 
+MAX_REWARDS: dict[str, tuple[float, bool]] = {
+    "cartpole": (1.0, False),  # +1 a step
+    "gridworld": (0.0, False),  # minus the distance to the goal
+    "gymnax:Acrobot-v1": (0.0, False),  # −1 a step, 0 on the swing-up
+    "gymnax:MountainCar-v0": (-1.0, False),  # −1 every step
+    "gymnax:Catch-bsuite": (1.0, True),  # ±1 when the ball lands, 0 before
+    "gymnax:DiscountingChain-bsuite(mapping_seed=2)": (1.1, True),  # one chain's payment
+    "gymnax:FourRooms-misc": (1.0, True),  # +1 on reaching the goal, which ends the episode
+    "toytext:CliffWalking-v1": (-1.0, False),  # −1 a step, −100 into the cliff
+    "toytext:Taxi-v4": (20.0, True),  # +20 for the drop-off that ends it; −1, −10 otherwise
+    "toytext:FrozenLake-v1": (1.0, True),  # +1 at the goal, which ends the episode
+    **{f"gymnax:{game}-MinAtar": (1.0, False)
+       for game in ("Asterix", "Breakout", "Freeway", "SpaceInvaders")},  # +1 an event
+}
+"""Each study environment's largest one-step reward, and whether a positive reward is paid at
+most once an episode with every other reward ≤ 0 (`analysis.scores.q_bound`: the bound that
+the per-environment tables' ↑ marks read). DeepSea (its noisy rewards) and UmbrellaChain (its
+±1 distractors) have none here: no ↑ marks there."""
+
+
 RANDOM_EPISODES = 10_000
 """Episodes of the uniform random policy that measure each environment's random score."""
 
@@ -304,11 +329,7 @@ def study_config(env: SuiteEnv, agent: str, *, quick: bool = False, pilot: bool 
                     on_divergence="warn", **dict(env.fields), **fields)
     if pilot:
         config = dataclasses.replace(config, seeds=PILOT_SEEDS, seed=PILOT_SEED)
-    if quick:
-        config = dataclasses.replace(config, seeds=2, steps=2_000, learning_starts=500,
-                                     eval_every=1_000, eval_episodes=2, log_every=500,
-                                     grid_max_steps=100)
-    return config
+    return smoke(config, 2_000) if quick else config
 
 
 # ---- the second study (`npvdqn study --suite powered`, results/study2/PLAN.md) ----
