@@ -11,6 +11,15 @@ Gymnasium runner; DQN and NPV-DQN, separate and shared; the paper, intent and ga
 `largest`, `mix`, `perturb`, `hyperbolic`, three heads; an update every 1, 4 and 10 steps; time
 limits as terminations): about 25 minutes on a 2-core machine, two at a time. Prints one line
 per run and `identical=N differing=M`; exits with 1 where a run differs.
+
+A run keeps its bits when its files are the committed bytes or, on a machine whose arithmetic
+differs from the one that trained it, that machine's recorded hashes (`npvdqn.io.committed`):
+
+    python benchmarks/committed_bits.py --record-as "AMD EPYC, AVX2, no AVX-512" --runs RUN ...
+
+trains the runs with this checkout and records their hashes under that machine's name in
+`results/bits_by_machine.json`, with the commit. Record only from a commit whose code is known
+to keep the committed bits (one that passed this check where the committed runs reproduce).
 """
 
 from __future__ import annotations
@@ -24,7 +33,8 @@ from pathlib import Path
 
 import tyro
 
-from npvdqn.io.results import CSV_FILES
+from npvdqn.io.committed import MACHINES_FILE, keeps_its_bits, run_key, sha256
+from npvdqn.io.results import CSV_FILES, git_commit
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = (
@@ -63,22 +73,39 @@ def retrain(run: str, out: str) -> None:
     train(Config.from_dict(stored), out=out, workers=1)
 
 
-def differing_files(run: Path) -> list[str]:
-    """The files of `run` that training its config again does not give byte for byte."""
+def retrained(run: Path) -> tuple[list[str], dict[str, str]]:
+    """Train `run`'s config again: the files that keep neither the committed bytes nor a
+    recorded machine's hashes, and the new files' hashes."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "run"
         subprocess.run([sys.executable, __file__, "--child", str(run), str(out)], check=True,
                        capture_output=True)
-        return [name for name in CSV_FILES
-                if (out / name).read_bytes() != (run / name).read_bytes()]
+        return keeps_its_bits(run, out, CSV_FILES), {n: sha256(out / n) for n in CSV_FILES}
 
 
-def main(runs: tuple[str, ...] = RUNS, processes: int = 2) -> None:
+def record(machine: str, hashes: dict[str, dict[str, str]]) -> None:
+    """Add (or replace) this machine's hashes of the runs in `bits_by_machine.json`."""
+    data = (json.loads(MACHINES_FILE.read_text()) if MACHINES_FILE.is_file() else
+            {"about": "SHA-256 of committed runs' CSVs as other machines train them "
+                      "(npvdqn.io.committed; benchmarks/committed_bits.py --record)",
+             "machines": []})
+    entry = next((m for m in data["machines"] if m["machine"] == machine), None)
+    if entry is None:
+        entry = {"machine": machine, "runs": {}}
+        data["machines"].append(entry)
+    entry["commit"] = git_commit()
+    entry["runs"].update(hashes)
+    MACHINES_FILE.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+
+
+def main(runs: tuple[str, ...] = RUNS, processes: int = 2, record_as: str | None = None
+         ) -> None:
     """Train committed runs again and compare them byte for byte.
 
     Args:
         runs: Run folders (relative to the repository's root, or absolute).
         processes: Runs trained at the same time.
+        record_as: Record the runs' hashes under this machine's name instead of comparing.
     """
     folders = [ROOT / run for run in runs]  # an absolute `run` stays itself
     missing = [str(f) for f in folders if not (f / "config.json").is_file()]
@@ -86,12 +113,19 @@ def main(runs: tuple[str, ...] = RUNS, processes: int = 2) -> None:
         print(f"committed_bits: runs: {missing[0]} is not a run folder (it holds no "
               "config.json)", file=sys.stderr)
         sys.exit(2)
-    differing = 0
+    differing, hashes = 0, {}
     with ThreadPoolExecutor(max(1, processes)) as pool:
-        for run, bad in zip(folders, pool.map(differing_files, folders), strict=True):
+        for run, (bad, new) in zip(folders, pool.map(retrained, folders), strict=True):
+            hashes[run_key(run)] = new
+            if record_as is not None:
+                print(f"recorded  {run}", flush=True)
+                continue
             differing += bool(bad)
             print(f"{'identical' if not bad else 'DIFFERS: ' + ', '.join(bad)}  {run}",
                   flush=True)
+    if record_as is not None:
+        record(record_as, hashes)
+        return
     print(f"identical={len(folders) - differing} differing={differing}")
     sys.exit(1 if differing else 0)
 
