@@ -1,12 +1,19 @@
-"""Tests of PQN's maths (npvdqn.core.pqn) on hand-worked numbers: the λ-return with a
-termination and a truncation for two discounts, its λ = 0 and λ = 1 ends, the loss."""
+"""Tests of PQN (npvdqn.core.pqn, npvdqn.core.pqn_member) on hand-worked numbers: the λ-return
+with a termination and a truncation for two discounts, its λ = 0 and λ = 1 ends, the loss, the
+ε schedule, a head per discount; the bad inputs; and one short NPV-PQN run on CartPole."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from test_checkpoint import assert_identical
 
+from npvdqn.config import Config, ConfigError
 from npvdqn.core import pqn
+from npvdqn.core.actor_critic import Rollout
+from npvdqn.core.pqn_member import epsilon_at_vector_step, rollout_targets
+from npvdqn.io import checkpoint
+from npvdqn.runners.compiled import make_trainer, seed_keys
 
 # One environment, 5 steps: step 1 terminates, step 3 is cut by a time limit.
 REWARD = jnp.array([1.0, 2.0, 3.0, 4.0, 5.0])
@@ -55,3 +62,98 @@ def test_lambda_one_is_the_monte_carlo_return_where_the_episode_terminates():
 def test_squared_td_loss_by_hand():
     # ½ mean((1 − 0)², (1 − 3)²) = ½ · (1 + 4) / 2 = 1.25.
     assert float(pqn.squared_td_loss(jnp.array([1.0, 1.0]), jnp.array([0.0, 3.0]))) == 1.25
+
+
+def test_epsilon_falls_over_the_first_updates_by_vector_step():
+    # 64 updates of 2 envs × 4 steps (steps 512): ε from 1 to 0.2 over 0.25 · 64 = 16 updates;
+    # vector step 40 is in update 10: ε = 1 − 0.8 · 10/16 = 0.5; from update 16 on 0.2.
+    config = Config(algo="pqn", env="cartpole", seeds=1, steps=512, eval_every=512,
+                    pqn_num_envs=2, pqn_num_steps=4, pqn_minibatches=1, pqn_eps_decay=0.25)
+    eps = [float(epsilon_at_vector_step(config, v)) for v in (0, 3, 40, 64, 255)]
+    np.testing.assert_allclose(eps, [1.0, 1.0, 0.5, 0.2, 0.2], rtol=1e-6)
+
+
+def test_each_head_has_its_own_discount_in_its_lambda_return():
+    """Two heads whose Q-values are all 10: each head's λ-return (λ = 0.5, rewards scaled by
+    0.1) over one environment's 3 steps, step 1 terminating."""
+    config = Config(algo="npv-pqn", env="cartpole", seeds=1, steps=96, eval_every=96,
+                    gamma=0.9, gamma_short=(0.5,), pqn_num_envs=1, pqn_num_steps=3,
+                    pqn_minibatches=1, pqn_lambda=0.5, pqn_reward_scale=0.1)
+
+    def apply(params, obs):  # Q [H, ..., A]: 10 everywhere
+        return jnp.full((2, *obs.shape[:-1], 2), 10.0)
+
+    network = type("Net", (), {"apply": staticmethod(apply)})
+    rollout = Rollout(jnp.zeros((3, 1, 4)), jnp.zeros((3, 1), jnp.int32),
+                      jnp.array([[10.0], [20.0], [30.0]]), jnp.array([[False], [True], [False]]),
+                      jnp.zeros((3, 1), bool), jnp.zeros((3, 1, 4)))
+    targets, q_taken = rollout_targets(config, network, None, rollout)
+    # Scaled rewards [1, 2, 3]. γ = 0.9: G₂ = 3 + 9 = 12; G₁ = 2; G₀ = 1 + 0.9·(5 + 1) = 6.4.
+    # γ = 0.5: G₂ = 3 + 5 = 8; G₁ = 2; G₀ = 1 + 0.5·(5 + 1) = 4.
+    np.testing.assert_allclose(targets[:, :, 0], [[6.4, 2.0, 12.0], [4.0, 2.0, 8.0]], rtol=1e-6)
+    np.testing.assert_allclose(q_taken, 10.0)
+
+
+@pytest.mark.parametrize("fields, message", [
+    ({"pqn_lambda": 1.5}, "invalid pqn_lambda=1.5: must be in [0.0, 1.0]"),
+    ({"pqn_lambda": -0.1}, "invalid pqn_lambda=-0.1: must be in [0.0, 1.0]"),
+    ({"pqn_minibatches": 3}, "invalid pqn_minibatches=3: must divide pqn_num_envs * "
+                             "pqn_num_steps = 2,048"),
+    ({"lr": 1e-3}, "invalid lr=0.001: is for algo=dqn or npv, not algo=pqn (PQN's own fields "
+                   "are the pqn_* ones)"),
+    ({"buffer_size": 100}, "invalid buffer_size=100: is for algo=dqn or npv, not algo=pqn"),
+    ({"ppo_lr": 1e-3}, "invalid ppo_lr=0.001: is for algo=ppo or npv-ppo, not algo=pqn"),
+    ({"gamma_short": (0.5,)}, "invalid gamma_short=(0.5,): is for algo=npv-pqn"),
+    ({"acting": "largest"}, "invalid acting='largest': needs algo=npv, npv-ppo or npv-pqn"),
+    ({"eval_every": 5_000, "steps": 500_000},
+     "invalid eval_every=5000: must be a multiple of pqn_num_envs=32 (e.g. 800 or 4,000, "
+     "which divide steps=500,000)"),
+    ({"steps": 1_024, "eval_every": 1_024}, "invalid steps=1024: must be >= pqn_num_envs * "
+                                            "pqn_num_steps = 2,048 (one rollout)"),
+    ({"pqn_eps_end": 2.0}, "invalid pqn_eps_end=2.0: must be in [0.0, 1.0]"),
+    ({"pqn_hidden": ()}, "invalid pqn_hidden=(): must be one or more integers >= 1"),
+    ({"env": "gymnasium:CartPole-v1"}, "PQN runs compiled environments only"),
+])
+def test_bad_pqn_inputs_are_one_line_errors(fields, message):
+    settings = {"algo": "pqn", "env": "cartpole", "steps": 4_096, "eval_every": 4_096,
+                **fields}
+    with pytest.raises(ConfigError) as error:
+        Config(**settings)
+    assert message in str(error.value)
+    assert "\n" not in str(error.value)
+
+
+def test_pqn_fields_are_refused_for_other_algos():
+    with pytest.raises(ConfigError, match="invalid pqn_lambda=0.5: is for algo=pqn or "
+                                          "npv-pqn, not algo=dqn"):
+        Config(algo="dqn", pqn_lambda=0.5)
+
+
+# NPV-PQN on CartPole with purejaxql's network, rollout and optimiser, 2 seeds, 64,000 steps:
+# an evaluation every 3,200 steps, so rollouts of 2,048 go on across periods. The `gap`
+# ambiguity, since with two actions eq. 11's ratio never lets the short head act.
+LEARNS = Config(algo="npv-pqn", env="cartpole", seeds=2, steps=64_000, eval_every=3_200,
+                eval_episodes=4, ambiguity="gap")
+
+
+def test_npv_pqn_learns_cartpole_acts_by_its_short_head_and_resumes_bit_for_bit(tmp_path):
+    trainer = make_trainer(LEARNS)
+    period = jax.jit(trainer.period)
+    keys = seed_keys(LEARNS)
+    runners, outputs = jax.jit(trainer.init)(keys), []
+    for p in range(LEARNS.num_evals):
+        runners, output = period(runners, keys, p)
+        outputs.append(output)
+        if p == 4:  # mid-rollout: 16,000 steps, 7 rollouts and 1,664 transitions of the 8th
+            saved = checkpoint.load(checkpoint.save(
+                tmp_path / "checkpoint", checkpoint.Checkpoint(LEARNS, p + 1, runners, outputs)))
+    resumed = saved.runners
+    for p in range(saved.periods_done, LEARNS.num_evals):
+        resumed, output = period(resumed, keys, p)
+        assert_identical(output, outputs[p])
+    assert_identical(resumed, runners)
+
+    final = np.asarray(outputs[-1].eval_returns).mean()
+    assert final >= 200.0, final  # a random policy scores about 22
+    differed = np.concatenate([np.asarray(o.steps.differed) for o in outputs], axis=1)
+    assert 0.0 < differed.mean() < 0.5

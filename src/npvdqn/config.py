@@ -17,7 +17,7 @@ from npvdqn.envs.registry import GYMNASIUM_PREFIX, check_env_name
 from npvdqn.errors import ConfigError
 
 # Each set of allowed values once: the type of its field, and the tuple validation reads.
-Algo = Literal["dqn", "npv", "ppo", "npv-ppo"]
+Algo = Literal["dqn", "npv", "ppo", "npv-ppo", "pqn", "npv-pqn"]
 Rule = Literal["paper", "intent"]
 Ambiguity = Literal["range", "gap"]
 Layout = Literal["separate", "shared"]
@@ -30,8 +30,9 @@ OnDivergence = Literal["stop", "warn"]
 ON_DIVERGENCE = get_args(OnDivergence)
 Activation = Literal["tanh", "relu"]
 ACTIVATIONS = get_args(Activation)
-SHORT_HORIZON_ALGOS = ("npv", "npv-ppo")  # the algos that learn the discounts of gamma_short
+SHORT_HORIZON_ALGOS = ("npv", "npv-ppo", "npv-pqn")  # the algos that learn gamma_short's
 PPO_ALGOS = ("ppo", "npv-ppo")
+PQN_ALGOS = ("pqn", "npv-pqn")
 PPO_ACTINGS = ("npv", "largest", "mix", "perturb")  # docs/decisions.md, "PPO's two horizons"
 DQN_ONLY = ("hidden", "lr", "loss", "huber_delta", "double_q", "dueling", "n_step", "per",
             "per_alpha", "per_beta", "per_priority", "hyperbolic_k", "buffer_size",
@@ -56,7 +57,10 @@ class Config:
     """`dqn`: one Q-function; `npv`: adds the short-horizon heads (`gamma_short`) and an acting
     rule (`acting`) over all heads; `ppo`: PPO for discrete actions (the `ppo_*` fields,
     PureJaxRL's `ppo.py`); `npv-ppo`: PPO with a critic per discount of `gamma_short` too, each
-    with its own GAE, and the acting rule translated to policies (docs/decisions.md)."""
+    with its own GAE, and the acting rule translated to policies (docs/decisions.md); `pqn`:
+    PQN (the `pqn_*` fields, purejaxql's `pqn_gymnax.py`: no replay, λ-returns, LayerNorm);
+    `npv-pqn`: PQN with a Q-head per discount of `gamma_short`, each with its own λ-return,
+    acting by `acting` as NPV-DQN does."""
     seeds: int = 10
     """Number of independent runs (restarts), batched in one compiled program. >= 1."""
     seed: int = 0
@@ -196,6 +200,42 @@ class Config:
     ppo_max_grad_norm: float = 0.5
     """PPO: the gradient's global norm is clipped to this (PureJaxRL's `MAX_GRAD_NORM` 0.5). > 0."""
 
+    pqn_lr: float = 1e-4
+    """PQN: RAdam's learning rate (purejaxql's CartPole `LR` 1e-4), > 0."""
+    pqn_lr_decay: bool = True
+    """PQN: the rate falls linearly to 1e-20 over the run's gradient steps (purejaxql's
+    `LR_LINEAR_DECAY` True)."""
+    pqn_hidden: tuple[int, ...] = (256, 256)
+    """PQN: the Q-network's hidden layers, each Dense, LayerNorm, ReLU (purejaxql's
+    `HIDDEN_SIZE` 256, `NUM_LAYERS` 2); each >= 1."""
+    pqn_num_envs: int = 32
+    """PQN: environments per seed, stepped together (purejaxql's `NUM_ENVS` 32); `steps` and
+    `eval_every` count all their transitions, so `eval_every` must be a multiple of it. >= 1."""
+    pqn_num_steps: int = 64
+    """PQN: steps of each environment per rollout (purejaxql's `NUM_STEPS` 64); an update every
+    `pqn_num_envs * pqn_num_steps` transitions. >= 1."""
+    pqn_epochs: int = 4
+    """PQN: passes over each rollout (purejaxql's `NUM_EPOCHS` 4). >= 1."""
+    pqn_minibatches: int = 16
+    """PQN: minibatches per pass (purejaxql's `NUM_MINIBATCHES` 16); must divide
+    `pqn_num_envs * pqn_num_steps`. >= 1."""
+    pqn_lambda: float = 0.95
+    """PQN: λ of the λ-returns (purejaxql's `LAMBDA` 0.95), in [0, 1]; 0 is one-step
+    Q-learning's target."""
+    pqn_max_grad_norm: float = 10.0
+    """PQN: the gradient's global norm is clipped to this, each head's own in the `separate`
+    layout (purejaxql's `MAX_GRAD_NORM` 10). > 0."""
+    pqn_reward_scale: float = 0.1
+    """PQN: rewards are multiplied by this for learning only; returns are reported unscaled
+    (purejaxql's `REW_SCALE` 0.1). > 0."""
+    pqn_eps_start: float = 1.0
+    """PQN: ε of ε-greedy acting at the first update (purejaxql's `EPS_START` 1), in [0, 1]."""
+    pqn_eps_end: float = 0.2
+    """PQN: ε after the decay (purejaxql's `EPS_FINISH` 0.2), in [0, 1]."""
+    pqn_eps_decay: float = 0.2
+    """PQN: the share of the run's updates over which ε falls linearly from `pqn_eps_start` to
+    `pqn_eps_end` (purejaxql's `EPS_DECAY` 0.2), in [0, 1]."""
+
     grid_half_width: int = 3
     """Gridworld: half-width of the grid (positions in [-w, w]²). >= 1."""
     grid_goals: int = 20
@@ -213,6 +253,27 @@ class Config:
     def is_ppo(self) -> bool:
         """An actor-critic run (`ppo`, `npv-ppo`): the rollout runner, not replay."""
         return self.algo in PPO_ALGOS
+
+    @property
+    def is_pqn(self) -> bool:
+        """A PQN run (`pqn`, `npv-pqn`): the rollout runner, not replay."""
+        return self.algo in PQN_ALGOS
+
+    @property
+    def on_rollouts(self) -> bool:
+        """Whether the run learns from rollouts of many environments (PPO, PQN), not replay."""
+        return self.is_ppo or self.is_pqn
+
+    @property
+    def pqn_batch(self) -> int:
+        """PQN: transitions per rollout, all of a seed's environments together."""
+        return self.pqn_num_envs * self.pqn_num_steps
+
+    @property
+    def pqn_updates(self) -> int:
+        """PQN: rollouts learnt from in the run (purejaxql's `NUM_UPDATES`: a last rollout cut
+        short by the run's end is not learnt from)."""
+        return self.steps // self.pqn_batch
 
     @property
     def ppo_batch(self) -> int:
@@ -279,7 +340,7 @@ class Config:
             raise ConfigError(unknown[0], data[unknown[0]],
                               f"unknown field; known: {sorted(known)}")
         data = dict(data)
-        for name in ("hidden", "ppo_hidden"):
+        for name in ("hidden", "ppo_hidden", "pqn_hidden"):
             if name in data:
                 data[name] = tuple(data[name])
         return cls(**data)
@@ -344,8 +405,8 @@ def validate(cfg: Config) -> None:
     _short_discounts(cfg)
     _choice(cfg, "acting", ACTINGS)
     if cfg.acting != "npv" and cfg.algo not in SHORT_HORIZON_ALGOS:
-        raise ConfigError("acting", cfg.acting, "needs algo=npv or npv-ppo (short-horizon "
-                          "heads)")
+        raise ConfigError("acting", cfg.acting, "needs algo=npv, npv-ppo or npv-pqn "
+                          "(short-horizon heads)")
     if cfg.acting == "hyperbolic" and cfg.num_horizons < 2:
         raise ConfigError("acting", cfg.acting, "needs at least two heads (algo=npv)")
     _in_range(cfg, "mix_p", 0.0, 1.0, low_open=False, high_open=False)
@@ -386,12 +447,14 @@ def validate(cfg: Config) -> None:
     if cfg.checkpoint_every % cfg.eval_every:
         raise ConfigError("checkpoint_every", cfg.checkpoint_every,
                           f"must be 0 or a multiple of eval_every={cfg.eval_every}")
-    # PPO learns from its first rollout on (_validate_ppo), DQN after learning_starts.
-    _at_least(cfg, "steps", 1 if cfg.is_ppo else cfg.learning_starts + 1,
-              "" if cfg.is_ppo else " (learning_starts + 1)")
+    # PPO and PQN learn from their first rollout on (_validate_ppo, _validate_pqn), DQN after
+    # learning_starts.
+    _at_least(cfg, "steps", 1 if cfg.on_rollouts else cfg.learning_starts + 1,
+              "" if cfg.on_rollouts else " (learning_starts + 1)")
     if cfg.steps % cfg.eval_every:
         raise ConfigError("steps", cfg.steps, f"must be a multiple of eval_every={cfg.eval_every}")
     _validate_ppo(cfg)
+    _validate_pqn(cfg)
     _at_least(cfg, "grid_half_width", 1)
     _at_least(cfg, "grid_goals", 1)
     _at_least(cfg, "grid_max_steps", 1)
@@ -450,3 +513,56 @@ def _validate_ppo(cfg: Config) -> None:
     _in_range(cfg, "ppo_ent_coef", 0.0, float("inf"), low_open=False, high_open=True)
     _in_range(cfg, "ppo_vf_coef", 0.0, float("inf"), low_open=False, high_open=True)
     _in_range(cfg, "ppo_max_grad_norm", 0.0, float("inf"), low_open=True, high_open=True)
+
+
+PQN_REFUSED = tuple(f for f in DQN_ONLY if f != "hyperbolic_k")
+"""The DQN fields that mean nothing for PQN (replay, target networks, DQN's ε schedule, the
+Q-network's own size and rate): PQN's own are the pqn_* ones; `hyperbolic_k` is kept, since
+PQN's heads are Q-values and `acting=hyperbolic` reads them as NPV-DQN's."""
+
+
+def _validate_pqn(cfg: Config) -> None:
+    """PQN's fields; a field of another kind set away from its default is refused."""
+    defaults = Config.__dataclass_fields__
+    if not cfg.is_pqn:
+        for field in (f for f in defaults if f.startswith("pqn_")):
+            if getattr(cfg, field) != defaults[field].default:
+                raise ConfigError(field, getattr(cfg, field), "is for algo=pqn or npv-pqn, "
+                                  f"not algo={cfg.algo}")
+        return
+    for field in PQN_REFUSED:
+        if getattr(cfg, field) != defaults[field].default:
+            raise ConfigError(field, getattr(cfg, field), f"is for algo=dqn or npv, not "
+                              f"algo={cfg.algo} (PQN's own fields are the pqn_* ones)")
+    if cfg.algo == "pqn" and cfg.gamma_short != defaults["gamma_short"].default:
+        raise ConfigError("gamma_short", cfg.gamma_short, "is for algo=npv-pqn (a Q-head per "
+                          "discount), not algo=pqn (one Q-head, gamma's)")
+    if cfg.on_host:
+        raise ConfigError("env", cfg.env, "PQN runs compiled environments only (cartpole, "
+                          "gridworld, gymnax:ID, toytext:ID), not gymnasium: ones")
+    _in_range(cfg, "pqn_lr", 0.0, float("inf"), low_open=True, high_open=True)
+    if not cfg.pqn_hidden or any(isinstance(h, bool) or not isinstance(h, int) or h < 1
+                                 for h in cfg.pqn_hidden):
+        raise ConfigError("pqn_hidden", cfg.pqn_hidden, "must be one or more integers >= 1")
+    for field in ("pqn_num_envs", "pqn_num_steps", "pqn_epochs", "pqn_minibatches"):
+        _at_least(cfg, field, 1)
+        _at_most(cfg, field, INT32_MAX, " (the compiled program's int32 counters)")
+    if cfg.pqn_batch % cfg.pqn_minibatches:
+        raise ConfigError("pqn_minibatches", cfg.pqn_minibatches,
+                          f"must divide pqn_num_envs * pqn_num_steps = {cfg.pqn_batch:,}")
+    if cfg.eval_every % cfg.pqn_num_envs:
+        dividing = [n for n in range(cfg.pqn_num_envs, min(cfg.steps, 10**7) + 1,
+                                     cfg.pqn_num_envs) if cfg.steps % n == 0]
+        fitting = sorted(sorted(dividing, key=lambda n: abs(n - cfg.eval_every))[:2])
+        hint = (f" (e.g. {' or '.join(f'{n:,}' for n in fitting)}, which divide "
+                f"steps={cfg.steps:,})" if fitting else "")
+        raise ConfigError("eval_every", cfg.eval_every,
+                          f"must be a multiple of pqn_num_envs={cfg.pqn_num_envs}{hint}")
+    if cfg.steps < cfg.pqn_batch:
+        raise ConfigError("steps", cfg.steps, f"must be >= pqn_num_envs * pqn_num_steps = "
+                          f"{cfg.pqn_batch:,} (one rollout)")
+    _in_range(cfg, "pqn_lambda", 0.0, 1.0, low_open=False, high_open=False)
+    _in_range(cfg, "pqn_max_grad_norm", 0.0, float("inf"), low_open=True, high_open=True)
+    _in_range(cfg, "pqn_reward_scale", 0.0, float("inf"), low_open=True, high_open=True)
+    for field in ("pqn_eps_start", "pqn_eps_end", "pqn_eps_decay"):
+        _in_range(cfg, field, 0.0, 1.0, low_open=False, high_open=False)

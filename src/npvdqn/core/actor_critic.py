@@ -72,7 +72,8 @@ class RolloutMember(NamedTuple):
     num_envs: int
     num_steps: int
     init: Callable[[jax.Array, jax.Array], ActorCriticState]  # (key, example obs [D])
-    sample: Callable[..., tuple[jax.Array, jax.Array, jax.Array]]  # (key, params, obs [D])
+    # (key, params, obs [D], the global vector step) -> (action, head, differed)
+    sample: Callable[..., tuple[jax.Array, jax.Array, jax.Array]]
     act: Callable[..., tuple[jax.Array, jax.Array, jax.Array]]  # greedy: (key, params, obs, ε)
     learn: Callable[[ActorCriticState, Rollout, jax.Array], tuple[ActorCriticState, Any]]
     skip_learn: Callable[[ActorCriticState], tuple[ActorCriticState, Any]]
@@ -183,8 +184,9 @@ def make_rollout_member(config: Config, num_actions: int) -> RolloutMember:
         params = network.init(key, obs)
         return ActorCriticState(params, optimizer.init(params))
 
-    def sample(key, params, obs):
-        """The behaviour policy's (action, actor head that acted, differed) in one state [D]."""
+    def sample(key, params, obs, vector_step):
+        """The behaviour policy's (action, actor head that acted, differed) in one state [D];
+        the vector step is unused (PPO samples its policy, with no schedule)."""
         return sample_select(key, network.apply(params, obs)[0])
 
     def act(key, params, obs, epsilon):

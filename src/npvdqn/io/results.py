@@ -35,6 +35,7 @@ import pandas as pd
 from npvdqn.config import Config, ConfigError
 from npvdqn.core.actor_critic import PPO_SHARED_METRICS
 from npvdqn.core.agent import HEAD_METRICS, SHARED_METRICS
+from npvdqn.core.pqn_member import PQN_SHARED_METRICS, epsilon_at_vector_step
 from npvdqn.core.schedules import epsilon_at
 from npvdqn.errors import RunFolderError
 
@@ -149,6 +150,7 @@ def metric_columns(config: Config) -> list[MetricColumn]:
     per_head = [MetricColumn(field, head, h) for h, head in enumerate(head_names(config))
                 for field in HEAD_METRICS]
     shared = PPO_SHARED_METRICS if config.is_ppo else SHARED_METRICS  # PPOMetrics' own
+    shared = PQN_SHARED_METRICS if config.is_pqn else shared  # PQNMetrics' own
     return [*per_head, *(MetricColumn(field, None, None) for field in shared)]
 
 
@@ -177,9 +179,13 @@ def train_log_table(config: Config, output) -> pd.DataFrame:
 
 
 def epsilon_column(config: Config, steps: np.ndarray) -> np.ndarray:
-    """ε after each 1-based step of `steps`; NaN for PPO, which samples its policy instead."""
+    """ε after each 1-based step of `steps`; NaN for PPO, which samples its policy instead;
+    PQN's of the vector step that made the step (a seed's transitions count its
+    `pqn_num_envs` environments' steps)."""
     if config.is_ppo:
         return np.full(len(steps), np.nan)
+    if config.is_pqn:
+        return np.asarray(epsilon_at_vector_step(config, (steps - 1) // config.pqn_num_envs))
     return np.asarray(epsilon_at(config, steps - 1))
 
 

@@ -32,8 +32,7 @@ from typing import Any
 import numpy as np
 
 from npvdqn.config import Config, ConfigError
-from npvdqn.core.schedules import epsilon_at
-from npvdqn.io.results import EPISODE_FIELDS, EVAL_FIELDS, metric_columns
+from npvdqn.io.results import EPISODE_FIELDS, EVAL_FIELDS, epsilon_column, metric_columns
 from npvdqn.runners import PeriodOutput
 
 
@@ -96,8 +95,8 @@ class TensorBoardLogger:
             writer.add_scalar("policy/short_differ_rate",
                               float(steps.differed[s, low:high].mean()), step)
             if not self.config.is_ppo:  # PPO samples its policy: no ε
-                writer.add_scalar("policy/epsilon", float(epsilon_at(self.config, step - 1)),
-                                  step)
+                writer.add_scalar("policy/epsilon",
+                                  float(epsilon_column(self.config, np.array([step]))[0]), step)
 
     def close(self) -> None:
         """Flush and close every seed's event file (also done after the run's last period)."""

@@ -8,8 +8,9 @@ steps followed by one evaluation. Seeds are a `vmap` inside the step; the global
 stays a scalar outside it.
 
 DQN is the same program with one horizon (H = 1); NPV-DQN has two (H = 2, long first).
-PPO (`config.is_ppo`) has a program of its own shape, `runners.rollout`'s, behind the same
-`Trainer`: `make_trainer` picks it once, and everything here and in `parallel.py` runs either.
+PPO and PQN (`config.on_rollouts`) have a program of their own shape, `runners.rollout`'s,
+behind the same `Trainer`: `make_trainer` picks it once, and everything here and in
+`parallel.py` runs either.
 """
 
 from __future__ import annotations
@@ -62,8 +63,9 @@ class RunnerState:
 
 def make_trainer(config: Config) -> Trainer:
     """Build the run's pure functions for the config (jit them; they hold no Python per step):
-    the replay step's here, an actor-critic's (`config.is_ppo`) the rollout runner's."""
-    if config.is_ppo:
+    the replay step's here, a rollout learner's (`config.on_rollouts`: PPO, PQN) the rollout
+    runner's."""
+    if config.on_rollouts:
         return make_rollout_trainer(config)
     env, env_params = env_for(config)
     obs_shape = env.observation_shape(env_params)

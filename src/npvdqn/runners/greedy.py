@@ -17,17 +17,18 @@ import jax
 import jax.numpy as jnp
 
 from npvdqn.config import Config
-from npvdqn.core.actor_critic import make_rollout_member
 from npvdqn.core.agent import make_agent
+from npvdqn.core.rollout_members import rollout_member
 
 Act = Callable[..., tuple[jax.Array, jax.Array, jax.Array]]  # (key, params, obs, ε) -> Action
 
 
 def greedy_act(config: Config, num_actions: int) -> Act:
     """The config's greedy `act`, chosen once: the Q-agent's selector at ε = 0, or an
-    actor-critic's (`config.is_ppo`) modes under its selector."""
-    if config.is_ppo:
-        return make_rollout_member(config, num_actions).act
+    rollout learner's (`config.on_rollouts`): PPO's modes under its selector, PQN's heads
+    under NPV-DQN's selector at ε = 0."""
+    if config.on_rollouts:
+        return rollout_member(config, num_actions).act
     return make_agent(config, num_actions).act
 
 

@@ -18,9 +18,9 @@ environment n at vector step t, so `step` in episodes.csv counts a seed's transi
 PureJaxRL's `timestep · NUM_ENVS` does), and an update's metrics at the last transition of
 the vector step that made it (`updated` False elsewhere).
 
-A member that learns from rollouts differently (PQN: λ-returns of a Q-network, many
-environments, epochs of minibatches, no replay) is another `RolloutMember` of
-`core.actor_critic.make_rollout_member`; this runner, its keys, records and checkpoints stay.
+A member that learns from rollouts differently is another `RolloutMember`: PQN's
+(`core.pqn_member`: λ-returns of a Q-network, ε-greedy over the vector step) is one;
+`core.rollout_members` picks the config's. This runner, its keys, records and checkpoints stay.
 
 Keys: a seed's key is split into (next key, act key, env step key, env reset key) each vector
 step, each of the last three into one per environment, and into (next key, learn key) by an
@@ -37,7 +37,8 @@ import jax
 import jax.numpy as jnp
 
 from npvdqn.config import Config
-from npvdqn.core.actor_critic import Rollout, RolloutMember, make_rollout_member
+from npvdqn.core.actor_critic import Rollout, RolloutMember
+from npvdqn.core.rollout_members import rollout_member
 from npvdqn.runners.base import PeriodOutput, Trainer, evaluate_greedy
 from npvdqn.runners.environment import env_for
 from npvdqn.runners.greedy import play_greedy
@@ -96,10 +97,10 @@ def _transition_major(x: jax.Array) -> jax.Array:
 
 def make_rollout_trainer(config: Config, member: RolloutMember | None = None) -> Trainer:
     """The run's pure functions (`base.Trainer`) for a rollout member (default: the config's,
-    `make_rollout_member`); `eval_every` must be a multiple of its `num_envs`."""
+    `rollout_members.rollout_member`); `eval_every` must be a multiple of its `num_envs`."""
     env, env_params = env_for(config)
     obs_shape = tuple(env.observation_shape(env_params))
-    member = member or make_rollout_member(config, env.num_actions(env_params))
+    member = member or rollout_member(config, env.num_actions(env_params))
     num_envs, num_steps = member.num_envs, member.num_steps
     vector_steps = config.eval_every // num_envs
     reset_all = jax.vmap(env.reset, in_axes=(0, None))
@@ -113,12 +114,13 @@ def make_rollout_trainer(config: Config, member: RolloutMember | None = None) ->
         learner = RolloutLearner(agent, _empty_rollout(num_steps, num_envs, obs_shape), run_key)
         return RolloutState(learner, episodes, env_state, obs)
 
-    def env_step(runner: RolloutState, slot) -> tuple[RolloutState, StepRecord]:
-        """One seed's vector step: act, step, write rollout slot `slot`, reset where done."""
+    def env_step(runner: RolloutState, step) -> tuple[RolloutState, StepRecord]:
+        """One seed's vector step `step` (global): act, step, write its rollout slot, reset
+        where done."""
         learner = runner.learner
         key, act_key, step_key, reset_key = jax.random.split(learner.key, 4)
-        action = Action(*jax.vmap(member.sample, in_axes=(0, None, 0))(
-            jax.random.split(act_key, num_envs), learner.agent.params, runner.obs))
+        action = Action(*jax.vmap(member.sample, in_axes=(0, None, 0, None))(
+            jax.random.split(act_key, num_envs), learner.agent.params, runner.obs, step))
         with jax.named_scope("environment"):
             next_obs, env_state, reward, terminated, truncated = step_all(
                 jax.random.split(step_key, num_envs), runner.env_state, action.action,
@@ -126,7 +128,8 @@ def make_rollout_trainer(config: Config, member: RolloutMember | None = None) ->
         episode, record = jax.vmap(add_to_episode)(runner.episode, action, reward, terminated,
                                                    truncated)
         written = Rollout(runner.obs, action.action, reward, terminated, truncated, next_obs)
-        buffer = jax.tree.map(lambda buf, x: buf.at[slot].set(x), learner.buffer, written)
+        buffer = jax.tree.map(lambda buf, x: buf.at[step % num_steps].set(x), learner.buffer,
+                              written)
         with jax.named_scope("environment"):
             reset_obs, reset_state = reset_all(jax.random.split(reset_key, num_envs),
                                                env_params)
@@ -146,7 +149,7 @@ def make_rollout_trainer(config: Config, member: RolloutMember | None = None) ->
 
     def one_step(runners: RolloutState, step) -> tuple[RolloutState, tuple]:
         """Vector step `step` (0-based, global) of every seed, then maybe an update."""
-        runners, records = jax.vmap(env_step, in_axes=(0, None))(runners, step % num_steps)
+        runners, records = jax.vmap(env_step, in_axes=(0, None))(runners, step)
         learners, metrics = jax.lax.cond((step + 1) % num_steps == 0, jax.vmap(learn),
                                          jax.vmap(skip_learn), runners.learner)
         return runners.replace(learner=learners), (records, metrics)
