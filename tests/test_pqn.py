@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from test_checkpoint import assert_identical
 
+from npvdqn.cli import main
 from npvdqn.config import Config, ConfigError
 from npvdqn.core import pqn
 from npvdqn.core.actor_critic import Rollout
@@ -121,6 +122,16 @@ def test_bad_pqn_inputs_are_one_line_errors(fields, message):
         Config(**settings)
     assert message in str(error.value)
     assert "\n" not in str(error.value)
+
+
+@pytest.mark.parametrize("flags", [
+    ["--pqn-lambda", "1.5"], ["--pqn-minibatches", "3"], ["--lr", "0.001"],
+    ["--target-update-every", "100"], ["--eval-every", "1000"], ["--gamma-short", "0.5"]])
+def test_a_bad_pqn_flag_exits_2_with_one_line(flags, capsys):
+    args = ["train", "--algo", "pqn", "--steps", "4096", "--eval-every", "4096", *flags]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("npvdqn: error: invalid ") and err.count("\n") == 1, err
 
 
 def test_pqn_fields_are_refused_for_other_algos():
