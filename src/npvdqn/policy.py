@@ -16,11 +16,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from npvdqn.core.agent import make_agent
 from npvdqn.errors import CheckpointError
 from npvdqn.io import checkpoint
 from npvdqn.runners import Runner
-from npvdqn.runners.greedy import GreedyCarry
+from npvdqn.runners.greedy import GreedyCarry, greedy_act
 
 
 class Policy:
@@ -35,10 +34,10 @@ class Policy:
         found = runner.spaces
         self.num_actions, self.action_start = found.num_actions, found.action_start
         self.observation_shape = found.env_obs_shape
-        agent = make_agent(config, self.num_actions)
+        greedy = greedy_act(config, self.num_actions)  # the run's member's, DQN's or not
 
         def act(key, params, obs):
-            return agent.act(key, params, obs, 0.0)[0]
+            return greedy(key, params, obs, 0.0)[0]
 
         self._act = jax.jit(act)
         self._act_batch = jax.jit(jax.vmap(act, in_axes=(0, None, 0)))
