@@ -13,9 +13,10 @@ yaml). purejaxql runs in its own Python (`--purejaxql-python`, default
 /work/peers/purejaxql-venv/bin/python) from a copy of its repository (`--purejaxql`), through
 `benchmarks/purejaxql_pqn.py`. Each side evaluates as it does itself: npvdqn `--eval-episodes`
 greedy episodes per seed (default 32), purejaxql its 128 greedy environments for one episode
-length, the mean over the episodes they finish. Writes OUT/purejaxql.json (its curves, as
-soon as it is done), OUT/curves.json and OUT/curves.md (the table) and prints the table.
-Nothing is timed.
+length, the mean over the episodes they finish; the curves are compared at the steps where
+both evaluated. Writes OUT/purejaxql.json (its curves, as soon as it is done), OUT/npvdqn (the
+run folder), OUT/curves.json and OUT/curves.md (the table) and prints the table; `--reuse`
+reads those runs back instead of training them again. Nothing is timed.
 """
 
 from __future__ import annotations
@@ -43,22 +44,35 @@ def interval(values: np.ndarray) -> tuple[float, float, float]:
 
 
 def npvdqn_curves(env: str, *, steps: int, eval_every: int, seeds: int, seed: int,
-                  eval_episodes: int, out: Path) -> tuple[list[int], np.ndarray]:
+                  eval_episodes: int, out: Path, reuse: bool) -> tuple[list[int], np.ndarray]:
     config = npvdqn.Config(algo="pqn", env=f"gymnax:{env}", seeds=seeds, seed=seed, steps=steps,
                            eval_every=eval_every, eval_episodes=eval_episodes)
-    run = npvdqn.train(config, out=out / "npvdqn", overwrite=True)
+    folder = out / "npvdqn"
+    if reuse and (folder / "evals.csv").exists():
+        run = npvdqn.read_run(folder)
+        if run.config != config:
+            raise SystemExit(f"{folder} was trained with another config; drop --reuse")
+    else:
+        run = npvdqn.train(config, out=folder, overwrite=True)
     table = run.evals.groupby(["step", "seed"])["return"].mean().unstack("seed")  # [E, S]
     return [int(s) for s in table.index], table.to_numpy().T
 
 
-def purejaxql_curves(env: str, *, python: str, path: str, steps: int, seeds: int, seed: int
-                     ) -> tuple[list[int], np.ndarray, dict]:
+def purejaxql_curves(env: str, *, python: str, path: str, steps: int, seeds: int, seed: int,
+                     out: Path, reuse: bool) -> tuple[list[int], np.ndarray, dict]:
+    saved = out / "purejaxql.json"
     request = {"path": path, "env": env, "steps": steps, "seeds": seeds, "seed": seed}
+    if reuse and saved.exists():
+        result = json.loads(saved.read_text())
+        if result.get("request") != request:
+            raise SystemExit(f"{saved} was made with another request; drop --reuse")
+        return result["steps"], np.asarray(result["returns"]), result["config"]
     proc = subprocess.run([python, str(CHILD), json.dumps(request)], capture_output=True,
                           text=True, check=False)
     if proc.returncode:
         raise SystemExit(f"purejaxql failed: {proc.stderr[-2000:]}")
     result = json.loads(proc.stdout.strip().splitlines()[-1])
+    saved.write_text(json.dumps({**result, "request": request}))
     return result["steps"], np.asarray(result["returns"]), result["config"]
 
 
@@ -106,19 +120,24 @@ def main() -> None:
     parser.add_argument("--purejaxql", default="/work/peers/purejaxql")
     parser.add_argument("--purejaxql-python", default="/work/peers/purejaxql-venv/bin/python")
     parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--reuse", action="store_true",
+                        help="read OUT's finished runs of the same settings instead of training")
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     their_steps, theirs, their_config = purejaxql_curves(
         args.env, python=args.purejaxql_python, path=args.purejaxql, steps=args.steps,
-        seeds=args.seeds, seed=args.seed)
-    (args.out / "purejaxql.json").write_text(json.dumps(
-        {"steps": their_steps, "returns": theirs.tolist(), "config": their_config}))
+        seeds=args.seeds, seed=args.seed, out=args.out, reuse=args.reuse)
     our_steps, ours = npvdqn_curves(args.env, steps=args.steps, eval_every=args.eval_every,
                                     seeds=args.seeds, seed=args.seed,
-                                    eval_episodes=args.eval_episodes, out=args.out)
-    if our_steps != their_steps:
-        raise SystemExit(f"the evaluations fall at other steps: npvdqn {our_steps}, "
-                         f"purejaxql {their_steps}; pick --steps and --eval-every to match")
+                                    eval_episodes=args.eval_episodes, out=args.out,
+                                    reuse=args.reuse)
+    common = sorted(set(our_steps) & set(their_steps))  # compared where both evaluated
+    if not common:
+        raise SystemExit(f"no evaluation at the same step: npvdqn {our_steps}, purejaxql "
+                         f"{their_steps}; pick --steps and --eval-every to match")
+    ours = ours[:, [our_steps.index(s) for s in common]]
+    theirs = theirs[:, [their_steps.index(s) for s in common]]
+    our_steps = common
     result = compare(our_steps, ours, theirs)
     (args.out / "curves.json").write_text(json.dumps(
         {"env": args.env, "seeds": args.seeds, "steps": our_steps, "npvdqn": ours.tolist(),
