@@ -34,7 +34,7 @@ class Policy:
         found = runner.spaces
         self.num_actions, self.action_start = found.num_actions, found.action_start
         self.observation_shape = found.env_obs_shape
-        greedy = greedy_act(config, self.num_actions)
+        greedy = greedy_act(config, self.num_actions)  # the run's member's, DQN's or not
 
         def act(key, params, obs):
             return greedy(key, params, obs, 0.0)[0]
