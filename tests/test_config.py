@@ -39,6 +39,20 @@ from npvdqn import Config, ConfigError
     (dict(steps=4_000_000_000), "steps"),  # the step counter is int32
     (dict(buffer_size=10**12), "buffer_size"),
     (dict(on_divergence="ignore"), "on_divergence"),
+    # the rest of the family (issue 31)
+    (dict(distributional="c51", atoms=1), "atoms"),
+    (dict(distributional="c51", v_min=5.0, v_max=5.0), "v_max"),
+    (dict(distributional="c51", v_min=10.0, v_max=-10.0), "v_max"),
+    (dict(distributional="qr", quantiles=0), "quantiles"),
+    (dict(distributional="c51", loss="huber"), "loss"),  # C51 learns by cross-entropy
+    (dict(distributional="qr", loss="huber"), "loss"),
+    (dict(distributional="iqn"), "distributional"),
+    (dict(distributional="c51", gamma=1.0), "gamma"),  # a short support scaled by 1 - gamma
+    (dict(noisy=True, noisy_sigma0=0.0), "noisy_sigma0"),
+    (dict(gamma_schedule="shrinking"), "gamma_schedule"),
+    (dict(gamma_schedule="growing", gamma_start=0.995), "gamma_start"),  # its end is below it
+    (dict(gamma_schedule="growing", gamma_start=0.6), "gamma_start"),  # below gamma_short
+    (dict(gamma_schedule="growing", gamma_growth=1.0), "gamma_growth"),
 ])
 def test_bad_field_is_named(changes, field):
     with pytest.raises(ConfigError) as caught:

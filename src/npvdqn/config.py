@@ -24,13 +24,34 @@ Layout = Literal["separate", "shared"]
 Loss = Literal["mse", "huber"]
 Acting = Literal["npv", "largest", "mix", "hyperbolic", "perturb"]
 Priority = Literal["long", "max", "mean"]
+Distributional = Literal["none", "c51", "qr"]
+GammaSchedule = Literal["none", "growing"]
 ALGOS, RULES, AMBIGUITIES, LAYOUTS, LOSSES, ACTINGS, PRIORITIES = (
     get_args(t) for t in (Algo, Rule, Ambiguity, Layout, Loss, Acting, Priority))
+DISTRIBUTIONALS, GAMMA_SCHEDULES = get_args(Distributional), get_args(GammaSchedule)
 OnDivergence = Literal["stop", "warn"]
 ON_DIVERGENCE = get_args(OnDivergence)
 INT32_MAX = 2**31 - 1  # the compiled program counts steps and replay slots in int32
 
-__all__ = ["Config", "ConfigError", "validate"]
+__all__ = ["PRESETS", "Config", "ConfigError", "validate"]
+
+PRESETS: dict[str, dict] = {
+    # Rainbow (Hessel et al. 2018, "Rainbow: Combining Improvements in Deep RL"), its Table 1
+    # and §4 unless said: the six components, and the settings that come with them. The rest
+    # (network, learning rate, replay size, schedules) stays this project's: theirs are Atari's.
+    "rainbow": dict(
+        distributional="c51", atoms=51, v_min=-10.0, v_max=10.0,  # Bellemare et al. 2017
+        double_q=True,  # van Hasselt et al. 2016
+        dueling=True,  # Wang et al. 2016
+        per=True, per_alpha=0.5, per_beta=0.4,  # Table 1: ω = 0.5, β 0.4 → 1
+        per_priority="long",  # the KL (here cross-entropy) loss of the head that learns Q
+        n_step=3,  # Table 1: multi-step returns n = 3
+        noisy=True, noisy_sigma0=0.5,  # Fortunato et al. 2018; Table 1: σ₀ = 0.5
+        eps_start=0.0, eps_end=0.0,  # §4: noisy nets explore, ε = 0
+    ),
+}
+"""Named combinations of fields (`npvdqn train --preset NAME`); flags given beside one override
+its values, and a run stores the expanded fields."""
 
 
 @dataclass(frozen=True)
@@ -101,7 +122,41 @@ class Config:
     """`per`: importance-weight exponent β at the start, annealed linearly to 1, in [0, 1]."""
     per_priority: Priority = "long"
     """`per`: whose |TD error| sets a transition's priority: `long` (Q's), `max` or `mean` over
-    the heads."""
+    the heads (with `distributional`, each head's own loss stands for its |TD error|)."""
+    distributional: Distributional = "none"
+    """Each head a return distribution: `c51` (Bellemare et al. 2017: `atoms` probabilities on
+    a fixed support, the categorical projection, cross-entropy) or `qr` (Dabney et al. 2018:
+    `quantiles` quantile values, quantile Huber loss with κ = 1); each head's own discount in
+    its target, and every acting rule reads each head's expected Q. `none`: scalar Q."""
+    atoms: int = 51
+    """`c51`: atoms of each head's support (Bellemare et al.'s 51). >= 2."""
+    v_min: float = -10.0
+    """`c51`: the long head's lowest atom (Bellemare et al.'s −10); a short head's support is
+    scaled to its horizon (docs/decisions.md). < v_max."""
+    v_max: float = 10.0
+    """`c51`: the long head's highest atom (Bellemare et al.'s 10). > v_min."""
+    quantiles: int = 51
+    """`qr`: quantiles of each head, >= 1: C51's output size (Dabney et al.'s 200 on Atari
+    cost 15 times the loss's N² pairs; docs/decisions.md)."""
+    noisy: bool = False
+    """Factorised Gaussian noisy linear layers (Fortunato et al. 2018, σ₀ = `noisy_sigma0`)
+    in place of every linear layer; the noise is drawn from the run's keys. ε may be 0."""
+    noisy_sigma0: float = 0.5
+    """`noisy`: σ₀ of the noise scales' initial value σ₀/√(fan-in) (Fortunato et al.'s 0.5).
+    > 0."""
+    gamma_schedule: GammaSchedule = "none"
+    """The long head's discount over training: `none` (always `gamma`) or `growing`
+    (François-Lavet et al. 2015: from `gamma_start`, 1 − γ multiplied by `gamma_growth` every
+    `gamma_every` steps, up to `gamma`); short heads keep theirs (docs/decisions.md)."""
+    gamma_start: float = 0.9
+    """`growing`: the long discount at step 0 (François-Lavet et al.'s 0.9), in (0, gamma]
+    and above every short discount."""
+    gamma_growth: float = 0.98
+    """`growing`: the factor on 1 − γ at each growth (François-Lavet et al.'s 0.98), in
+    (0, 1)."""
+    gamma_every: int = 1_000
+    """`growing`: environment steps between growths (their epoch, here a step count;
+    docs/decisions.md). >= 1."""
 
     hidden: tuple[int, ...] = (120, 84)
     """Hidden layer sizes of the ReLU MLP. Each >= 1."""
@@ -266,6 +321,34 @@ def _short_discounts(cfg: Config) -> None:
                           "0.7 0.9)")
 
 
+def _family(cfg: Config) -> None:
+    """The distributional heads, noisy layers and discount schedule."""
+    _choice(cfg, "distributional", DISTRIBUTIONALS)
+    _at_least(cfg, "atoms", 2)
+    _in_range(cfg, "v_min", -float("inf"), float("inf"), low_open=True, high_open=True)
+    _in_range(cfg, "v_max", cfg.v_min, float("inf"), low_open=True, high_open=True)
+    _at_least(cfg, "quantiles", 1)
+    if cfg.distributional != "none" and cfg.loss != "mse":
+        raise ConfigError("loss", cfg.loss, f"must be left at mse with distributional="
+                          f"{cfg.distributional}: its heads learn by their own loss "
+                          "(cross-entropy for c51, quantile Huber with κ = 1 for qr)")
+    if cfg.distributional == "c51" and cfg.num_horizons > 1 and cfg.gamma == 1.0:
+        raise ConfigError("gamma", cfg.gamma, "must be < 1 with distributional=c51 and short "
+                          "heads: a short head's support is the long one's scaled by "
+                          "(1 - gamma)/(1 - gamma_short)")
+    _in_range(cfg, "noisy_sigma0", 0.0, float("inf"), low_open=True, high_open=True)
+    _choice(cfg, "gamma_schedule", GAMMA_SCHEDULES)
+    _in_range(cfg, "gamma_growth", 0.0, 1.0, low_open=True, high_open=True)
+    _at_least(cfg, "gamma_every", 1)
+    _at_most(cfg, "gamma_every", INT32_MAX, " (the compiled program's int32 counters)")
+    if cfg.gamma_schedule == "growing":
+        _in_range(cfg, "gamma_start", max(cfg.gammas[1:], default=0.0), 1.0, low_open=True,
+                  high_open=False)
+        if cfg.gamma_start > cfg.gamma:
+            raise ConfigError("gamma_start", cfg.gamma_start, f"must be <= gamma={cfg.gamma}: "
+                              "the growing discount ends at gamma, below its start")
+
+
 def validate(cfg: Config) -> None:
     """Raise ConfigError on the first field that is out of range."""
     check_env_name(cfg.env)
@@ -290,6 +373,7 @@ def validate(cfg: Config) -> None:
     _in_range(cfg, "per_alpha", 0.0, float("inf"), low_open=False, high_open=True)
     _in_range(cfg, "per_beta", 0.0, 1.0, low_open=False, high_open=False)
     _choice(cfg, "per_priority", PRIORITIES)
+    _family(cfg)
     _in_range(cfg, "k", 0.0, float("inf"), low_open=True, high_open=True)
     _in_range(cfg, "tau", 0.0, float("inf"), low_open=True, high_open=True)
     _in_range(cfg, "lr", 0.0, float("inf"), low_open=True, high_open=True)

@@ -119,14 +119,27 @@ def n_step_target(rewards: jax.Array, terminated: jax.Array, truncated: jax.Arra
       next_value: V, scalar (e.g. max_a Q̂(s_{m+1}, a)).
       gamma: the head's discount.
     """
-    rewards = jnp.asarray(rewards)
-    n = rewards.shape[0]
-    last = window_end(terminated, truncated)
-    steps = jnp.arange(n)
-    discounted = jnp.where(steps <= last, gamma ** steps * rewards, 0.0).sum()
-    ends_for_real = jnp.asarray(terminated, bool)[last]
+    discounted, last, ends_for_real = _window_sum(rewards, terminated, truncated, gamma)
     target = jnp.where(ends_for_real, discounted, discounted + gamma ** (last + 1) * next_value)
     return jax.lax.stop_gradient(target)
+
+
+def _window_sum(rewards, terminated, truncated, gamma):
+    """(Σ_{j<=m} γ^j r_j, m, whether step m is a true termination) of one window [n]."""
+    rewards = jnp.asarray(rewards)
+    last = window_end(terminated, truncated)
+    steps = jnp.arange(rewards.shape[0])
+    discounted = jnp.where(steps <= last, gamma ** steps * rewards, 0.0).sum()
+    return discounted, last, jnp.asarray(terminated, bool)[last]
+
+
+def n_step_return(rewards: jax.Array, terminated: jax.Array, truncated: jax.Array, *,
+                  gamma: float) -> tuple[jax.Array, jax.Array]:
+    """`n_step_target`'s two parts, for targets that bootstrap a distribution: the discounted
+    reward sum G = Σ_{j<=m} γ^j r_j and the bootstrap's discount d = γ^(m+1), 0 where step m
+    is a true termination, so that the target is G + d·V. Scalars, from windows [n]."""
+    discounted, last, ends_for_real = _window_sum(rewards, terminated, truncated, gamma)
+    return discounted, jnp.where(ends_for_real, 0.0, gamma ** (last + 1))
 
 
 def mse(q_pred: jax.Array, target: jax.Array) -> jax.Array:

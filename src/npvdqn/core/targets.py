@@ -74,6 +74,13 @@ def n_step_targets(rewards: jax.Array, terminated: jax.Array, truncated: jax.Arr
                        gammas)
 
 
+def n_step_returns(rewards: jax.Array, terminated: jax.Array, truncated: jax.Array, *,
+                   gammas: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Each head's discounted reward sum G and bootstrap discount d (`losses.n_step_return`),
+    each [H, B], from windows [B, n] (1-step transitions as windows of one step)."""
+    return _every_head(losses.n_step_return, (rewards, terminated, truncated), (), gammas)
+
+
 def bootstrap_values(q_next: jax.Array, q_next_online: jax.Array | None = None) -> jax.Array:
     """Each head's bootstrap value [H, B] from values [H, B, A]: max_a Q̂(s', a), or with the
     online values Double DQN's Q̂(s', argmax_a Q(s', a)) (ties to the lowest index)."""

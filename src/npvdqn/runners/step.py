@@ -12,8 +12,10 @@ same without them), so that a profile's or the compiled program's op names say w
 belongs to (benchmarks/profile_step.py).
 
 Keys: a seed's `Learner.key` is split into (next key, act key, env step key, env reset key) by
-`act`, then into (next key, sample key) by a gradient step. A host runner draws the env keys
-too and leaves them unused, so its key stream stays that of the compiled runner.
+`act`, then into (next key, sample key) by a gradient step; with noisy layers, into (next key,
+sample key, noise key), and the act key also draws the acting noise (`agent.make_agent`), so
+no other config's key stream changes. A host runner draws the env keys too and leaves them
+unused, so its key stream stays that of the compiled runner.
 
 `act` and `observe` are per seed and per transition (vmap them over seeds); `update` takes
 the batch of all seeds, so that "learning has started" is a real branch (`lax.cond` on the
@@ -137,6 +139,7 @@ def init_learner(config: Config, agent: Agent, obs_shape: tuple[int, ...],
 def make_step(config: Config, agent: Agent, obs_shape: tuple[int, ...]) -> TrainStep:
     """The training step of `config` for the agent `make_agent(config, …)` gave."""
     sampler = replay.make_sampler(config)
+    learn_keys = 3 if config.noisy else 2  # noisy layers: a third key, the update's noise
 
     def act(learner: Learner, obs, epsilon) -> tuple[Learner, Action, EnvKeys]:
         with jax.named_scope("keys"):
@@ -161,11 +164,12 @@ def make_step(config: Config, agent: Agent, obs_shape: tuple[int, ...]) -> Train
 
     def learn(learner: Learner, step) -> tuple[Learner, UpdateMetrics]:
         with jax.named_scope("keys"):
-            key, sample_key = jax.random.split(learner.key)
+            key, sample_key, *noise_key = jax.random.split(learner.key, learn_keys)
         with jax.named_scope("replay_sample"):
             drawn = sampler.sample(learner.buffer, sample_key, step)
         with jax.named_scope("learning"):
-            state, metrics, td_abs = agent.learn(learner.agent, drawn.batch, drawn.weights)
+            state, metrics, td_abs = agent.learn(learner.agent, drawn.batch, drawn.weights,
+                                                 step, *noise_key)
         with jax.named_scope("replay_sample"):
             buffer = sampler.reprioritize(learner.buffer, drawn, td_abs)
         return learner.replace(agent=state, buffer=buffer, key=key), metrics
