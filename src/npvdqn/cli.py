@@ -18,7 +18,7 @@ import tyro
 
 from npvdqn.api import resume as resume_run
 from npvdqn.api import train as run_training
-from npvdqn.config import Config
+from npvdqn.config import PRESETS, Config
 from npvdqn.errors import (
     CheckpointError,
     ConfigError,
@@ -221,6 +221,20 @@ def _short_runs_evaluate_at_the_end(argv: list[str]) -> list[str]:
     return [*argv, "--eval-every", steps]
 
 
+def _preset(argv: list[str]) -> tuple[list[str], dict]:
+    """`npvdqn train --preset NAME`: argv without it, and the commands with train's Config
+    defaulting to the preset's fields (flags beside it override them)."""
+    name = _flag(argv, "--preset") if argv[:1] == ["train"] else None
+    if name is None:
+        return argv, COMMANDS
+    if name not in PRESETS:
+        raise ConfigError("preset", name, f"allowed: {', '.join(PRESETS)}")
+    i = next(i for i, arg in enumerate(argv) if arg.startswith("--preset"))
+    argv = argv[:i] + argv[i + (1 if "=" in argv[i] else 2):]
+    config = dataclasses.replace(Config(), **PRESETS[name])
+    return argv, {**COMMANDS, "train": functools.partial(train, config=config)}
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand: 0 when it succeeds, 2 for bad input (one line, no traceback), 1 for
     a run that diverged, 130 for Ctrl-C (one line saying how to resume)."""
@@ -232,7 +246,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"npvdqn: error: {missing}", file=sys.stderr)
         return 2
     try:
-        tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="npvdqn", args=argv)
+        argv, commands = _preset(argv)
+        tyro.extras.subcommand_cli_from_dict(commands, prog="npvdqn", args=argv)
     except (ConfigError, OutputDirError, ReproduceError, CheckpointError,
             RunFolderError, WorkerLost) as error:
         print(f"npvdqn: error: {error}", file=sys.stderr)
