@@ -250,6 +250,17 @@ def test_the_family_rows_have_the_heads_they_name():
                      for layout in ("separate", "shared")}
 
 
+def test_a_distributional_rows_flops_count_its_atoms_or_quantiles():
+    # Gridworld (4 inputs, 4 actions), hidden 120, 84, two separate heads. C51's last layer
+    # has 4·51 = 204 outputs: 2·(4·120 + 120·84 + 84·204) = 2·27,696 = 55,392 per head,
+    # 110,784 for two; QR-DQN's 51 quantiles the same; scalar heads 2·(480 + 10,080 + 336)
+    # = 21,792 per head, 43,584 for two.
+    for name, act in (("npv c51", 110_784), ("npv qr", 110_784), ("npv dueling", 43_584),
+                      ("npv rainbow", 110_784)):
+        config = Config(env="gridworld", **FAMILY[name])
+        assert step_flops(config, 4, 4)[0] == act, name
+
+
 @pytest.mark.parametrize(("argv", "field"), [
     (["--purejaxrl", "/no/such/dqn.py"], "purejaxrl"),
     (["--purejaxrl-python", "/no/such/python"], "purejaxrl_python"),

@@ -39,7 +39,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from npvdqn.config import Config
+from npvdqn.config import PRESETS, Config
 from npvdqn.core.schedules import learns_at
 from npvdqn.errors import ConfigError
 from npvdqn.jobs.presets import SUITES, powered_config
@@ -60,6 +60,11 @@ FAMILY = {
     "npv per": dict(algo="npv", per=True),
     "npv n-step 3": dict(algo="npv", n_step=3),
     "npv dueling": dict(algo="npv", dueling=True),
+    "npv c51": dict(algo="npv", distributional="c51"),
+    "npv qr": dict(algo="npv", distributional="qr"),
+    "npv noisy": dict(algo="npv", noisy=True),
+    "npv rainbow": dict(algo="npv", **PRESETS["rainbow"]),
+    "npv growing gamma": dict(algo="npv", gamma_schedule="growing"),
 }
 ISSUE_LEARNING_STARTS = 1_000
 STUDY_AGENTS = ("dqn", "npv")  # presets.POWERED_AGENTS: DQN, and NPV-DQN (shared, intent, gap)
@@ -150,6 +155,13 @@ def product_shapes(obs_size: int, hidden: tuple[int, ...], outputs: int) -> list
     return list(zip(sizes[:-1], sizes[1:], strict=True))
 
 
+def last_layer_outputs(config: Config, num_actions: int) -> int:
+    """One head's outputs: an action value each, times the atoms (C51) or quantiles (QR-DQN)
+    of a distributional head (a dueling head's value stream is not counted, as before)."""
+    per_action = {"none": 1, "c51": config.atoms, "qr": config.quantiles}[config.distributional]
+    return num_actions * per_action
+
+
 def step_flops(config: Config, obs_size: int, num_actions: int) -> tuple[float, float]:
     """Useful matrix FLOPs (2·m·n·k per product) of one step: (acting only, with an update).
 
@@ -158,10 +170,11 @@ def step_flops(config: Config, obs_size: int, num_actions: int) -> tuple[float, 
     gradients of every layer but the first), for every network of the layout.
     """
     batch = config.batch_size
+    outputs = last_layer_outputs(config, num_actions)
     if config.layout == "shared":
-        networks = [product_shapes(obs_size, config.hidden, num_actions * config.num_horizons)]
+        networks = [product_shapes(obs_size, config.hidden, outputs * config.num_horizons)]
     else:
-        networks = [product_shapes(obs_size, config.hidden, num_actions)] * config.num_horizons
+        networks = [product_shapes(obs_size, config.hidden, outputs)] * config.num_horizons
     act = update = 0.0
     for layers in networks:
         forward = sum(2 * n_in * n_out for n_in, n_out in layers)  # per sample
@@ -655,7 +668,8 @@ def bench(json: bool = False, quick: bool = False, steps: int = 20_000, repeats:
         workers: Processes for the 10-seed runs (0: one per CPU core); 1-seed runs use one.
         sb3_repeats: Timed runs of Stable-Baselines3 (0: none).
         family: Also time the DQN family on the gridworld, 10 seeds: H = 1, 2, 3, 5 heads in
-            both layouts, prioritized replay, 3-step returns, dueling heads.
+            both layouts, prioritized replay, 3-step returns, dueling heads, C51, QR-DQN,
+            noisy layers, Rainbow and the growing discount on NPV-DQN's two heads.
         study: Also time DQN and the study's NPV-DQN on CartPole in the second study's
             settings (an update every 10 steps, batch 128), and PureJaxRL in them.
         purejaxrl: Path of a copy of PureJaxRL's `purejaxrl/dqn.py`: also time its DQN, 1 and
