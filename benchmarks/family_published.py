@@ -1,0 +1,81 @@
+"""The distributional members' learning checks and their published-number comparisons.
+
+`learning`: C51, QR-DQN and Rainbow on CartPole, 2 seeds, 200,000 steps, with CleanRL's c51.py
+CartPole settings (Adam 2.5e-4, batch 128, replay 10,000, an update every 10 steps, a target
+copy every 500, ε 1 → 0.05 over half the budget, learning from step 10,000, 101 atoms on
+[−100, 100]); the check is a mean final greedy return >= 300 (docs/family.md).
+
+`published`: the same members at their published references' settings and budgets, 5 seeds
+(CleanRL's c51.py model card: CartPole-v1 and Acrobot-v1, 500,000 steps).
+
+    python benchmarks/family_published.py learning [--out runs/family] [--dry-run]
+    python benchmarks/family_published.py published [--out runs/family] [--dry-run]
+
+Each run is one `npvdqn train`; its final greedy return is summary.json's
+`final_eval_return_mean`, and this script prints one line per run.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import tyro
+
+# CleanRL c51.py's defaults (its CartPole-v1 model card): the same for every member here.
+CLEANRL_C51 = ["--lr", "2.5e-4", "--batch-size", "128", "--buffer-size", "10000",
+               "--train-every", "10", "--target-update-every", "500", "--eps-start", "1.0",
+               "--eps-end", "0.05", "--exploration-fraction", "0.5", "--learning-starts",
+               "10000", "--gamma", "0.99", "--hidden", "120", "84", "--algo", "dqn"]
+SUPPORT = ["--atoms", "101", "--v-min", "-100", "--v-max", "100"]
+MEMBERS = {
+    "c51": ["--distributional", "c51", *SUPPORT],
+    "qr": ["--distributional", "qr"],
+    "rainbow": ["--preset", "rainbow", *SUPPORT],
+}
+PUBLISHED = {  # env: (steps, npvdqn env name)
+    "cartpole": (500_000, "cartpole"),
+    "acrobot": (500_000, "gymnax:Acrobot-v1"),
+}
+
+
+def commands(kind: str, out: Path) -> list[tuple[Path, list[str]]]:
+    """(run folder, `npvdqn train` argv) of every run of `kind`."""
+    runs = []
+    if kind == "learning":
+        for name, flags in MEMBERS.items():
+            folder = out / "learning" / name
+            runs.append((folder, ["train", "--env", "cartpole", *flags, *CLEANRL_C51,
+                                  "--seeds", "2", "--steps", "200000", "--eval-every",
+                                  "10000", "--out", str(folder), "--overwrite", "--quiet"]))
+    else:
+        for name, flags in MEMBERS.items():
+            for bed, (steps, env) in PUBLISHED.items():
+                folder = out / "published" / f"{name}-{bed}"
+                runs.append((folder, ["train", "--env", env, *flags, *CLEANRL_C51,
+                                      "--seeds", "5", "--steps", str(steps), "--eval-every",
+                                      "10000", "--out", str(folder), "--overwrite", "--quiet"]))
+    return runs
+
+
+def main(kind: Annotated[str, tyro.conf.Positional], out: Path = Path("runs/family"), dry_run: bool = False) -> None:
+    """Run (or with --dry-run print) every run of `kind` (`learning` or `published`)."""
+    if kind not in ("learning", "published"):
+        print(f"family_published: invalid kind={kind!r}: allowed: learning, published",
+              file=sys.stderr)
+        sys.exit(2)
+    for folder, argv in commands(kind, out):
+        print("npvdqn " + " ".join(argv), flush=True)
+        if dry_run:
+            continue
+        subprocess.run([sys.executable, "-m", "npvdqn.cli", *argv], check=True)
+        summary = json.loads((folder / "summary.json").read_text())
+        print(f"{folder}: final greedy return {summary['final_eval_return_mean']:.1f} "
+              f"(per seed {summary.get('final_eval_return_per_seed')})", flush=True)
+
+
+if __name__ == "__main__":
+    tyro.cli(main)
