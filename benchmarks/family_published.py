@@ -61,7 +61,8 @@ def commands(kind: str, out: Path) -> list[tuple[Path, list[str]]]:
     return runs
 
 
-def main(kind: Annotated[str, tyro.conf.Positional], out: Path = Path("runs/family"), dry_run: bool = False) -> None:
+def main(kind: Annotated[str, tyro.conf.Positional], out: Path = Path("runs/family"),
+         dry_run: bool = False) -> None:
     """Run (or with --dry-run print) every run of `kind` (`learning` or `published`)."""
     if kind not in ("learning", "published"):
         print(f"family_published: invalid kind={kind!r}: allowed: learning, published",

@@ -12,8 +12,8 @@ import pytest
 
 from npvdqn import Config
 from npvdqn.api import train
-from npvdqn.config import PRESETS
 from npvdqn.cli import COMMANDS, _preset, main
+from npvdqn.config import PRESETS
 from npvdqn.core.schedules import growing_gamma_at, make_discounts
 
 GROWING = Config(algo="npv", gamma_schedule="growing", gamma_start=0.9, gamma_growth=0.98,
@@ -79,7 +79,7 @@ def test_rainbow_with_npvs_heads_and_a_growing_discount_trains_the_same_twice(tm
         eval_episodes=1, learning_starts=100, batch_size=16, buffer_size=200,
         gamma_schedule="growing", gamma_every=50)
     first = train(config, out=tmp_path / "a")
-    second = train(config, out=tmp_path / "b")
+    train(config, out=tmp_path / "b")
     for name in ("episodes.csv", "train_log.csv", "evals.csv"):
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
     assert np.isfinite(first.summary["final_eval_return_mean"])
