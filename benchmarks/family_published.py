@@ -5,8 +5,9 @@ CartPole settings (Adam 2.5e-4, batch 128, replay 10,000, an update every 10 ste
 copy every 500, ε 1 → 0.05 over half the budget, learning from step 10,000, 101 atoms on
 [−100, 100]); the check is a mean final greedy return >= 300 (docs/family.md).
 
-`published`: the same members at their published references' settings and budgets, 5 seeds
-(CleanRL's c51.py model card: CartPole-v1 and Acrobot-v1, 500,000 steps).
+`published`: members at their published references' settings and budgets, 5 seeds: C51 with
+CleanRL's c51.py model-card settings on CartPole-v1 and Acrobot-v1 (500,000 steps), QR-DQN with
+rl-baselines3-zoo's tuned Acrobot-v1 settings (100,000 steps).
 
     python benchmarks/family_published.py learning [--out runs/family] [--dry-run]
     python benchmarks/family_published.py published [--out runs/family] [--dry-run]
@@ -36,10 +37,18 @@ MEMBERS = {
     "qr": ["--distributional", "qr"],
     "rainbow": ["--preset", "rainbow", *SUPPORT],
 }
-PUBLISHED = {  # env: (steps, npvdqn env name)
-    "cartpole": (500_000, "cartpole"),
-    "acrobot": (500_000, "gymnax:Acrobot-v1"),
-}
+# The published rows: (member, env, npvdqn env, steps, flags beyond the member's), each with
+# its reference's settings and budget (docs/family.md names the source of each number).
+ZOO_QRDQN_ACROBOT = [  # rl-baselines3-zoo hyperparams/qrdqn.yml, Acrobot-v1 (tuned)
+    "--distributional", "qr", "--quantiles", "25", "--hidden", "256", "256", "--lr", "6.3e-4",
+    "--batch-size", "128", "--buffer-size", "50000", "--learning-starts", "128",
+    "--gamma", "0.99", "--target-update-every", "250", "--train-every", "1",
+    "--exploration-fraction", "0.12", "--eps-start", "1.0", "--eps-end", "0.1", "--algo", "dqn"]
+PUBLISHED = [
+    ("c51", "cartpole", "cartpole", 500_000, [*MEMBERS["c51"], *CLEANRL_C51]),
+    ("c51", "acrobot", "gymnax:Acrobot-v1", 500_000, [*MEMBERS["c51"], *CLEANRL_C51]),
+    ("qr", "acrobot", "gymnax:Acrobot-v1", 100_000, ZOO_QRDQN_ACROBOT),
+]
 
 
 def commands(kind: str, out: Path) -> list[tuple[Path, list[str]]]:
@@ -52,12 +61,11 @@ def commands(kind: str, out: Path) -> list[tuple[Path, list[str]]]:
                                   "--seeds", "2", "--steps", "200000", "--eval-every",
                                   "10000", "--out", str(folder), "--overwrite", "--quiet"]))
     else:
-        for name, flags in MEMBERS.items():
-            for bed, (steps, env) in PUBLISHED.items():
-                folder = out / "published" / f"{name}-{bed}"
-                runs.append((folder, ["train", "--env", env, *flags, *CLEANRL_C51,
-                                      "--seeds", "5", "--steps", str(steps), "--eval-every",
-                                      "10000", "--out", str(folder), "--overwrite", "--quiet"]))
+        for name, bed, env, steps, flags in PUBLISHED:
+            folder = out / "published" / f"{name}-{bed}"
+            runs.append((folder, ["train", "--env", env, *flags, "--seeds", "5", "--steps",
+                                  str(steps), "--eval-every", "10000", "--out", str(folder),
+                                  "--overwrite", "--quiet"]))
     return runs
 
 
