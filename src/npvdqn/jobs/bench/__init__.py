@@ -56,7 +56,8 @@ def bench(json: bool = False, quick: bool = False, steps: int = 20_000, repeats:
         workers: Processes for the 10-seed runs (0: one per CPU core); 1-seed runs use one.
         sb3_repeats: Timed runs of Stable-Baselines3 (0: none).
         family: Also time the DQN family on the gridworld, 10 seeds: H = 1, 2, 3, 5 heads in
-            both layouts, prioritized replay, 3-step returns, dueling heads.
+            both layouts, prioritized replay, 3-step returns, dueling heads, C51, QR-DQN,
+            noisy layers, Rainbow and the growing discount on NPV-DQN's two heads.
         study: Also time DQN and the study's NPV-DQN on CartPole in the second study's
             settings (an update every 10 steps, batch 128), and PureJaxRL in them.
         purejaxrl: Path of a copy of PureJaxRL's `purejaxrl/dqn.py`: also time its DQN, 1 and

@@ -26,6 +26,13 @@ def product_shapes(obs_size: int, hidden: tuple[int, ...], outputs: int) -> list
     return list(zip(sizes[:-1], sizes[1:], strict=True))
 
 
+def last_layer_outputs(config: Config, num_actions: int) -> int:
+    """One head's outputs: an action value each, times the atoms (C51) or quantiles (QR-DQN)
+    of a distributional head (a dueling head's value stream is not counted, as before)."""
+    per_action = {"none": 1, "c51": config.atoms, "qr": config.quantiles}[config.distributional]
+    return num_actions * per_action
+
+
 def step_flops(config: Config, obs_size: int, num_actions: int) -> tuple[float, float]:
     """Useful matrix FLOPs (2·m·n·k per product) of one step: (acting only, with an update).
 
@@ -34,10 +41,11 @@ def step_flops(config: Config, obs_size: int, num_actions: int) -> tuple[float, 
     gradients of every layer but the first), for every network of the layout.
     """
     batch = config.batch_size
+    outputs = last_layer_outputs(config, num_actions)
     if config.layout == "shared":
-        networks = [product_shapes(obs_size, config.hidden, num_actions * config.num_horizons)]
+        networks = [product_shapes(obs_size, config.hidden, outputs * config.num_horizons)]
     else:
-        networks = [product_shapes(obs_size, config.hidden, num_actions)] * config.num_horizons
+        networks = [product_shapes(obs_size, config.hidden, outputs)] * config.num_horizons
     act = update = 0.0
     for layers in networks:
         forward = sum(2 * n_in * n_out for n_in, n_out in layers)  # per sample

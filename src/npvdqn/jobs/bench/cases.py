@@ -6,7 +6,7 @@ from __future__ import annotations
 import dataclasses
 from typing import NamedTuple
 
-from npvdqn.config import Config
+from npvdqn.config import PRESETS, Config
 from npvdqn.jobs.presets import SUITES, powered_config
 from npvdqn.runners.parallel import resolve_workers
 
@@ -26,6 +26,11 @@ FAMILY = {
     "npv per": dict(algo="npv", per=True),
     "npv n-step 3": dict(algo="npv", n_step=3),
     "npv dueling": dict(algo="npv", dueling=True),
+    "npv c51": dict(algo="npv", distributional="c51"),
+    "npv qr": dict(algo="npv", distributional="qr"),
+    "npv noisy": dict(algo="npv", noisy=True),
+    "npv rainbow": dict(algo="npv", **PRESETS["rainbow"]),
+    "npv growing gamma": dict(algo="npv", gamma_schedule="growing"),
 }
 
 
