@@ -18,7 +18,7 @@ import tyro
 
 from npvdqn.api import resume as resume_run
 from npvdqn.api import train as run_training
-from npvdqn.config import PRESETS, Config
+from npvdqn.config import ALGOS, PRESETS, SHORT_HORIZON_ALGOS, Config
 from npvdqn.errors import (
     CheckpointError,
     ConfigError,
@@ -235,6 +235,19 @@ def _preset(argv: list[str]) -> tuple[list[str], dict]:
     return argv, {**COMMANDS, "train": functools.partial(train, config=config)}
 
 
+def _short_discounts_need_short_heads(argv: list[str]) -> None:
+    """`npvdqn train --algo dqn|ppo|pqn --gamma-short G`: refused in one line. `gamma_short`
+    has a default, so a Config cannot tell it was given; an algo with one head would silently
+    train without the heads the flag names."""
+    algo = _flag(argv, "--algo")
+    given = _flag(argv, "--gamma-short")
+    if argv[:1] == ["train"] and algo in ALGOS and given is not None and (
+            algo not in SHORT_HORIZON_ALGOS):
+        with_heads = {"dqn": "npv", "ppo": "npv-ppo", "pqn": "npv-pqn"}.get(algo, "npv")
+        raise ConfigError("gamma_short", given, f"names short-horizon heads, which algo={algo} "
+                          f"has none of: use --algo {with_heads}")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand: 0 when it succeeds, 2 for bad input (one line, no traceback), 1 for
     a run that diverged, 130 for Ctrl-C (one line saying how to resume)."""
@@ -246,6 +259,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"npvdqn: error: {missing}", file=sys.stderr)
         return 2
     try:
+        _short_discounts_need_short_heads(argv)
         argv, commands = _preset(argv)
         tyro.extras.subcommand_cli_from_dict(commands, prog="npvdqn", args=argv)
     except (ConfigError, OutputDirError, ReproduceError, CheckpointError,
