@@ -70,6 +70,19 @@ def test_bad_input_exits_2_without_traceback_or_files(tmp_path, args):
     assert not out.exists()
 
 
+@pytest.mark.parametrize(("algo", "with_heads"), [("dqn", "npv"), ("ppo", "npv-ppo"),
+                                                ("pqn", "npv-pqn")])
+def test_short_discounts_beside_an_algo_without_short_heads_are_refused(tmp_path, capsys, algo,
+                                                                        with_heads):
+    # --gamma-short 0.7 is the field's default: without this check it would train one head.
+    out = tmp_path / "never"
+    assert main(["train", "--algo", algo, "--gamma-short", "0.7", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"npvdqn: error: invalid gamma_short='0.7': names short-horizon heads, which "
+                   f"algo={algo} has none of: use --algo {with_heads}"]
+    assert not out.exists()
+
+
 @pytest.mark.parametrize("env", ["gymnasium:Pendulum-v1",
                                  pytest.param("gymnax:Pendulum-v1",
                                               marks=requires("gymnax", "gymnax"))])
