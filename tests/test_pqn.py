@@ -155,7 +155,8 @@ def test_npv_pqn_learns_cartpole_acts_by_its_short_head_and_resumes_bit_for_bit(
     for p in range(LEARNS.num_evals):
         runners, output = period(runners, keys, p)
         outputs.append(output)
-        if p == 4:  # mid-rollout: 16,000 steps, 7 rollouts and 1,664 transitions of the 8th
+        if p == 16:  # mid-rollout: 54,400 steps, 26 rollouts and 1,152 transitions of the
+            # 27th; late, so that the resumed part (and CI's time) is short
             saved = checkpoint.load(checkpoint.save(
                 tmp_path / "checkpoint", checkpoint.Checkpoint(LEARNS, p + 1, runners, outputs)))
     resumed = saved.runners
