@@ -565,46 +565,66 @@ def used_fields(cfg: Config) -> tuple[str, ...]:
     return tuple(n for n in names if n not in unused)
 
 
-def _validate_ppo(cfg: Config) -> None:
-    """PPO's fields; a field of the other kind set away from its default is refused."""
+def _rollout_member(cfg: Config, prefix: str, *, algos: tuple[str, str], refused: tuple[str, ...],
+                    heads: str) -> bool:
+    """What PPO's and PQN's blocks check alike: a `prefix` field set away from its default
+    for another algo is refused, as are, for this member, the replay learners' `refused`
+    fields, short discounts for its one-head algo, a host env, and a bad learning rate,
+    network, rollout or minibatch count. True when `cfg` is this member (its own checks
+    follow)."""
     defaults = Config.__dataclass_fields__
-    if not cfg.is_ppo:
-        for field in (f for f in defaults if f.startswith("ppo_")):
+    one_head, with_heads = algos
+    if cfg.algo not in algos:
+        for field in (f for f in defaults if f.startswith(prefix)):
             if getattr(cfg, field) != defaults[field].default:
-                raise ConfigError(field, getattr(cfg, field), "is for algo=ppo or npv-ppo, "
-                                  f"not algo={cfg.algo}")
-        return
-    for field in DQN_ONLY:
+                raise ConfigError(field, getattr(cfg, field), f"is for algo={one_head} or "
+                                  f"{with_heads}, not algo={cfg.algo}")
+        return False
+    name = one_head.upper()
+    for field in refused:
         if getattr(cfg, field) != defaults[field].default:
             raise ConfigError(field, getattr(cfg, field), f"is for algo=dqn or npv, not "
-                              f"algo={cfg.algo} (PPO's own fields are the ppo_* ones)")
-    if cfg.algo == "ppo" and cfg.gamma_short != defaults["gamma_short"].default:
-        raise ConfigError("gamma_short", cfg.gamma_short, "is for algo=npv-ppo (a critic per "
-                          "discount), not algo=ppo (one critic, gamma's)")
+                              f"algo={cfg.algo} ({name}'s own fields are the {prefix}* ones)")
+    if cfg.algo == one_head and cfg.gamma_short != defaults["gamma_short"].default:
+        raise ConfigError("gamma_short", cfg.gamma_short, f"is for algo={with_heads} ({heads} "
+                          f"per discount), not algo={one_head} (one, gamma's)")
     if cfg.on_host:
-        raise ConfigError("env", cfg.env, "PPO runs compiled environments only (cartpole, "
+        raise ConfigError("env", cfg.env, f"{name} runs compiled environments only (cartpole, "
                           "gridworld, gymnax:ID, toytext:ID), not gymnasium: ones")
+    _in_range(cfg, prefix + "lr", 0.0, float("inf"), low_open=True, high_open=True)
+    hidden = getattr(cfg, prefix + "hidden")
+    if not hidden or any(isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in hidden):
+        raise ConfigError(prefix + "hidden", hidden, "must be one or more integers >= 1")
+    for field in ("num_envs", "num_steps", "epochs", "minibatches"):
+        _at_least(cfg, prefix + field, 1)
+        _at_most(cfg, prefix + field, INT32_MAX, " (the compiled program's int32 counters)")
+    envs, minibatches = getattr(cfg, prefix + "num_envs"), getattr(cfg, prefix + "minibatches")
+    batch = envs * getattr(cfg, prefix + "num_steps")
+    if batch % minibatches:
+        raise ConfigError(prefix + "minibatches", minibatches,
+                          f"must divide {prefix}num_envs * {prefix}num_steps = {batch:,}")
+    if cfg.eval_every % envs:
+        dividing = [n for n in range(envs, min(cfg.steps, 10**7) + 1, envs) if cfg.steps % n == 0]
+        fitting = sorted(sorted(dividing, key=lambda n: abs(n - cfg.eval_every))[:2])
+        hint = (f" (e.g. {' or '.join(f'{n:,}' for n in fitting)}, which divide "
+                f"steps={cfg.steps:,})" if fitting else "")
+        raise ConfigError("eval_every", cfg.eval_every,
+                          f"must be a multiple of {prefix}num_envs={envs}{hint}")
+    if cfg.steps < batch:
+        raise ConfigError("steps", cfg.steps, f"must be >= {prefix}num_envs * {prefix}num_steps "
+                          f"= {batch:,} (one rollout)")
+    return True
+
+
+def _validate_ppo(cfg: Config) -> None:
+    """PPO's fields (`_rollout_member`'s checks, then its own)."""
+    if not _rollout_member(cfg, "ppo_", algos=PPO_ALGOS, refused=DQN_ONLY, heads="a critic"):
+        return
     _choice(cfg, "acting", PPO_ACTINGS)
     if cfg.ambiguity != "range":
         raise ConfigError("ambiguity", cfg.ambiguity, "PPO's selector reads log-probabilities, "
                           "not values in reward units: allowed: range")
-    _in_range(cfg, "ppo_lr", 0.0, float("inf"), low_open=True, high_open=True)
-    if not cfg.ppo_hidden or any(isinstance(h, bool) or not isinstance(h, int) or h < 1
-                                 for h in cfg.ppo_hidden):
-        raise ConfigError("ppo_hidden", cfg.ppo_hidden, "must be one or more integers >= 1")
     _choice(cfg, "ppo_activation", ACTIVATIONS)
-    for field in ("ppo_num_envs", "ppo_num_steps", "ppo_epochs", "ppo_minibatches"):
-        _at_least(cfg, field, 1)
-        _at_most(cfg, field, INT32_MAX, " (the compiled program's int32 counters)")
-    if cfg.ppo_batch % cfg.ppo_minibatches:
-        raise ConfigError("ppo_minibatches", cfg.ppo_minibatches,
-                          f"must divide ppo_num_envs * ppo_num_steps = {cfg.ppo_batch:,}")
-    if cfg.eval_every % cfg.ppo_num_envs:
-        raise ConfigError("eval_every", cfg.eval_every,
-                          f"must be a multiple of ppo_num_envs={cfg.ppo_num_envs}")
-    if cfg.steps < cfg.ppo_batch:
-        raise ConfigError("steps", cfg.steps, f"must be >= ppo_num_envs * ppo_num_steps = "
-                          f"{cfg.ppo_batch:,} (one rollout)")
     _in_range(cfg, "ppo_gae_lambda", 0.0, 1.0, low_open=False, high_open=False)
     _in_range(cfg, "ppo_clip_eps", 0.0, float("inf"), low_open=True, high_open=True)
     _in_range(cfg, "ppo_ent_coef", 0.0, float("inf"), low_open=False, high_open=True)
@@ -619,45 +639,9 @@ PQN's heads are Q-values and `acting=hyperbolic` reads them as NPV-DQN's."""
 
 
 def _validate_pqn(cfg: Config) -> None:
-    """PQN's fields; a field of another kind set away from its default is refused."""
-    defaults = Config.__dataclass_fields__
-    if not cfg.is_pqn:
-        for field in (f for f in defaults if f.startswith("pqn_")):
-            if getattr(cfg, field) != defaults[field].default:
-                raise ConfigError(field, getattr(cfg, field), "is for algo=pqn or npv-pqn, "
-                                  f"not algo={cfg.algo}")
+    """PQN's fields (`_rollout_member`'s checks, then its own)."""
+    if not _rollout_member(cfg, "pqn_", algos=PQN_ALGOS, refused=PQN_REFUSED, heads="a Q-head"):
         return
-    for field in PQN_REFUSED:
-        if getattr(cfg, field) != defaults[field].default:
-            raise ConfigError(field, getattr(cfg, field), f"is for algo=dqn or npv, not "
-                              f"algo={cfg.algo} (PQN's own fields are the pqn_* ones)")
-    if cfg.algo == "pqn" and cfg.gamma_short != defaults["gamma_short"].default:
-        raise ConfigError("gamma_short", cfg.gamma_short, "is for algo=npv-pqn (a Q-head per "
-                          "discount), not algo=pqn (one Q-head, gamma's)")
-    if cfg.on_host:
-        raise ConfigError("env", cfg.env, "PQN runs compiled environments only (cartpole, "
-                          "gridworld, gymnax:ID, toytext:ID), not gymnasium: ones")
-    _in_range(cfg, "pqn_lr", 0.0, float("inf"), low_open=True, high_open=True)
-    if not cfg.pqn_hidden or any(isinstance(h, bool) or not isinstance(h, int) or h < 1
-                                 for h in cfg.pqn_hidden):
-        raise ConfigError("pqn_hidden", cfg.pqn_hidden, "must be one or more integers >= 1")
-    for field in ("pqn_num_envs", "pqn_num_steps", "pqn_epochs", "pqn_minibatches"):
-        _at_least(cfg, field, 1)
-        _at_most(cfg, field, INT32_MAX, " (the compiled program's int32 counters)")
-    if cfg.pqn_batch % cfg.pqn_minibatches:
-        raise ConfigError("pqn_minibatches", cfg.pqn_minibatches,
-                          f"must divide pqn_num_envs * pqn_num_steps = {cfg.pqn_batch:,}")
-    if cfg.eval_every % cfg.pqn_num_envs:
-        dividing = [n for n in range(cfg.pqn_num_envs, min(cfg.steps, 10**7) + 1,
-                                     cfg.pqn_num_envs) if cfg.steps % n == 0]
-        fitting = sorted(sorted(dividing, key=lambda n: abs(n - cfg.eval_every))[:2])
-        hint = (f" (e.g. {' or '.join(f'{n:,}' for n in fitting)}, which divide "
-                f"steps={cfg.steps:,})" if fitting else "")
-        raise ConfigError("eval_every", cfg.eval_every,
-                          f"must be a multiple of pqn_num_envs={cfg.pqn_num_envs}{hint}")
-    if cfg.steps < cfg.pqn_batch:
-        raise ConfigError("steps", cfg.steps, f"must be >= pqn_num_envs * pqn_num_steps = "
-                          f"{cfg.pqn_batch:,} (one rollout)")
     _in_range(cfg, "pqn_lambda", 0.0, 1.0, low_open=False, high_open=False)
     _in_range(cfg, "pqn_max_grad_norm", 0.0, float("inf"), low_open=True, high_open=True)
     _in_range(cfg, "pqn_reward_scale", 0.0, float("inf"), low_open=True, high_open=True)
