@@ -11,7 +11,7 @@ import pytest
 import npvdqn
 from npvdqn.cli import main
 from npvdqn.config import Config
-from npvdqn.io import checkpoint, results
+from npvdqn.io import checkpoint, folders, tables
 from npvdqn.runners.rollout import _at_last_transition, _transition_major
 from npvdqn.util.cache import enable_compilation_cache
 
@@ -58,12 +58,12 @@ def test_stopped_and_resumed_equals_the_uninterrupted_run(whole, tmp_path):
         npvdqn.train(RUN, out=stopped, checkpoints=True, observers=[stop_after_one])
     assert checkpoint.load(stopped, with_outputs=False).periods_done == 1
     npvdqn.resume(stopped)
-    for name in results.CSV_FILES:
+    for name in tables.CSV_FILES:
         assert (stopped / name).read_bytes() == (whole / name).read_bytes(), name
 
 
 def test_the_run_records_its_selector_and_updates(whole):
-    run = results.read_run(whole)
+    run = folders.read_run(whole)
     # 20,480 transitions of 4 envs: 5,120 vector steps, an update every 128: 40.
     assert run.train_log["updates"].sum() == 40
     assert {"loss_long", "loss_short", "target_var_short", "policy_loss", "entropy"} <= set(
@@ -75,7 +75,7 @@ def test_the_run_records_its_selector_and_updates(whole):
 
 def test_a_short_run_learns_cartpole(whole):
     # 40 updates: the greedy policy balances well past a random one's ~22 steps.
-    assert results.read_run(whole).summary["final_eval_return_mean"] >= 100
+    assert folders.read_run(whole).summary["final_eval_return_mean"] >= 100
 
 
 def test_saved_agent_eval_and_render_play_it(whole, tmp_path, capsys):
