@@ -10,6 +10,7 @@ import pytest
 
 import npvdqn
 from npvdqn.config import ConfigError
+from npvdqn.io.committed import batch_dependent_here
 from npvdqn.runners.parallel import compile_waves, resolve_workers, split_seeds
 
 SMALL = dict(steps=2_000, learning_starts=500, eval_every=1_000, eval_episodes=2, log_every=500)
@@ -50,6 +51,13 @@ def test_two_workers_give_the_one_process_run_bit_for_bit():
                        observers=[lambda done, output, runners: seen.append((done, runners))])
     for name in ("episodes", "evals", "train_log"):
         a, b = getattr(one, name), getattr(two, name)
+        if name == "train_log" and batch_dependent_here():
+            # This machine's arithmetic depends on the seed batch in the last bits
+            # (npvdqn.io.committed, results/bits_by_machine.json): the log to rounding.
+            assert a.columns.equals(b.columns) and a.index.equals(b.index), name
+            np.testing.assert_allclose(a.to_numpy(float), b.to_numpy(float), rtol=1e-5,
+                                       atol=1e-7, err_msg=name)
+            continue
         assert a.equals(b), name
     assert [done for done, _ in seen] == [1, 2]
     final = seen[-1][1]

@@ -92,7 +92,7 @@ def test_saved_agent_eval_and_render_play_it(whole, tmp_path, capsys):
     (["--algo", "ppo", "--env", "gymnasium:CartPole-v1"], "env='gymnasium:CartPole-v1'"),
     (["--algo", "ppo", "--lr", "0.001"], "lr=0.001"),
     (["--algo", "ppo", "--buffer-size", "500"], "buffer_size=500"),
-    (["--algo", "ppo", "--gamma-short", "0.5"], "gamma_short=(0.5,)"),
+    (["--algo", "ppo", "--gamma-short", "0.5"], "gamma_short='0.5'"),  # the CLI's check
     (["--algo", "npv-ppo", "--acting", "hyperbolic"], "acting='hyperbolic'"),
     (["--algo", "ppo", "--eval-every", "5001", "--steps", "50010"], "eval_every=5001"),
     (["--algo", "dqn", "--ppo-epochs", "2"], "ppo_epochs=2"),

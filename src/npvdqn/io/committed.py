@@ -9,13 +9,21 @@ code reproduced the committed bytes on the machine that made them (so the code, 
 machine, is what a later difference measures). A retrained run keeps its bits if its files
 are the committed bytes or one recorded machine's hashes, file for file
 (`benchmarks/committed_bits.py` and `tests/test_committed_runs.py` ask `keeps_its_bits`).
+
+A machine entry may also say `"batch_dependent": true`: there a seed's training log depends in
+its last bits on how many seeds train beside it (seen on this project's AVX2 machine: a 3-seed
+run split 2 + 1 over two workers), so a worker split keeps episodes and evaluations exactly but
+the training log only to rounding (`batch_dependent_here`, tests/test_parallel.py).
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 from pathlib import Path
+
+from npvdqn.io.provenance import cpu_model
 
 ROOT = Path(__file__).resolve().parents[3]
 MACHINES_FILE = ROOT / "results" / "bits_by_machine.json"
@@ -30,6 +38,22 @@ def recorded_machines() -> list[dict]:
     if not MACHINES_FILE.is_file():
         return []
     return json.loads(MACHINES_FILE.read_text())["machines"]
+
+
+def cpu_signature() -> str:
+    """The processor's name and whether it has AVX-512, which XLA's CPU code depends on."""
+    name, flags = cpu_model(), ""
+    with contextlib.suppress(OSError):
+        flags = next((line for line in Path("/proc/cpuinfo").read_text().splitlines()
+                      if line.startswith("flags")), "")
+    return f"{name}; avx512f: {'yes' if ' avx512f' in flags else 'no'}"
+
+
+def batch_dependent_here() -> bool:
+    """Whether this machine is recorded as one where a seed's last bits depend on its batch."""
+    here = cpu_signature()
+    return any(m.get("batch_dependent") and m.get("cpu_signature") == here
+               for m in recorded_machines())
 
 
 def run_key(run: Path) -> str:
