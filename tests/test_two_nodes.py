@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import random
 import secrets
 import shutil
 import signal
@@ -30,16 +31,21 @@ RAY = str(Path(sys.executable).with_name("ray"))
 
 
 def _free_ports(count: int) -> list[int]:
-    """Free ports from the kernel's ephemeral range (32768 and up on Linux), so none falls in
-    the range Ray keeps for its workers (10002-19999), which `ray start` refuses."""
-    sockets = [socket.socket() for _ in range(count)]
-    try:
-        for s in sockets:
-            s.bind(("127.0.0.1", 0))
-        return [s.getsockname()[1] for s in sockets]
-    finally:
-        for s in sockets:
-            s.close()
+    """Free ports between Ray's worker range (10002-19999, which `ray start` refuses) and the
+    kernel's ephemeral range (32768 and up on Linux), drawn at random: no outgoing connection
+    of another process (Ray's, in a test beside this one) can take one of them between this
+    check and `ray start`, as one did with a port of the ephemeral range."""
+    rng, ports = random.Random(secrets.randbits(64)), []
+    while len(ports) < count:
+        port = rng.randrange(20_000, 32_768)
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+        if port not in ports:
+            ports.append(port)
+    return ports
 
 
 def _session_pids(sid: int) -> list[int]:
