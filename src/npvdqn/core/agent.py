@@ -84,13 +84,7 @@ def make_agent(config: Config, num_actions: int) -> Agent:
     expected = (lambda q: q) if head is None else head.expected  # -> Q [H, ..., A]
     optimizer = optax.adam(config.lr)
     # Every variant is chosen here, once: the functions below never look at a name.
-    short_probability = selection.make_short_probability(
-        k=config.k, rule=config.rule, ambiguity=config.ambiguity, gamma=config.gamma,
-        gamma_short=config.gamma_short[0], tau=config.tau)
-    select = selection.make_head_selector(
-        acting=config.acting, gammas=config.gammas, probability=short_probability,
-        measure=config.ambiguity, tau=config.tau, mix_p=config.mix_p,
-        perturb_p=config.perturb_p, hyperbolic_k=config.hyperbolic_k)
+    select = selection.selector_for(config)
     discounts = schedules.make_discounts(config)
     if head is None:
         learn = make_learn(config, network, optimizer, make_td_targets(config, network),

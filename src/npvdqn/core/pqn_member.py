@@ -150,13 +150,7 @@ def make_pqn_member(config: Config, num_actions: int) -> RolloutMember:
     per_head = config.layout == "separate"
     opt_init = jax.vmap(optimizer.init) if per_head else optimizer.init
     opt_update = jax.vmap(optimizer.update) if per_head else optimizer.update
-    probability = selection.make_short_probability(
-        k=config.k, rule=config.rule, ambiguity=config.ambiguity, gamma=config.gamma,
-        gamma_short=config.gamma_short[0], tau=config.tau)
-    select = selection.make_head_selector(
-        acting=config.acting, gammas=config.gammas, probability=probability,
-        measure=config.ambiguity, tau=config.tau, mix_p=config.mix_p,
-        perturb_p=config.perturb_p, hyperbolic_k=config.hyperbolic_k)
+    select = selection.selector_for(config)
 
     def init(key, obs) -> PQNState:
         params = network.init(key, obs)

@@ -369,3 +369,15 @@ def make_head_selector(*, acting: str, gammas: Sequence[float],
     greedy = greedy_of[acting] if acting == "perturb" or num_short > 0 else largest
 
     return functools.partial(epsilon_greedy, greedy=greedy)
+
+
+def selector_for(config) -> Callable:
+    """The head selector a `Config` names (`make_head_selector` with eq. 10's probability from
+    `make_short_probability`), built in one place for every member whose heads are Q-values."""
+    probability = make_short_probability(
+        k=config.k, rule=config.rule, ambiguity=config.ambiguity, gamma=config.gamma,
+        gamma_short=config.gamma_short[0], tau=config.tau)
+    return make_head_selector(
+        acting=config.acting, gammas=config.gammas, probability=probability,
+        measure=config.ambiguity, tau=config.tau, mix_p=config.mix_p,
+        perturb_p=config.perturb_p, hyperbolic_k=config.hyperbolic_k)
