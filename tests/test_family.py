@@ -1,6 +1,6 @@
 """The rest of the family (issue 31): the growing discount's values at named steps, the bad
 inputs refused in one line, `--preset` expanding into the config, and every member at once
-training the same numbers twice."""
+stopped and resumed bit for bit."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from npvdqn import Config
-from npvdqn.api import train
+from npvdqn.api import resume, train
 from npvdqn.cli import COMMANDS, _preset, main
 from npvdqn.config import PRESETS
 from npvdqn.core.schedules import growing_gamma_at, make_discounts
@@ -69,18 +69,31 @@ def test_a_preset_expands_into_the_config_and_flags_beside_it_override_it():
     assert _preset(["train", "--steps", "5000"])[1] is COMMANDS
 
 
-def test_rainbow_with_npvs_heads_and_a_growing_discount_trains_the_same_twice(tmp_path):
+class Stop(Exception):
+    pass
+
+
+def test_rainbow_with_npvs_heads_and_a_growing_discount_stopped_and_resumed_is_the_whole_run(
+        tmp_path):
     # Every new member at once (C51, noisy, Double, Dueling, PER, 3-step, the growing
-    # discount) on two heads of a shared trunk: finite, and the same numbers from the same
-    # seeds (the noise is drawn from the run's keys).
+    # discount) on two heads of a shared trunk: finite, and a run stopped after its first
+    # period and resumed from its checkpoint writes the uninterrupted run's bytes (the noise
+    # is drawn from the run's keys, the discount from the step count the checkpoint keeps).
     config = dataclasses.replace(
         Config(env="cartpole", algo="npv", **PRESETS["rainbow"]), layout="shared",
-        hidden=(8,), atoms=5, v_min=-20.0, v_max=20.0, seeds=2, steps=300, eval_every=300,
-        eval_episodes=1, learning_starts=100, batch_size=16, buffer_size=200,
-        gamma_schedule="growing", gamma_every=50)
-    first = train(config, out=tmp_path / "a")
-    train(config, out=tmp_path / "b")
+        hidden=(8,), atoms=5, v_min=-20.0, v_max=20.0, seeds=2, steps=300, eval_every=150,
+        checkpoint_every=150, eval_episodes=1, learning_starts=100, batch_size=16,
+        buffer_size=200, gamma_schedule="growing", gamma_every=50)
+    first = train(config, out=tmp_path / "whole")
+
+    def stop_after_one(periods_done, output, runners):
+        if periods_done == 1:
+            raise Stop
+    with pytest.raises(Stop):
+        train(config, out=tmp_path / "stopped", checkpoints=True, observers=[stop_after_one])
+    resume(tmp_path / "stopped")
     for name in ("episodes.csv", "train_log.csv", "evals.csv"):
-        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes()
+        assert ((tmp_path / "whole" / name).read_bytes()
+                == (tmp_path / "stopped" / name).read_bytes()), name
     assert np.isfinite(first.summary["final_eval_return_mean"])
     assert first.summary["divergence"] is None
