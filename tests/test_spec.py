@@ -67,6 +67,29 @@ def test_an_environment_that_knows_its_best_needs_none():
     assert env.best == 500.0 and env.random is None
 
 
+def test_a_hypothesis_with_lists_is_one_test_per_metric_and_test():
+    source = copy.deepcopy(SOURCE)
+    source["hypotheses"] = [{"x": "npv", "y": "dqn", "metric": ["final", "auc"],
+                             "test": ["difference", "equivalence"], "caveat": "read me"}]
+    found = [(h.key, h.metric, h.test, h.family, h.caveat) for h in load_spec(source).hypotheses]
+    assert found == [("H1", "final", "difference", "difference", "read me"),
+                     ("H1", "final", "equivalence", "equivalence", "read me"),
+                     ("H1", "auc", "difference", "difference", "read me"),
+                     ("H1", "auc", "equivalence", "equivalence", "read me")]
+
+
+def test_a_permutation_test_names_its_direction_and_may_name_one_environment():
+    source = copy.deepcopy(SOURCE)
+    source["hypotheses"] = [{"x": "npv", "y": "dqn", "test": "permutation",
+                             "direction": "lower", "env": "acrobot-v1"}]
+    (h,) = load_spec(source).hypotheses
+    assert (h.test, h.direction, h.env, h.claim) == (
+        "permutation", -1, "acrobot-v1", "npv scores lower than dqn")
+    source["hypotheses"][0].pop("direction")
+    with pytest.raises(ConfigError, match=r"hypotheses\[0\]\.direction=None"):
+        load_spec(source)
+
+
 def _edited(edit) -> dict:
     source = copy.deepcopy(SOURCE)
     edit(source)
@@ -152,8 +175,10 @@ def test_a_small_spec_study_end_to_end(tmp_path, capsys):
     assert main(["study", "--spec", str(path), "--out", str(out)]) == 0
     report = (out / "report.md").read_text()
     assert report.startswith("# small\n\n**The answer.** 1 environment (cartpole), 2 seeds")
-    for line in ("| H1 | npv differs from dqn | final | npv − dqn | difference |",
-                 "| H2 | npv is within ±δ of dqn | auc | npv − dqn | equivalence (δ = 0.1) |",
+    for line in ("| p | p (Holm) | D [90% CI] | p TOST | p TOST (Holm) | verdict |",
+                 "| H1 | npv differs from dqn | final | npv − dqn | ",
+                 "| H2 | npv is within ±δ of dqn | auc | npv − dqn | — | — | — | ",
+                 "against ±δ (δ = 0.1)", "(difference: 1 test, equivalence: 1 test)",
                  "| H1 | npv − dqn | cartpole | — | — |"):
         assert line in report
     assert "Q ≤ 100.00 (1/(1−γ) × 1, γ = 0.99)." in report

@@ -1,6 +1,6 @@
-"""What both studies' reports read the same way (`analysis.study`, the core study, and
-`analysis.powered`, the second): the greedy curves, the normalised score, the two per-seed
-metrics, and the cells of their per-environment tables.
+"""What every study's report reads the same way (the study engine, `analysis.spec_report`):
+the greedy curves, the normalised score, the two per-seed metrics, the Q bound, and the cells
+of the per-environment and leave-one-out tables.
 """
 
 from __future__ import annotations

@@ -4,7 +4,9 @@ A spec is TOML (or, from Python, a dict of the same shape). It is read and check
 every cell's Config built, before anything trains: an unknown key, an agent field Config lacks,
 a hypothesis naming an agent the spec lacks or an environment without its best score is a
 `ConfigError` naming it (one line, exit code 2 at the command line). docs/studies.md describes
-the shape; `npvdqn.jobs.study.spec_study` runs it and `npvdqn.analysis.spec_report` reports it.
+the shape; `npvdqn.jobs.study.spec_study` runs it and `npvdqn.analysis.spec_report`, the one
+study engine, reports it — and the two committed studies too, whose specs
+(`npvdqn.analysis.study.SPEC`, `npvdqn.analysis.powered.SPEC`) are built from their plans.
 """
 
 from __future__ import annotations
@@ -14,17 +16,31 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from npvdqn.config import Config, ConfigError
 
 METRIC_NAMES = ("final", "auc")
-TEST_NAMES = ("difference", "equivalence")
+TEST_NAMES = ("difference", "equivalence", "permutation")
+"""`difference`: the sign-flip test of D = 0; `equivalence`: TOST against ±δ; `permutation`:
+the core study's directional test of the difference of aggregate IQMs (or of one
+environment's means), labels permuted within each environment."""
+DIRECTIONS = {"higher": +1, "lower": -1}
+PER_ENV_COLUMNS = ("seeds", "raw final", "final", "final (mean [95% CI])", "final IQM", "auc",
+                   "AUC (mean [95% CI])", "Q' acted", "differs", "Q")
+"""The per-environment tables' columns a spec may choose (`[report] columns`), by header."""
 SPEC_FILE = "spec.json"
 """The spec as a study folder keeps it (the report reads it from there)."""
 
-_TOP = {"name", "seeds", "delta", "base", "environments", "agents", "hypotheses"}
-_ENV = {"env", "name", "steps", "random", "best", "best_source", "max_reward", "reward_once"}
+_TOP = {"name", "seeds", "delta", "base", "environments", "agents", "hypotheses", "plan",
+        "exploratory", "report"}
+_ENV = {"env", "name", "steps", "random", "best", "best_source", "max_reward", "reward_once",
+        "why", "score", "score_limit"}
 _AGENT = {"name", "label"}
-_HYPOTHESIS = {"x", "y", "metric", "test", "delta", "family", "key", "claim"}
+_HYPOTHESIS = {"x", "y", "metric", "test", "delta", "family", "key", "claim", "direction",
+               "env", "caveat"}
+_PAIR = {"x", "y"}
+_REPORT = {"columns", "digits", "normalise"}
 _SEED_RULE = {"pilot", "min", "max"}
 _SET_BY_THE_SPEC = {"env", "steps", "seeds", "seed"}
 _CONFIG_FIELDS = {f.name for f in dataclasses.fields(Config)}
@@ -47,6 +63,17 @@ class EnvSpec:
     """The largest reward of one step, if known: it bounds Q (`analysis.scores.q_bound`)."""
     reward_once: bool = False
     """True when a positive reward is paid at most once an episode and every other is ≤ 0."""
+    why: str = ""
+    """What the environment asks of an agent (its table's paragraph says it)."""
+    score_limit: int = 0
+    """0: an episode scores its return; else its speed, 1 − length / `score_limit` (0 when it
+    ran to the limit), for a task whose return is only "reached the goal or not"."""
+
+    def episode_scores(self, returns, lengths):
+        """Each episode's score (numpy arrays of its returns and lengths)."""
+        if self.score_limit:
+            return 1.0 - np.asarray(lengths, dtype=float) / self.score_limit
+        return np.asarray(returns)
 
 
 @dataclass(frozen=True)
@@ -58,9 +85,11 @@ class AgentSpec:
 
 
 @dataclass(frozen=True)
-class HypothesisSpec:
-    """`x − y` on `metric`: a difference test, or an equivalence test within ±`delta`; Holm
-    within its `family`."""
+class Hypothesis:
+    """`x − y` on `metric`: a difference test, an equivalence test within ±`delta`, or the
+    directional permutation test (`direction` +1: x > y, −1: x < y; on one environment's
+    means where `env` names it); Holm within its `family`. A spec's hypothesis with a list of
+    metrics or tests is one of these per metric and test, all with its key."""
 
     key: str
     claim: str
@@ -70,6 +99,10 @@ class HypothesisSpec:
     test: str
     delta: float
     family: str
+    direction: int = 0
+    env: str | None = None
+    caveat: str = ""
+    """What a reader must know beside the verdict (printed under the tests' table)."""
 
 
 @dataclass(frozen=True)
@@ -92,9 +125,20 @@ class StudySpec:
     base: dict
     environments: tuple[EnvSpec, ...]
     agents: tuple[AgentSpec, ...]
-    hypotheses: tuple[HypothesisSpec, ...]
+    hypotheses: tuple[Hypothesis, ...]
     source: dict
     """The spec as given (TOML tables as dicts): what the study folder keeps as spec.json."""
+    plan: str = ""
+    """Where the hypotheses were registered before the results existed (the tests' heading)."""
+    exploratory: tuple[tuple[str, str], ...] = ()
+    """Agent pairs whose D the report shows without a test."""
+    columns: tuple[str, ...] = ("seeds", "raw final", "final", "auc", "differs", "Q")
+    """The per-environment tables' columns (`PER_ENV_COLUMNS`)."""
+    digits: int = 3
+    """Decimals of the per-environment tables' intervals (the tests' have 3)."""
+    normalise: str = "curves"
+    """`curves`: a seed's metric is read off its normalised curve; `metric`: the measured
+    curve's metric is normalised (`analysis.spec_report.StudyData.scores`)."""
 
     def agent(self, name: str) -> AgentSpec:
         return next(a for a in self.agents if a.name == name)
@@ -193,9 +237,15 @@ def _environment(table, index: int) -> EnvSpec:
     once = table.get("reward_once", False)
     if not isinstance(once, bool):
         raise ConfigError(f"{where}.reward_once", once, "must be true or false")
+    limit = 0
+    if table.get("score", "return") == "speed":
+        limit = _integer(table, "score_limit", where)
+    elif table.get("score", "return") != "return":
+        raise ConfigError(f"{where}.score", table["score"], "allowed: return, speed")
     fields = {k: v for k, v in table.items() if k not in _ENV}
     return EnvSpec(name, env, _integer(table, "steps", where, low=10), random, best, str(source),
-                   fields, _number(table, "max_reward", where), once)
+                   fields, _number(table, "max_reward", where), once, str(table.get("why", "")),
+                   limit)
 
 
 def _agent(table, index: int) -> AgentSpec:
@@ -207,27 +257,73 @@ def _agent(table, index: int) -> AgentSpec:
                      {k: v for k, v in table.items() if k not in _AGENT})
 
 
-def _hypothesis(table, index: int, agents: set[str], delta: float) -> HypothesisSpec:
-    where = f"hypotheses[{index}]"
-    table = _table(table, where)
-    _unknown(table, where, _HYPOTHESIS)
+def _pair(table, where: str, agents: set[str]) -> tuple[str, str]:
     for side in ("x", "y"):
         if table.get(side) not in agents:
             raise ConfigError(f"{where}.{side}", table.get(side),
                               f"names no agent of the spec; agents: {', '.join(sorted(agents))}")
     if table["x"] == table["y"]:
         raise ConfigError(f"{where}.y", table["y"], "must be another agent than x")
-    metric, test = table.get("metric", "final"), table.get("test", "difference")
-    if metric not in METRIC_NAMES:
-        raise ConfigError(f"{where}.metric", metric, f"allowed: {', '.join(METRIC_NAMES)}")
-    if test not in TEST_NAMES:
-        raise ConfigError(f"{where}.test", test, f"allowed: {', '.join(TEST_NAMES)}")
+    return table["x"], table["y"]
+
+
+def _names(table: dict, key: str, where: str, default: str, allowed) -> list[str]:
+    """`table[key]`: one name or a list of them, each one of `allowed`."""
+    value = table.get(key, default)
+    for name in value if isinstance(value, list) and value else [value]:
+        if name not in allowed:
+            raise ConfigError(f"{where}.{key}", name, f"allowed: {', '.join(allowed)}")
+    return value if isinstance(value, list) else [value]
+
+
+def _hypothesis(table, index: int, agents: set[str], envs: set[str], delta: float
+                ) -> tuple[Hypothesis, ...]:
+    """One spec hypothesis: a Hypothesis per metric and test it names."""
+    where = f"hypotheses[{index}]"
+    table = _table(table, where)
+    _unknown(table, where, _HYPOTHESIS)
+    x, y = _pair(table, where, agents)
+    metrics = _names(table, "metric", where, "final", METRIC_NAMES)
+    tests = _names(table, "test", where, "difference", TEST_NAMES)
     margin = _number(table, "delta", where, delta, low=0.0)
-    x, y = table["x"], table["y"]
-    verb = "differs from" if test == "difference" else "is within ±δ of"
-    claim = table.get("claim", f"{x} {verb} {y}")
-    return HypothesisSpec(str(table.get("key", f"H{index + 1}")), str(claim), x, y, metric,
-                          test, margin, str(table.get("family", test)))
+    direction = 0
+    if "permutation" in tests:
+        direction = DIRECTIONS.get(table.get("direction"), 0)
+        if not direction:
+            raise ConfigError(f"{where}.direction", table.get("direction"),
+                              "a permutation test's claim: higher or lower")
+    env = table.get("env")
+    if env is not None and (env not in envs or tests != ["permutation"]):
+        raise ConfigError(f"{where}.env", env, "names one environment of the spec, for a "
+                                               f"permutation test; environments: "
+                                               f"{', '.join(sorted(envs))}")
+    verbs = {"difference": "differs from", "equivalence": "is within ±δ of",
+             "permutation": "scores higher than" if direction > 0 else "scores lower than"}
+    key = str(table.get("key", f"H{index + 1}"))
+    return tuple(Hypothesis(key, str(table.get("claim", f"{x} {verbs[test]} {y}")), x, y,
+                            metric, test, margin, str(table.get("family", test)), direction,
+                            env, str(table.get("caveat", "")))
+                 for metric in metrics for test in tests)
+
+
+def _report(table) -> dict:
+    """The `[report]` table: the per-environment columns and the intervals' decimals."""
+    table = _table(table, "report")
+    _unknown(table, "report", _REPORT)
+    found = {}
+    if "columns" in table:
+        columns = table["columns"]
+        bad = next((c for c in columns if c not in PER_ENV_COLUMNS), None) \
+            if isinstance(columns, list) and columns else columns
+        if bad is not None:
+            raise ConfigError("report.columns", bad, f"allowed: {', '.join(PER_ENV_COLUMNS)}")
+        found["columns"] = tuple(columns)
+    if "digits" in table:
+        found["digits"] = _integer(table, "digits", "report", low=1)
+    if "normalise" in table:
+        found["normalise"] = _names(table, "normalise", "report", "curves",
+                                    ("curves", "metric"))[0]
+    return found
 
 
 def _seeds(value) -> SeedRule:
@@ -262,9 +358,15 @@ def parse_spec(source: dict) -> StudySpec:
         if twice:
             raise ConfigError(f"{kind}.name", twice, "appears twice; give each its own name")
     names = {a.name for a in agents}
-    hypotheses = tuple(_hypothesis(t, i, names, delta) for i, t in enumerate(source["hypotheses"]))
+    hypotheses = tuple(h for i, t in enumerate(source["hypotheses"])
+                       for h in _hypothesis(t, i, names, {e.name for e in environments}, delta))
+    exploratory = tuple(_pair(_table(t, f"exploratory[{i}]"), f"exploratory[{i}]", names)
+                        for i, t in enumerate(source.get("exploratory", [])))
+    for i, t in enumerate(source.get("exploratory", [])):
+        _unknown(t, f"exploratory[{i}]", _PAIR)
     spec = StudySpec(_name(source, "name", "spec"), _seeds(source.get("seeds", 10)), delta, base,
-                     environments, agents, hypotheses, source)
+                     environments, agents, hypotheses, source, str(source.get("plan", "")),
+                     exploratory, **_report(source.get("report", {})))
     for env in environments:
         for agent in agents:
             try:

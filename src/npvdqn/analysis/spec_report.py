@@ -1,17 +1,25 @@
-"""The report of a study run from a spec (`npvdqn study --spec`), from its folder alone.
+"""The study engine's analysis: a study folder read back, its tests, tables and figures, and the
+report of a study run from a spec (`npvdqn study --spec`), from the folder alone.
 
-Per seed, the normalised `final` and `auc` of the greedy evaluations (`analysis.scores`). Each
-hypothesis pairs its two agents seed by seed on every environment: D is the mean over the
-environments of the per-environment mean difference x − y. A `difference` hypothesis gets the
-two-sided sign-flip test of D = 0 beside D's 95% interval; an `equivalence` one the two
-one-sided tests (TOST) against ±δ beside D's 90% interval. Holm within each family. The
-report: the answer first, the tests, each environment's table, the exploratory section (the
-leave-one-environment-out D of every hypothesis, each agent's IQM), figures, provenance.
+Every study is a spec (`analysis.spec`): a spec study keeps its own in the folder; the two
+committed studies are instances (`analysis.study.SPEC`, `analysis.powered.SPEC`), whose reports
+add their own answer and sections to the tables written here. Per seed, the normalised `final`
+and `auc` of the greedy evaluations (`analysis.scores`). A `difference` or `equivalence`
+hypothesis pairs its two agents seed by seed on every tested environment: D is the mean over
+those environments of the per-environment mean difference x − y; `difference` gets the
+two-sided sign-flip test of D = 0 beside D's 95% interval, `equivalence` the two one-sided
+tests (TOST) against ±δ beside D's 90% interval. A `permutation` hypothesis (the core study's)
+tests the difference of aggregate IQMs, or of one environment's means, in its claimed
+direction. Holm within each family. A spec study's report: the answer first, the tests, each
+environment's table, the exploratory section (the leave-one-environment-out D of every
+hypothesis, each agent's IQM), figures, provenance.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,103 +29,405 @@ from matplotlib.figure import Figure
 from npvdqn.analysis import scores, stats
 from npvdqn.analysis.markdown import interval, number, p_value, table, write_report_file
 from npvdqn.analysis.plots import FIGURES_DIR, curve_panels, figures_folder, save_figure
-from npvdqn.analysis.spec import SPEC_FILE, EnvSpec, HypothesisSpec, StudySpec, parse_spec
+from npvdqn.analysis.spec import SPEC_FILE, EnvSpec, Hypothesis, StudySpec, parse_spec
 from npvdqn.io.folders import is_complete, read_run
 from npvdqn.io.tables import RunResult
 
 STUDY_RECORD = "study.json"
+"""A study's record in OUT (`npvdqn study`): its kind, cells, provenance, wall times."""
 NORMALISATION = "normalisation.json"
 
 
 @dataclass(frozen=True)
-class SpecStudy:
-    """A spec study's folder read back: its spec, record, normalisation and finished cells."""
+class StudyData:
+    """A study folder read back: its spec, record, normalisation and finished cells; `envs`:
+    the environments it reports, `tested`: those its tests pool (all of them, unless an
+    admission stage left some out)."""
 
     out: Path
     spec: StudySpec
     manifest: dict
     normalisation: dict
     runs: dict[tuple[str, str], RunResult]
+    envs: tuple[EnvSpec, ...]
+    tested: tuple[EnvSpec, ...]
+
+    @property
+    def agents(self) -> list[str]:
+        """The spec's agents that have a finished cell, in the spec's order."""
+        return [a.name for a in self.spec.agents if any(k[1] == a.name for k in self.runs)]
+
+    def label(self, agent: str) -> str:
+        return self.spec.agent(agent).label
+
+    def raw_curves(self, env: EnvSpec, agent: str) -> tuple[np.ndarray, np.ndarray]:
+        """(evaluation steps, mean episode score per seed and evaluation), as measured."""
+        return scores.greedy_curves(self.runs[(env.name, agent)],
+                                    env.episode_scores if env.score_limit else None)
+
+    def curves(self, env: EnvSpec, agent: str) -> tuple[np.ndarray, np.ndarray]:
+        """(evaluation steps, normalised mean episode score per seed and evaluation)."""
+        steps, raw = self.raw_curves(env, agent)
+        return steps, scores.normalise(raw, self.normalisation[env.name])
 
     def scores(self, env: EnvSpec, agent: str, metric: str) -> np.ndarray:
-        """One normalised score per seed, in seed order."""
-        _, curves = scores.greedy_curves(self.runs[(env.name, agent)])
-        normalised = scores.normalise(curves, self.normalisation[env.name])
-        return normalised[:, -1] if metric == "final" else normalised.mean(axis=1)
+        """One normalised score per seed, in seed order: the metric of the normalised curve,
+        or (the spec's `normalise = "metric"`) the measured curve's metric normalised, which
+        is the same number up to rounding (the core study's report was made so)."""
+        if self.spec.normalise == "metric":
+            raw = self.raw_curves(env, agent)[1]
+            return scores.normalise(raw[:, -1] if metric == "final" else raw.mean(axis=1),
+                                    self.normalisation[env.name])
+        curves = self.curves(env, agent)[1]
+        return curves[:, -1] if metric == "final" else curves.mean(axis=1)
 
-    def complete(self, *agents: str) -> bool:
-        return all((e.name, a) in self.runs for e in self.spec.environments for a in agents)
+    def per_task(self, agent: str, metric: str) -> list[np.ndarray]:
+        """Each tested environment's per-seed scores of `agent`."""
+        return [self.scores(env, agent, metric) for env in self.tested]
+
+    def complete(self, *agents: str, envs: tuple[EnvSpec, ...] | None = None) -> bool:
+        """Whether every one of `envs` (the tested ones) has a finished cell of each agent."""
+        envs = self.tested if envs is None else envs
+        return all((e.name, a) in self.runs for e in envs for a in agents)
 
 
-def read_spec_study(out: Path) -> SpecStudy:
+def _json(path: Path) -> dict:
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def load(out: Path, spec: StudySpec | None = None) -> StudyData:
+    """The study in `out`: `spec`, or the one the folder keeps (spec.json); it reports the
+    spec's environments that its record has cells of."""
     out = Path(out)
-    spec = parse_spec(json.loads((out / SPEC_FILE).read_text()))
-    manifest = json.loads((out / STUDY_RECORD).read_text())
+    spec = spec or parse_spec(json.loads((out / SPEC_FILE).read_text()))
+    manifest = _json(out / STUDY_RECORD)
+    cells = manifest.get("cells", {}).values()
     runs = {(c["env"], c["agent"]): read_run(out / c["path"])
-            for c in manifest.get("cells", {}).values() if is_complete(out / c["path"])}
-    return SpecStudy(out, spec, manifest, json.loads((out / NORMALISATION).read_text()), runs)
+            for c in cells if is_complete(out / c["path"])}
+    recorded = {c["env"] for c in cells}
+    envs = tuple(e for e in spec.environments if e.name in recorded)
+    return StudyData(out, spec, manifest, _json(out / NORMALISATION), runs, envs, envs)
 
 
 # ---- the tests ----
 
 @dataclass(frozen=True)
-class SpecTest:
-    hypothesis: HypothesisSpec
-    difference: stats.Interval
-    """D with its 95% interval (difference) or its 90% interval (equivalence, beside TOST)."""
+class TestRow:
+    hypothesis: Hypothesis
+    estimate: stats.Interval
+    """x − y: D with its 95% interval (difference) or its 90% interval (equivalence, beside
+    TOST); the difference of aggregate IQMs, or of one environment's means (permutation)."""
     p: float
     p_holm: float = float("nan")
 
     @property
     def verdict(self) -> str:
-        if self.hypothesis.test == "equivalence":
+        h = self.hypothesis
+        if h.test == "permutation":
+            return stats.verdict(h.direction, self.estimate.estimate, self.p_holm)
+        if h.test == "equivalence":
             return ("equivalent (|D| < δ)" if self.p_holm < stats.ALPHA
                     else "not shown equivalent")
         if self.p_holm < stats.ALPHA:
-            return "differs: " + ("higher" if self.difference.estimate > 0 else "lower")
+            return "differs: " + ("higher" if self.estimate.estimate > 0 else "lower")
         return "no difference found"
 
 
-def differences(data: SpecStudy, h: HypothesisSpec, metric: str | None = None
-                ) -> tuple[np.ndarray, ...]:
-    """Per environment, x − y seed by seed, on `metric` (the hypothesis's own by default)."""
-    envs, metric = data.spec.environments, metric or h.metric
-    return stats.paired_differences([data.scores(e, h.x, metric) for e in envs],
-                                    [data.scores(e, h.y, metric) for e in envs])
+def differences(data: StudyData, x: str, y: str, metric: str,
+                envs: tuple[EnvSpec, ...] | None = None) -> tuple[np.ndarray, ...]:
+    """Per environment (the tested ones), x − y seed by seed, on `metric`."""
+    envs = data.tested if envs is None else envs
+    return stats.paired_differences([data.scores(e, x, metric) for e in envs],
+                                    [data.scores(e, y, metric) for e in envs])
 
 
-def spec_tests(data: SpecStudy) -> list[SpecTest]:
+def _test(data: StudyData, h: Hypothesis) -> TestRow | None:
+    if not data.tested or not data.complete(h.x, h.y) or \
+            (h.env and h.env not in {e.name for e in data.tested}):
+        return None
+    if h.test == "permutation" and h.env is None:
+        x, y = data.per_task(h.x, h.metric), data.per_task(h.y, h.metric)
+        return TestRow(h, stats.aggregate_difference_ci(x, y),
+                       stats.stratified_permutation_p(x, y))
+    if h.test == "permutation":
+        env = next(e for e in data.tested if e.name == h.env)
+        x, y = data.scores(env, h.x, h.metric), data.scores(env, h.y, h.metric)
+        return TestRow(h, stats.difference_of_means_ci(x, y), stats.permutation_p(x, y))
+    d = differences(data, h.x, h.y, h.metric)
+    if h.test == "equivalence":
+        return TestRow(h, stats.task_means_ci(d, confidence=0.90), stats.tost_p(d, h.delta))
+    return TestRow(h, stats.task_means_ci(d), stats.sign_flip_p(d))
+
+
+def tests(data: StudyData) -> list[TestRow]:
     """Every hypothesis whose cells are finished, Holm-adjusted within its family."""
-    rows = []
-    for h in data.spec.hypotheses:
-        if not data.complete(h.x, h.y):
-            continue
-        d = differences(data, h)
-        if h.test == "equivalence":
-            rows.append(SpecTest(h, stats.task_means_ci(d, confidence=0.90),
-                                 stats.tost_p(d, h.delta)))
-        else:
-            rows.append(SpecTest(h, stats.task_means_ci(d), stats.sign_flip_p(d)))
+    rows = [row for h in data.spec.hypotheses if (row := _test(data, h))]
     adjusted: dict[int, float] = {}
-    for family in {r.hypothesis.family for r in rows}:
+    for family in dict.fromkeys(r.hypothesis.family for r in rows):
         members = [i for i, r in enumerate(rows) if r.hypothesis.family == family]
         for i, p in zip(members, stats.holm([rows[i].p for i in members]), strict=True):
             adjusted[i] = float(p)
-    return [SpecTest(r.hypothesis, r.difference, r.p, adjusted[i]) for i, r in enumerate(rows)]
+    return [dataclasses.replace(r, p_holm=adjusted[i]) for i, r in enumerate(rows)]
 
 
-# ---- the report ----
-
-def _label(data: SpecStudy, agent: str) -> str:
-    return data.spec.agent(agent).label
-
-
-def _pair(h: HypothesisSpec) -> str:
+def pair(h: Hypothesis) -> str:
     return f"{h.x} − {h.y}"
 
 
-def answer_section(data: SpecStudy, rows: list[SpecTest]) -> list[str]:
-    envs = data.spec.environments
+def grouped(rows: list[TestRow]) -> dict[tuple, dict[str, TestRow]]:
+    """The rows by (key, metric, x, y), each group's rows by test, in the rows' order."""
+    groups: dict[tuple, dict[str, TestRow]] = {}
+    for r in rows:
+        h = r.hypothesis
+        groups.setdefault((h.key, h.metric, h.x, h.y), {})[h.test] = r
+    return groups
+
+
+def verdict(group: dict[str, TestRow]) -> str:
+    """One verdict of a hypothesis's tests on one metric: a difference and an equivalence test
+    together read as differs / equivalent / both / inconclusive."""
+    if set(group) != {"difference", "equivalence"}:
+        return "; ".join(r.verdict for r in group.values())
+    differs = group["difference"].p_holm < stats.ALPHA
+    equivalent = group["equivalence"].p_holm < stats.ALPHA
+    sign = group["difference"].estimate.estimate > 0
+    if differs and equivalent:
+        return f"differs ({'+' if sign else '−'}), by less than δ"
+    if differs:
+        return "differs: " + ("higher" if sign else "lower")
+    return "equivalent (|D| < δ)" if equivalent else "inconclusive"
+
+
+TEST_COLUMNS = {
+    "permutation": ("estimate [95% CI]", "p", "p (Holm)"),
+    "difference": ("D [95% CI]", "p", "p (Holm)"),
+    "equivalence": ("D [90% CI]", "p TOST", "p TOST (Holm)"),
+}
+TEST_WORDS = {
+    "permutation": "estimate: x − y, the difference of the aggregate IQMs (or of one "
+                   "environment's means), with its 95% stratified-bootstrap interval; p: the "
+                   "two-sided permutation test of it, the labels permuted within each "
+                   "environment ({draws} draws); supported when significant in the claimed "
+                   "direction, contradicted when significant in the other.",
+    "difference": "D: the mean over the {tested} of the seed-paired mean difference x − y, "
+                  "with its 95% paired stratified-bootstrap interval; p: the two-sided "
+                  "sign-flip test of D = 0 ({flips} sign flips).",
+    "equivalence": "TOST: the two one-sided sign-flip tests of D against ±δ ({deltas}), "
+                   "beside D's 90% interval: equivalent when both reject.",
+}
+
+
+def tests_section(data: StudyData, rows: list[TestRow]) -> list[str]:
+    """The tests' table: a row per hypothesis and metric, the columns of each test it has."""
+    kinds = [k for k in TEST_COLUMNS if any(r.hypothesis.test == k for r in rows)]
+    cells = []
+    for (key, metric, *_), group in grouped(rows).items():
+        h = next(iter(group.values())).hypothesis
+        where = (f" ({h.env}, means)" if h.env else " (IQMs)") if h.test == "permutation" else ""
+        cells.append([key, h.claim, metric, pair(h) + where])
+        for kind in kinds:
+            r = group.get(kind)
+            cells[-1] += ([interval(r.estimate, 3), p_value(r.p), p_value(r.p_holm)]
+                          if r else ["—"] * 3)
+        cells[-1].append(verdict(group) + (" †" if h.caveat else ""))
+    families = {f: sum(r.hypothesis.family == f for r in rows)
+                for f in dict.fromkeys(r.hypothesis.family for r in rows)}
+    tested = ("tested environments" if len(data.tested) < len(data.envs) else "environments")
+    deltas: dict[float, list[str]] = {}
+    for h in (r.hypothesis for r in rows if r.hypothesis.test == "equivalence"):
+        keys = deltas.setdefault(h.delta, [])
+        keys += [] if h.key in keys else [h.key]
+    margins = (f"δ = {next(iter(deltas)):g}" if len(deltas) == 1 else
+               ", ".join(f"{', '.join(keys)}: δ = {d:g}" for d, keys in deltas.items()))
+    words = " ".join(TEST_WORDS[k].format(tested=tested, draws=f"{stats.N_RESAMPLES:,}",
+                                          flips=f"{stats.SIGN_FLIPS:,}", deltas=margins)
+                     for k in kinds)
+    caveats: dict[str, list[str]] = {}
+    for h in dict.fromkeys(r.hypothesis for r in rows if r.hypothesis.caveat):
+        keys = caveats.setdefault(h.caveat, [])
+        keys += [] if h.key in keys else [h.key]
+    heading = (f"## The pre-registered hypotheses ({data.spec.plan})" if data.spec.plan
+               else f"## The hypotheses ({data.spec.name})")
+    return [heading, "",
+            f"{words} Holm within each family at α = {stats.ALPHA} ("
+            + ", ".join(f"{name}: {n} test{'s' * (n != 1)}" for name, n in families.items())
+            + ").", "",
+            *table(["", "claim", "metric", "pair", *(c for k in kinds for c in TEST_COLUMNS[k]),
+                    "verdict"], cells),
+            *(f"† {' and '.join(keys)}: {caveat}." for caveat, keys in caveats.items()),
+            *([""] if caveats else [])]
+
+
+# ---- each environment's table ----
+
+def acting_rate(run: RunResult) -> float:
+    """The share of training steps on which a short head acted (0 for DQN)."""
+    return float(run.summary.get("short_frac", 0.0)) if run.config.algo == "npv" else 0.0
+
+
+def differ_rate(run: RunResult) -> float:
+    """The share of training steps whose action was not argmax Q (ε-random steps excluded):
+    a short head's action, or the hyperbolic sum's, that Q would not have taken."""
+    return float(run.summary.get("short_differ_frac", 0.0)) if run.config.algo == "npv" else 0.0
+
+
+def q_bound(env: EnvSpec, gamma: float) -> scores.QBound | None:
+    return scores.q_bound(env.max_reward, gamma, once=env.reward_once)
+
+
+def _final_ci(data: StudyData, env: EnvSpec, agent: str, run: RunResult) -> str:
+    return interval(stats.mean_ci(data.scores(env, agent, "final")), data.spec.digits)
+
+
+def _auc_ci(data: StudyData, env: EnvSpec, agent: str, run: RunResult) -> str:
+    return interval(stats.mean_ci(data.scores(env, agent, "auc")), data.spec.digits)
+
+
+Column = Callable[[StudyData, EnvSpec, str, RunResult], str]
+COLUMNS: dict[str, Column] = {
+    "seeds": lambda data, env, agent, run: str(run.config.seeds),
+    "raw final": lambda data, env, agent, run: number(
+        float(scores.greedy_curves(run)[1][:, -1].mean())),
+    "final": _final_ci,
+    "final (mean [95% CI])": _final_ci,
+    "final IQM": lambda data, env, agent, run: number(
+        float(stats.iqm(data.scores(env, agent, "final")))),
+    "auc": _auc_ci,
+    "AUC (mean [95% CI])": _auc_ci,
+    "Q' acted": lambda data, env, agent, run: f"{100 * acting_rate(run):.1f}%",
+    "differs": lambda data, env, agent, run: f"{100 * differ_rate(run):.1f}%",
+    "Q": lambda data, env, agent, run: scores.q_cell(run, q_bound(env, run.config.gamma)),
+}
+"""The per-environment columns, by header (`spec.PER_ENV_COLUMNS`; the spec's `[report]
+columns` chooses them): raw final is the mean final greedy return over seeds, the others the
+normalised scores (mean [95% CI] over seeds, or IQM), the shares of training steps and the
+last bin's predicted Q."""
+COLUMN_WORDS = {
+    "raw final": "raw final: the mean final greedy return over seeds",
+    "final": "final and auc: the normalised scores, mean [95% CI] over seeds",
+    "final (mean [95% CI])": "final and AUC: the normalised scores, mean [95% CI] over seeds",
+    "final IQM": "final IQM: their interquartile mean",
+    "Q' acted": "Q' acted: the share of training steps on which a short head acted",
+    "differs": "differs: the share of training steps whose action was not argmax Q (ε-random "
+               "steps count as not differing)",
+    "Q": "Q: the mean predicted Q of the taken actions in the last training bin (seed mean); "
+         "↑ marks a Q above the bound that the environment's rewards put on every discounted "
+         "return (printed under its heading), which no return can reach",
+}
+
+
+def per_env_rows(data: StudyData, env: EnvSpec) -> list[list[str]]:
+    return [[scores.agent_cell(data.label(agent), data.runs[(env.name, agent)]),
+             *(COLUMNS[c](data, env, agent, data.runs[(env.name, agent)])
+               for c in data.spec.columns)]
+            for agent in data.agents if (env.name, agent) in data.runs]
+
+
+def per_env_table(data: StudyData, env: EnvSpec) -> scores.EnvTable:
+    entry = data.normalisation[env.name]
+    runs = [r for (name, _), r in data.runs.items() if name == env.name]
+    config = runs[0].config if runs else data.spec.config(env, data.spec.agents[0], seeds=1)
+    kind = ("" if len(data.tested) == len(data.envs) else
+            ", confirmatory" if env in data.tested else ", not admitted")
+    random = (f"random {entry['random']:.3f} (given by the spec)" if entry.get("given")
+              else f"random {entry['random']:.3f} ± {entry['random_se']:.3f} (the uniform "
+                   f"random policy over {entry['episodes']:,} episodes)")
+    why = f"{scores.sentence(env.why)} " if env.why else ""
+    return scores.EnvTable(
+        f"{env.name} (`{env.env}`, {config.steps:,} steps{kind})",
+        f"0 = {random}; 1 = the reference {entry['best']:.3f} ({entry['best_source']}). "
+        f"{why}{scores.q_bound_sentence(q_bound(env, config.gamma))}",
+        ["agent", *data.spec.columns], per_env_rows(data, env))
+
+
+def per_env_section(data: StudyData) -> list[str]:
+    words = [COLUMN_WORDS[c] for c in data.spec.columns if c in COLUMN_WORDS]
+    return scores.per_env_section(scores.sentence("; ".join(words)),
+                                  (per_env_table(data, e) for e in data.envs))
+
+
+def per_env_figure(data: StudyData, path: Path) -> Path:
+    """Each environment's mean normalised greedy curve per agent."""
+    panels = []
+    for env in data.envs:
+        curves = [(data.label(agent), *data.curves(env, agent)) for agent in data.agents
+                  if (env.name, agent) in data.runs]
+        if curves:
+            kind = "" if env in data.tested else " (not admitted)"
+            panels.append((env.name + kind, [(name, steps, seeds.mean(axis=0))
+                                             for name, steps, seeds in curves]))
+    return curve_panels(panels, path, xlabel="steps", ylabel="normalised greedy score")
+
+
+# ---- the exploratory section, the differences figure ----
+
+def exploratory_section(data: StudyData, rows: list[TestRow]) -> list[str]:
+    """The leave-one-environment-out D of every hypothesis tested on D (both metrics), D of
+    the spec's exploratory pairs, and each agent's IQM over every tested (environment, seed):
+    no tests, no verdicts."""
+    names = [e.name for e in data.tested]
+    metrics = list(scores.METRICS)
+    hypotheses = {(r.hypothesis.key, r.hypothesis.x, r.hypothesis.y): r.hypothesis
+                  for r in rows if r.hypothesis.test != "permutation"}
+    loo = [row for h in hypotheses.values() for row in scores.leave_one_out_rows(
+        h.key, pair(h), names,
+        {m: stats.task_means_ci(differences(data, h.x, h.y, m)) for m in metrics},
+        {m: stats.leave_one_out(differences(data, h.x, h.y, m)) for m in metrics})]
+    pairs = [[x, y, *(interval(stats.task_means_ci(differences(data, x, y, m)), 3)
+                      for m in metrics)]
+             for x, y in data.spec.exploratory if data.tested and data.complete(x, y)]
+    iqm = [[data.label(a), *(interval(stats.aggregate_iqm_ci(data.per_task(a, m)), 3)
+                             for m in metrics)]
+           for a in data.agents if data.tested and data.complete(a)]
+    if not loo and not pairs and not iqm:
+        return []
+    note = ("" if len(names) > 1 else " With one environment there is nothing left when it "
+            "is left out (—).")
+    where = "tested " if len(data.tested) < len(data.envs) else ""
+    return ["## Exploratory (no tests, no verdicts)", "",
+            *([scores.LEAVE_ONE_OUT_INTRO + note, "",
+               *table(["", "pair", "left out", *(f"D {m} [95% CI]" for m in metrics)], loo)]
+              if loo else []),
+            *(["The exploratory pairs: D (as above, seed-paired, 95% interval), without a "
+               "test.", "", *table(["x", "y", *(f"D {m} [95% CI]" for m in metrics)], pairs)]
+              if pairs else []),
+            f"Each agent's IQM of the normalised score over every {where}(environment, seed), "
+            "with its stratified-bootstrap 95% interval.", "",
+            *table(["agent", *(f"IQM {m} [95% CI]" for m in metrics)], iqm)]
+
+
+def differences_figure(rows: list[TestRow], path: Path) -> Path:
+    """Each hypothesis's D with its interval (the difference test's where it has one), per
+    metric, against the band ±δ where it has an equivalence test."""
+    groups = [g for g in grouped(rows).values() if "permutation" not in g]
+    metrics = [m for m in scores.METRICS
+               if any(next(iter(g.values())).hypothesis.metric == m for g in groups)]
+    per_metric = max(sum(next(iter(g.values())).hypothesis.metric == m for g in groups)
+                     for m in metrics)
+    fig = Figure(figsize=(5.5 * len(metrics), 0.45 * per_metric + 1.6))
+    for ax, metric in zip(np.atleast_1d(fig.subplots(1, len(metrics))), metrics, strict=True):
+        chosen = [g for g in groups if next(iter(g.values())).hypothesis.metric == metric]
+        y = np.arange(len(chosen))[::-1]
+        for i, group in zip(y, chosen, strict=True):
+            if "equivalence" in group:
+                delta = group["equivalence"].hypothesis.delta
+                ax.fill_betweenx([i - 0.3, i + 0.3], -delta, delta, color="0.85")
+            d = group.get("difference", group.get("equivalence")).estimate
+            ax.errorbar([d.estimate], [i], xerr=[[d.estimate - d.low], [d.high - d.estimate]],
+                        fmt="o", capsize=3, color="C0")
+        ax.axvline(0, color="k", lw=0.8)
+        ax.set_yticks(y, [f"{h.key}: {pair(h)}" for h in
+                          (next(iter(g.values())).hypothesis for g in chosen)])
+        ax.set(title=f"D, {scores.METRICS[metric]} (grey: ±δ)",
+               xlabel="difference of normalised scores")
+        ax.grid(alpha=0.3)
+    return save_figure(fig, path)
+
+
+# ---- a spec study's report ----
+
+def answer_section(data: StudyData, rows: list[TestRow]) -> list[str]:
+    envs = data.envs
     if not rows:
         return ["**The study is incomplete**: no hypothesis has every cell finished, so none "
                 "is tested; run the same command again.", ""]
@@ -129,88 +439,15 @@ def answer_section(data: SpecStudy, rows: list[SpecTest]) -> list[str]:
              "table below)."]
     for row in rows:
         h = row.hypothesis
-        kind = (f"equivalence within ±{h.delta:g}, 90% interval" if h.test == "equivalence"
-                else "difference, 95% interval")
-        lines.append(f"{h.key} ({_pair(h)}, {h.metric}, {kind}): D = "
-                     f"{interval(row.difference, 3)}, {row.verdict}.")
+        kind = {"equivalence": f"equivalence within ±{h.delta:g}, 90% interval",
+                "difference": "difference, 95% interval",
+                "permutation": "directional permutation test, 95% interval"}[h.test]
+        lines.append(f"{h.key} ({pair(h)}, {h.metric}, {kind}): D = "
+                     f"{interval(row.estimate, 3)}, {row.verdict}.")
     return [" ".join(lines), ""]
 
 
-def tests_section(data: SpecStudy, rows: list[SpecTest]) -> list[str]:
-    cells = [[r.hypothesis.key, r.hypothesis.claim, r.hypothesis.metric, _pair(r.hypothesis),
-              r.hypothesis.test + (f" (δ = {r.hypothesis.delta:g})"
-                                   if r.hypothesis.test == "equivalence" else ""),
-              r.hypothesis.family, interval(r.difference, 3), p_value(r.p), p_value(r.p_holm),
-              r.verdict] for r in rows]
-    return [f"## The hypotheses ({data.spec.name})", "",
-            "D: the mean over the environments of the seed-paired mean difference, with its "
-            "paired stratified-bootstrap interval: 95% for a difference test (two-sided "
-            "sign-flip test of D = 0), 90% for an equivalence test (two one-sided sign-flip "
-            "tests against ±δ: equivalent when both reject). Holm within each family at "
-            f"α = {stats.ALPHA}.", "",
-            *table(["", "claim", "metric", "pair", "test", "family", "D [CI]", "p",
-                    "p (Holm)", "verdict"], cells)]
-
-
-PER_ENV_INTRO = (
-    "Raw final: the mean final greedy return over seeds. Normalised final and auc: mean [95% "
-    "CI] over seeds. Differs: the share of training steps whose action was not argmax Q "
-    "(ε-random steps count as not differing). Q: the mean predicted Q of the taken actions in "
-    "the last training bin (seed mean); ↑ marks a Q above the bound that the environment's "
-    "rewards put on every discounted return (printed under its heading, where the spec gives "
-    "`max_reward`).")
-
-
-def env_q_bound(env: EnvSpec, gamma: float) -> scores.QBound | None:
-    return scores.q_bound(env.max_reward, gamma, once=env.reward_once)
-
-
-def per_env_table(data: SpecStudy, env: EnvSpec) -> scores.EnvTable:
-    entry = data.normalisation[env.name]
-    runs = {a.name: data.runs[(env.name, a.name)] for a in data.spec.agents
-            if (env.name, a.name) in data.runs}
-    rows = [[scores.agent_cell(_label(data, agent), run), str(run.config.seeds),
-             number(float(scores.greedy_curves(run)[1][:, -1].mean())),
-             interval(stats.mean_ci(data.scores(env, agent, "final")), 3),
-             interval(stats.mean_ci(data.scores(env, agent, "auc")), 3),
-             f"{100 * float(run.summary.get('short_differ_frac', 0.0)):.1f}%",
-             scores.q_cell(run, env_q_bound(env, run.config.gamma))]
-            for agent, run in runs.items()]
-    gamma = next(iter(runs.values())).config.gamma if runs else data.spec.base.get("gamma", 0.99)
-    random = (f"random {entry['random']:.3f} (given by the spec)" if entry.get("given")
-              else f"random {entry['random']:.3f} ± {entry['random_se']:.3f} (the uniform "
-                   f"random policy over {entry['episodes']:,} episodes)")
-    return scores.EnvTable(
-        f"{env.name} (`{env.env}`, {env.steps:,} steps)",
-        f"0 = {random}; 1 = the reference {entry['best']:.3f} ({entry['best_source']}). "
-        f"{scores.q_bound_sentence(env_q_bound(env, gamma))}",
-        ["agent", "seeds", "raw final", "final", "auc", "differs", "Q"], rows)
-
-
-def exploratory_section(data: SpecStudy, rows: list[SpecTest]) -> list[str]:
-    """The leave-one-environment-out D of every tested hypothesis (both metrics), and each
-    agent's IQM over every (environment, seed): no tests, no verdicts."""
-    envs = [e.name for e in data.spec.environments]
-    metrics = list(scores.METRICS)
-    loo = [row for r in rows for row in scores.leave_one_out_rows(
-        r.hypothesis.key, _pair(r.hypothesis), envs,
-        {m: stats.task_means_ci(differences(data, r.hypothesis, m)) for m in metrics},
-        {m: stats.leave_one_out(differences(data, r.hypothesis, m)) for m in metrics})]
-    agents = [a.name for a in data.spec.agents if data.complete(a.name)]
-    iqm = [[_label(data, a), *(interval(stats.aggregate_iqm_ci(
-        [data.scores(e, a, m) for e in data.spec.environments]), 3) for m in metrics)]
-        for a in agents]
-    loo_note = ("" if len(envs) > 1 else " With one environment there is nothing left when "
-                "it is left out (—).")
-    return ["## Exploratory (no tests, no verdicts)", "",
-            scores.LEAVE_ONE_OUT_INTRO + loo_note, "",
-            *table(["", "pair", "left out", *(f"D {m} [95% CI]" for m in metrics)], loo),
-            "Each agent's IQM of the normalised score over every (environment, seed), with "
-            "its stratified-bootstrap 95% interval.", "",
-            *table(["agent", *(f"IQM {m} [95% CI]" for m in metrics)], iqm)]
-
-
-def provenance_section(data: SpecStudy) -> list[str]:
+def provenance_section(data: StudyData) -> list[str]:
     m = data.manifest
     versions = m.get("versions", {})
     seconds = scores.run_seconds(data.out / "runs")
@@ -223,56 +460,19 @@ def provenance_section(data: SpecStudy) -> list[str]:
             f"runs: {seconds[1] / 60:.1f} min.", ""]
 
 
-def build_spec_report(data: SpecStudy, rows: list[SpecTest]) -> str:
+def build_spec_report(data: StudyData, rows: list[TestRow]) -> str:
     figures = [f"![differences]({FIGURES_DIR}/differences.png)", ""] if rows else []
     lines = [f"# {data.spec.name}", "", *answer_section(data, rows), *figures,
-             *tests_section(data, rows),
-             *scores.per_env_section(PER_ENV_INTRO, (per_env_table(data, e)
-                                                     for e in data.spec.environments)),
+             *tests_section(data, rows), *per_env_section(data),
              f"![curves]({FIGURES_DIR}/per_env.png)", "",
              *(exploratory_section(data, rows) if rows else []), *provenance_section(data)]
     return "\n".join(lines) + "\n"
 
 
-# ---- the figures ----
-
-def differences_figure(rows: list[SpecTest], path: Path) -> Path:
-    """Each hypothesis's D with its interval, against its ±δ band where it has one."""
-    ax = Figure(figsize=(7, 0.45 * len(rows) + 1.6)).subplots()
-    y = np.arange(len(rows))[::-1]
-    for i, row in zip(y, rows, strict=True):
-        d = row.difference
-        if row.hypothesis.test == "equivalence":
-            ax.fill_betweenx([i - 0.3, i + 0.3], -row.hypothesis.delta, row.hypothesis.delta,
-                             color="0.85")
-        ax.errorbar([d.estimate], [i], xerr=[[d.estimate - d.low], [d.high - d.estimate]],
-                    fmt="o", capsize=3, color="C0")
-    ax.axvline(0, color="k", lw=0.8)
-    ax.set_yticks(y, [f"{r.hypothesis.key}: {_pair(r.hypothesis)} ({r.hypothesis.metric})"
-                      for r in rows])
-    ax.set(title="D per hypothesis (grey: ±δ)", xlabel="difference of normalised scores")
-    ax.grid(alpha=0.3)
-    return save_figure(ax.figure, path)
-
-
-def per_env_figure(data: SpecStudy, path: Path) -> Path:
-    """Each environment's mean normalised greedy curve per agent."""
-    panels = []
-    for env in data.spec.environments:
-        curves = []
-        for agent in data.spec.agents:
-            if (env.name, agent.name) in data.runs:
-                steps, seeds = scores.greedy_curves(data.runs[(env.name, agent.name)])
-                mean = scores.normalise(seeds, data.normalisation[env.name]).mean(axis=0)
-                curves.append((agent.label, steps, mean))
-        panels.append((env.name, curves))
-    return curve_panels(panels, path, xlabel="steps", ylabel="normalised greedy score")
-
-
 def write_spec_report(out: Path) -> Path:
     """report.md and figures/ of the spec study in `out`, from its files alone."""
-    data = read_spec_study(out)
-    rows = spec_tests(data)
+    data = load(out)
+    rows = tests(data)
     folder = figures_folder(out)
     if rows:
         differences_figure(rows, folder / "differences.png")

@@ -1,4 +1,5 @@
-"""The study's report and figures, from its folder alone (`npvdqn study`, `npvdqn report`).
+"""The core study's report and figures, from its folder alone (`npvdqn study`, `npvdqn report`):
+an instance of the study engine (`analysis.spec_report`), its spec `spec_of(suite)`.
 
 Scores are normalised per environment, (s − random) / (best − random), with the random score
 measured by the study (OUT/normalisation.json) and the best one of `presets.SUITES`. Two
@@ -8,13 +9,14 @@ Aggregates pool every seed of every environment: the interquartile mean (IQM) wi
 stratified-bootstrap intervals, the probability of improvement over DQN, performance profiles
 and IQM curves over the budget (Agarwal et al. 2021). The hypotheses and their tests are
 those of results/study/PLAN.md, written and committed before the study's results existed;
-`HYPOTHESES` is that plan in code, and nothing here may change it.
+`spec_of` is that plan in code, and nothing here may change it. The engine writes the tests'
+and per-environment tables and the curves; this module the answer, the verdicts, the identical
+cells, the aggregate, its figures and the settings.
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -22,136 +24,68 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from npvdqn.analysis import measures, stats
-from npvdqn.analysis.markdown import interval, number, p_value, table, write_report_file
-from npvdqn.analysis.plots import FIGURES_DIR, curve_panels, figures_folder, save_figure
-from npvdqn.analysis.scores import (
-    METRICS,
-    EnvTable,
-    agent_cell,
-    greedy_curves,
-    normalise,
+from npvdqn.analysis import spec_report as engine
+from npvdqn.analysis.markdown import interval, table, write_report_file
+from npvdqn.analysis.plots import FIGURES_DIR, figures_folder, save_figure
+from npvdqn.analysis.scores import METRICS, greedy_curves, training_minutes
+from npvdqn.analysis.spec import EnvSpec, StudySpec, parse_spec
+from npvdqn.analysis.spec_report import (
+    StudyData,
+    TestRow,
+    acting_rate,
+    differ_rate,
+    per_env_figure,
     per_env_section,
-    q_bound,
-    q_bound_sentence,
-    q_cell,
-    sentence,
-    training_minutes,
+    tests,
+    tests_section,
 )
-from npvdqn.io.folders import is_complete, read_run
-from npvdqn.io.tables import RunResult
-from npvdqn.jobs.presets import AGENTS, MAX_REWARDS, STUDY_MANIFEST, SUITES
+from npvdqn.jobs.presets import AGENTS, MAX_REWARDS, STUDY_MANIFEST, STUDY_SEEDS, SUITES, SuiteEnv
 
 
-@dataclass(frozen=True)
-class Hypothesis:
-    """One pre-registered claim: agent `x` against agent `y`, in `direction` (+1: x > y),
-    on the aggregate IQM of all environments (`env` None) or on one environment's mean."""
+def spec_of(suite: str) -> StudySpec:
+    """The core study of `suite` as a spec: its environments, `presets.AGENTS` and
+    results/study/PLAN.md's hypotheses (each on both metrics, the ten tests one Holm family at
+    α = 0.05; H2 holds when H2a and H2b both hold). Nothing here may change the plan."""
+    def environment(env: SuiteEnv) -> dict:
+        found = MAX_REWARDS.get(env.env)
+        return {"name": env.name, "env": env.env, "steps": env.steps, "best": env.best,
+                "best_source": env.best_source, "why": env.why, **dict(env.fields),
+                **({"max_reward": found[0], "reward_once": found[1]} if found else {})}
 
-    key: str
-    claim: str
-    x: str
-    y: str
-    direction: int
-    env: str | None = None
-
-
-HYPOTHESES = (
-    Hypothesis("H1", "NPV-DQN (intent, gap) beats DQN", "npv", "dqn", +1),
-    Hypothesis("H2a", "the selector matters: NPV-DQN beats the auxiliary-only control",
-               "npv", "largest", +1),
-    Hypothesis("H2b", "the selector matters: NPV-DQN beats the fixed-mix control",
-               "npv", "mix", +1),
-    Hypothesis("H3", "NPV-DQN scores below DQN on DiscountingChain (myopia hurts)",
-               "npv", "dqn", -1, "discountingchain"),
-    Hypothesis("H4", "NPV-DQN as printed beats DQN", "npv-paper", "dqn", +1),
-)
-"""results/study/PLAN.md's hypotheses. Each is tested on both metrics; the ten tests form one
-Holm family at α = 0.05. H2 holds when H2a and H2b both hold."""
-
-
-@dataclass(frozen=True)
-class StudyData:
-    """A study folder read back: its record, normalisation and finished cells."""
-
-    out: Path
-    manifest: dict
-    normalisation: dict
-    envs: list[str]
-    agents: list[str]
-    runs: dict[tuple[str, str], RunResult]
-
-    @property
-    def quick(self) -> bool:
-        return bool(self.manifest.get("quick"))
-
-    def complete(self, agent: str) -> bool:
-        return all((env, agent) in self.runs for env in self.envs)
+    envs = [environment(e) for e in SUITES[suite]]
+    plan = [("H1", "NPV-DQN (intent, gap) beats DQN", "npv", "dqn", "higher", None),
+            ("H2a", "the selector matters: NPV-DQN beats the auxiliary-only control",
+             "npv", "largest", "higher", None),
+            ("H2b", "the selector matters: NPV-DQN beats the fixed-mix control",
+             "npv", "mix", "higher", None),
+            ("H3", "NPV-DQN scores below DQN on DiscountingChain (myopia hurts)",
+             "npv", "dqn", "lower", "discountingchain"),
+            ("H4", "NPV-DQN as printed beats DQN", "npv-paper", "dqn", "higher", None)]
+    names = {e["name"] for e in envs}
+    return parse_spec({
+        "name": f"the {suite} study", "plan": "results/study/PLAN.md", "seeds": STUDY_SEEDS,
+        "environments": envs,
+        "agents": [{"name": name, "label": agent.label, **agent.fields}
+                   for name, agent in AGENTS.items()],
+        "hypotheses": [{"key": key, "claim": claim, "x": x, "y": y, "direction": direction,
+                        "metric": list(METRICS), "test": "permutation",
+                        **({"env": env} if env else {})}
+                       for key, claim, x, y, direction, env in plan
+                       if env is None or env in names],
+        "report": {"columns": ["raw final", "final (mean [95% CI])", "final IQM",
+                               "AUC (mean [95% CI])", "Q' acted", "differs", "Q"],
+                   "digits": 2, "normalise": "metric"},
+    })
 
 
 def load(out: Path) -> StudyData:
-    """Every finished cell of the study in `out` (suite order, agents' order)."""
-    out = Path(out)
-    manifest = json.loads((out / STUDY_MANIFEST).read_text())
-    normalisation = json.loads((out / "normalisation.json").read_text())
-    runs = {}
-    for cell in manifest["cells"].values():
-        path = out / cell["path"]
-        if is_complete(path):
-            runs[(cell["env"], cell["agent"])] = read_run(path)
-    suite = [e.name for e in SUITES[manifest["suite"]]]
-    envs = [e for e in suite if any(key[0] == e for key in runs)]
-    agents = [a for a in AGENTS if any(key[1] == a for key in runs)]
-    return StudyData(out, manifest, normalisation, envs, agents, runs)
+    """The study in `out`, read with the spec of its suite (its record's)."""
+    manifest = json.loads((Path(out) / STUDY_MANIFEST).read_text())
+    return engine.load(out, spec_of(manifest["suite"]))
 
 
-# ---- the per-seed scores (an episode's score is its return) ----
-
-def normalised(data: StudyData, env: str, values: np.ndarray) -> np.ndarray:
-    return normalise(values, data.normalisation[env])
-
-
-def scores(data: StudyData, env: str, agent: str, metric: str) -> np.ndarray:
-    """One normalised score per seed."""
-    _, curves = greedy_curves(data.runs[(env, agent)])
-    raw = curves[:, -1] if metric == "final" else curves.mean(axis=1)
-    return normalised(data, env, raw)
-
-
-def per_task(data: StudyData, agent: str, metric: str) -> list[np.ndarray]:
-    return [scores(data, env, agent, metric) for env in data.envs]
-
-
-# ---- the tests ----
-
-@dataclass(frozen=True)
-class TestRow:
-    hypothesis: Hypothesis
-    metric: str
-    estimate: stats.Interval
-    """x − y: the difference of aggregate IQMs, or of one environment's means."""
-    p: float
-    p_holm: float = float("nan")
-    verdict: str = "not supported"
-
-
-def _test(data: StudyData, h: Hypothesis, metric: str) -> TestRow | None:
-    if not (data.complete(h.x) and data.complete(h.y)) or (h.env and h.env not in data.envs):
-        return None
-    if h.env is None:
-        x, y = per_task(data, h.x, metric), per_task(data, h.y, metric)
-        return TestRow(h, metric, stats.aggregate_difference_ci(x, y),
-                       stats.stratified_permutation_p(x, y))
-    x, y = scores(data, h.env, h.x, metric), scores(data, h.env, h.y, metric)
-    return TestRow(h, metric, stats.difference_of_means_ci(x, y), stats.permutation_p(x, y))
-
-
-def tests(data: StudyData) -> list[TestRow]:
-    """The pre-registered family, Holm-adjusted, with a verdict per test."""
-    rows = [row for h in HYPOTHESES for metric in METRICS if (row := _test(data, h, metric))]
-    adjusted = stats.holm([row.p for row in rows])
-    return [TestRow(r.hypothesis, r.metric, r.estimate, r.p, float(a),
-                    stats.verdict(r.hypothesis.direction, r.estimate.estimate, float(a)))
-            for r, a in zip(rows, adjusted, strict=True)]
+def env_named(data: StudyData, name: str) -> EnvSpec:
+    return next(e for e in data.envs if e.name == name)
 
 
 def hypothesis_verdicts(rows: list[TestRow]) -> dict[str, str]:
@@ -174,22 +108,11 @@ def hypothesis_verdicts(rows: list[TestRow]) -> dict[str, str]:
 
 # ---- the report ----
 
-def acting_rate(run: RunResult) -> float:
-    """The share of training steps on which a short head acted (0 for DQN)."""
-    return float(run.summary.get("short_frac", 0.0)) if run.config.algo == "npv" else 0.0
-
-
-def differ_rate(run: RunResult) -> float:
-    """The share of training steps whose action was not argmax Q (ε-random steps excluded):
-    a short head's action, or the hyperbolic sum's, that Q would not have taken."""
-    return float(run.summary.get("short_differ_frac", 0.0)) if run.config.algo == "npv" else 0.0
-
-
 def per_env_poi(data: StudyData, x: str, y: str, metric: str = "final"
                 ) -> dict[str, stats.Interval]:
-    return {env: stats.probability_of_improvement_ci(scores(data, env, x, metric),
-                                                     scores(data, env, y, metric))
-            for env in data.envs if (env, x) in data.runs and (env, y) in data.runs}
+    return {env.name: stats.probability_of_improvement_ci(data.scores(env, x, metric),
+                                                          data.scores(env, y, metric))
+            for env in data.envs if (env.name, x) in data.runs and (env.name, y) in data.runs}
 
 
 def _names(envs: list[str]) -> str:
@@ -203,7 +126,7 @@ def identical_cells(data: StudyData) -> tuple[dict, dict]:
     and those where they are different runs whose outcomes are equal."""
     same: dict[tuple[str, str], list[str]] = {}
     equal: dict[tuple[str, str], list[str]] = {}
-    for env in data.envs:
+    for env in (e.name for e in data.envs):
         runs = {a: data.runs[(env, a)] for a in data.agents if (env, a) in data.runs}
         identical = measures.matching_pairs(runs, measures.same_run)
         for pair in identical:
@@ -245,10 +168,10 @@ def answer_paragraph(data: StudyData, rows: list[TestRow], verdicts: dict[str, s
     poi = per_env_poi(data, "npv", "dqn")
     helps = [e for e, i in poi.items() if i.low > 0.5]
     hurts = [e for e, i in poi.items() if i.high < 0.5]
-    npv, dqn = (stats.aggregate_iqm_ci(per_task(data, a, "final")) for a in ("npv", "dqn"))
+    npv, dqn = (stats.aggregate_iqm_ci(data.per_task(a, "final")) for a in ("npv", "dqn"))
     others = len(poi) - len(helps) - len(hurts)
     lines = [f"**The answer.** Over {len(data.envs)} environments and "
-             f"{len(data.runs[(data.envs[0], 'dqn')].config.seed_list)} seeds, NPV-DQN "
+             f"{len(data.runs[(data.envs[0].name, 'dqn')].config.seed_list)} seeds, NPV-DQN "
              "(intent, gap) against DQN, per environment (exploratory, uncorrected: the 95% "
              "interval of the probability that NPV-DQN's final score beats DQN's): the interval "
              f"lies above ½ on {_names(helps)} and below ½ on {_names(hurts)}; on "
@@ -258,7 +181,7 @@ def answer_paragraph(data: StudyData, rows: list[TestRow], verdicts: dict[str, s
              f"{verdicts.get('H1', 'untested')}."]
     controls = [a for a in ("largest", "mix") if data.complete(a)]
     if controls:
-        parts = [f"{a} {interval(stats.aggregate_iqm_ci(per_task(data, a, 'final')))}"
+        parts = [f"{a} {interval(stats.aggregate_iqm_ci(data.per_task(a, 'final')))}"
                  for a in controls]
         lines.append(f"Is it the selector? The controls score {', '.join(parts)}: H2 (NPV "
                      f"beats both controls) {verdicts.get('H2', 'untested')}.")
@@ -269,9 +192,9 @@ def answer_paragraph(data: StudyData, rows: list[TestRow], verdicts: dict[str, s
                      "control measures no auxiliary-task effect and H2a compares NPV-DQN with "
                      "DQN again (the shared layout is the one where it could; not run here).")
     if "H3" in verdicts:
-        env = "discountingchain"
-        means = {a: float(np.mean(scores(data, env, a, "final"))) for a in ("npv", "dqn")}
-        raw = {a: float(greedy_curves(data.runs[(env, a)])[1][:, -1].mean())
+        env = env_named(data, "discountingchain")
+        means = {a: float(np.mean(data.scores(env, a, "final"))) for a in ("npv", "dqn")}
+        raw = {a: float(greedy_curves(data.runs[(env.name, a)])[1][:, -1].mean())
                for a in ("npv", "dqn")}
         lines.append(f"On DiscountingChain, built to catch a myopic agent, H3 (NPV scores "
                      f"below DQN) {verdicts['H3']}: NPV-DQN's final greedy return is "
@@ -283,21 +206,11 @@ def answer_paragraph(data: StudyData, rows: list[TestRow], verdicts: dict[str, s
     return [" ".join(lines), ""]
 
 
-def tests_section(rows: list[TestRow], verdicts: dict[str, str]) -> list[str]:
-    cells = [[r.hypothesis.key, r.hypothesis.claim, METRICS[r.metric],
-              f"{r.hypothesis.x} − {r.hypothesis.y}"
-              + (f" ({r.hypothesis.env}, means)" if r.hypothesis.env else " (IQMs)"),
-              interval(r.estimate, 3), p_value(r.p), p_value(r.p_holm), r.verdict] for r in rows]
-    lines = ["## The pre-registered hypotheses (results/study/PLAN.md)", "",
-             "Each hypothesis is tested on both metrics; the tests form one Holm family at "
-             "α = 0.05 (two-sided permutation tests: of the difference of aggregate IQMs with "
-             "the labels permuted within each environment, or of one environment's means). A "
-             "hypothesis holds when all its tests are significant in the claimed direction, is "
-             "reversed when one is significant in the other direction.", "",
-             *table(["", "claim", "metric", "difference", "estimate [95% CI]", "p",
-                      "p (Holm)", "test"], cells)]
-    lines += [f"- **{key}: {verdict}**" for key, verdict in sorted(verdicts.items())]
-    return [*lines, ""]
+def verdicts_section(verdicts: dict[str, str]) -> list[str]:
+    """What the plan makes of its tests: each hypothesis holds, does not hold or is reversed."""
+    return ["A hypothesis holds when all its tests are supported, is reversed when one is "
+            "contradicted.", "", *(f"- **{key}: {verdict}**" for key, verdict in
+                                   sorted(verdicts.items())), ""]
 
 
 def aggregate_section(data: StudyData) -> list[str]:
@@ -305,12 +218,12 @@ def aggregate_section(data: StudyData) -> list[str]:
     for agent in data.agents:
         if not data.complete(agent):
             continue
-        final, auc = per_task(data, agent, "final"), per_task(data, agent, "auc")
-        poi = (stats.aggregate_poi_ci(final, per_task(data, "dqn", "final"))
+        final, auc = data.per_task(agent, "final"), data.per_task(agent, "auc")
+        poi = (stats.aggregate_poi_ci(final, data.per_task("dqn", "final"))
                if agent != "dqn" and data.complete("dqn") else None)
-        rate = np.mean([acting_rate(data.runs[(e, agent)]) for e in data.envs])
-        differs = np.mean([differ_rate(data.runs[(e, agent)]) for e in data.envs])
-        rows.append([AGENTS[agent].label, interval(stats.aggregate_iqm_ci(final)),
+        rate = np.mean([acting_rate(data.runs[(e.name, agent)]) for e in data.envs])
+        differs = np.mean([differ_rate(data.runs[(e.name, agent)]) for e in data.envs])
+        rows.append([data.label(agent), interval(stats.aggregate_iqm_ci(final)),
                      interval(stats.aggregate_mean_ci(final)),
                      interval(stats.aggregate_iqm_ci(auc)),
                      interval(poi) if poi else "—", f"{100 * rate:.1f}%",
@@ -327,51 +240,10 @@ def aggregate_section(data: StudyData) -> list[str]:
                     "differs"], rows)]
 
 
-PER_ENV_INTRO = (
-    "Raw: the mean final greedy return over seeds. Normalised final score: mean, IQM and 95% "
-    "bootstrap interval of the mean over seeds. Q' acted, differs: shares of training steps, "
-    "as above. Q: the mean predicted Q of the taken actions in the last training bin (seed "
-    "mean); ↑ marks a Q above the bound that the environment's rewards put on every discounted "
-    "return (printed under its heading), which no return can reach.")
-PER_ENV_HEADER = ["agent", "raw final", "final (mean [95% CI])", "final IQM",
-                  "AUC (mean [95% CI])", "Q' acted", "differs", "Q"]
-
-
-def per_env_rows(data: StudyData, env: str) -> list[list[str]]:
-    rows = []
-    for agent in data.agents:
-        if (env, agent) not in data.runs:
-            continue
-        run = data.runs[(env, agent)]
-        _, curves = greedy_curves(run)
-        final = scores(data, env, agent, "final")
-        rows.append([agent_cell(AGENTS[agent].label, run), number(float(curves[:, -1].mean())),
-                     interval(stats.mean_ci(final)), number(float(stats.iqm(final))),
-                     interval(stats.mean_ci(scores(data, env, agent, "auc"))),
-                     f"{100 * acting_rate(run):.1f}%", f"{100 * differ_rate(run):.1f}%",
-                     q_cell(run, env_q_bound(data, env, run.config.gamma))])
-    return rows
-
-
-def env_q_bound(data: StudyData, env: str, gamma: float):
-    """The Q bound of `env` (its rewards in `presets.MAX_REWARDS`), or None."""
-    found = MAX_REWARDS.get(data.normalisation[env]["env"])
-    return q_bound(found[0], gamma, once=found[1]) if found else None
-
-
-def per_env_table(data: StudyData, env: str) -> EnvTable:
-    entry = data.normalisation[env]
-    gamma = data.runs[next(k for k in data.runs if k[0] == env)].config.gamma
-    return EnvTable(f"{env} (`{entry['env']}`, {entry['steps']:,} steps)",
-                    f"Random {entry['random']:.3f}, best {entry['best']:.3f}. "
-                    f"{sentence(entry['why'])} {q_bound_sentence(env_q_bound(data, env, gamma))}",
-                    PER_ENV_HEADER, per_env_rows(data, env))
-
-
 def study_settings_section(data: StudyData) -> list[str]:
     rows = [[env, f"`{e['env']}`", f"{e['steps']:,}", f"{e['random']:.3f} ± {e['random_se']:.3f}",
              f"{e['best']:.3f}", e["best_source"]]
-            for env, e in data.normalisation.items() if env in data.envs]
+            for env, e in data.normalisation.items() if env in {e.name for e in data.envs}]
     first = data.runs[next(iter(data.runs))].config
     manifest = data.manifest
     wall = manifest.get("last_call", {}).get("wall_seconds")
@@ -397,14 +269,15 @@ def build_study_report(data: StudyData) -> str:
     count = len(data.envs)
     first = (f"**This is a quick study ({config.seeds} seeds, {config.steps:,} steps, {count} "
              f"environment{'s' * (count != 1)}): its verdicts mean nothing; it checks that the "
-             "pipeline runs.**" if data.quick else
+             "pipeline runs.**" if data.manifest.get("quick") else
              f"# Does a short-horizon selector help? The {data.manifest['suite']} study")
     lines = [first, "", *answer_paragraph(data, rows, verdicts),
              f"![aggregate]({FIGURES_DIR}/aggregate.png)", "",
-             *tests_section(rows, verdicts), *identical_section(data), *aggregate_section(data),
+             *tests_section(data, rows), *verdicts_section(verdicts), *identical_section(data),
+             *aggregate_section(data),
              f"![profiles]({FIGURES_DIR}/profiles.png)", "",
              f"![sample efficiency]({FIGURES_DIR}/sample_efficiency.png)", "",
-             *per_env_section(PER_ENV_INTRO, (per_env_table(data, e) for e in data.envs)),
+             *per_env_section(data),
              f"![curves]({FIGURES_DIR}/per_env.png)", "",
              *study_settings_section(data)]
     return "\n".join(lines)
@@ -422,12 +295,12 @@ def aggregate_figure(data: StudyData, path: Path) -> Path:
     agents = [a for a in data.agents if data.complete(a)]
     fig = Figure(figsize=(11, 0.5 * len(agents) + 1.6))
     for ax, metric in zip(fig.subplots(1, 2), METRICS, strict=True):
-        intervals = [stats.aggregate_iqm_ci(per_task(data, a, metric)) for a in agents]
+        intervals = [stats.aggregate_iqm_ci(data.per_task(a, metric)) for a in agents]
         y = np.arange(len(agents))[::-1]
         est = np.array([i.estimate for i in intervals])
         err = np.array([[i.estimate - i.low, i.high - i.estimate] for i in intervals]).T
         ax.errorbar(est, y, xerr=err, fmt="o", capsize=3)
-        ax.set_yticks(y, [AGENTS[a].label for a in agents] if metric == "final" else [])
+        ax.set_yticks(y, [data.label(a) for a in agents] if metric == "final" else [])
         _labelled(ax, f"IQM of the {METRICS[metric]}", "normalised score", "")
     return save_figure(fig, path)
 
@@ -435,12 +308,12 @@ def aggregate_figure(data: StudyData, path: Path) -> Path:
 def profiles_figure(data: StudyData, path: Path) -> Path:
     """Performance profiles of the final score: the share of runs scoring above τ."""
     agents = [a for a in data.agents if data.complete(a)]
-    pooled = np.concatenate([np.concatenate(per_task(data, a, "final")) for a in agents])
+    pooled = np.concatenate([np.concatenate(data.per_task(a, "final")) for a in agents])
     taus = np.linspace(min(0.0, pooled.min()), max(1.0, pooled.max()), 61)
     ax = Figure(figsize=(7, 4.2)).subplots()
     for agent in agents:
-        fraction, low, high = stats.performance_profile(per_task(data, agent, "final"), taus)
-        (line,) = ax.plot(taus, fraction, label=AGENTS[agent].label, lw=1.3)
+        fraction, low, high = stats.performance_profile(data.per_task(agent, "final"), taus)
+        (line,) = ax.plot(taus, fraction, label=data.label(agent), lw=1.3)
         ax.fill_between(taus, low, high, color=line.get_color(), alpha=0.15, lw=0)
     _labelled(ax, "Performance profiles (final score, all environments)", "normalised score τ",
               "fraction of runs > τ")
@@ -453,32 +326,17 @@ def sample_efficiency_figure(data: StudyData, path: Path) -> Path:
     agents = [a for a in data.agents if data.complete(a)]
     ax = Figure(figsize=(7, 4.2)).subplots()
     for agent in agents:
-        curves = [normalised(data, env, greedy_curves(data.runs[(env, agent)])[1])
-                  for env in data.envs]
+        curves = [data.curves(env, agent)[1] for env in data.envs]
         points = min(c.shape[1] for c in curves)
         x = np.arange(1, points + 1) / points
         intervals = [stats.aggregate_iqm_ci([c[:, p] for c in curves]) for p in range(points)]
-        (line,) = ax.plot(x, [i.estimate for i in intervals], label=AGENTS[agent].label, lw=1.3)
+        (line,) = ax.plot(x, [i.estimate for i in intervals], label=data.label(agent), lw=1.3)
         ax.fill_between(x, [i.low for i in intervals], [i.high for i in intervals],
                         color=line.get_color(), alpha=0.15, lw=0)
     _labelled(ax, "Sample efficiency: IQM over the budget", "fraction of the budget",
               "IQM of the normalised greedy score")
     ax.legend(fontsize=7)
     return save_figure(ax.figure, path)
-
-
-def per_env_figure(data: StudyData, path: Path) -> Path:
-    """Each environment's mean normalised greedy curve per agent."""
-    panels = []
-    for env in data.envs:
-        curves = []
-        for agent in data.agents:
-            if (env, agent) in data.runs:
-                steps, seeds = greedy_curves(data.runs[(env, agent)])
-                curves.append((AGENTS[agent].label, steps,
-                               normalised(data, env, seeds).mean(axis=0)))
-        panels.append((env, curves))
-    return curve_panels(panels, path, xlabel="steps", ylabel="normalised greedy score")
 
 
 def write_study_report(out: Path) -> Path:
