@@ -14,9 +14,9 @@ arguments (defaults: the medians of 3 rounds of 2026-12-14 on the 2-core machine
 from __future__ import annotations
 
 from npvdqn.config import Config
+from npvdqn.experiments.presets import EXPERIMENTS
 from npvdqn.jobs.bench.arithmetic import step_flops, useful_flops
 from npvdqn.jobs.bench.cases import BEDS
-from npvdqn.jobs.presets import EXPERIMENTS
 
 
 def per_step(algo: str) -> float:

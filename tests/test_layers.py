@@ -15,7 +15,7 @@ layer 6 although the rest of `io` is in layer 5):
 | 4 | runners | one training step, the greedy loop, compiled / parallel / host runners, sizes |
 | 5 | io (tables, divergence, provenance, summary, folders, checkpoint) | run files, states |
 | 6 | api, policy, io.render, io.tensorboard | train / resume, saved agents, GIFs, logging |
-| 7 | jobs.presets | the paper's experiments, the studies' suites and agents |
+| 7 | experiments | the paper's experiments, the studies' suites and agents (`presets`) |
 | 8 | analysis | statistics, report, figures: they read run folders and never train |
 | 9 | jobs (reproduce, sweep, study, powered, bench) | the jobs |
 | 10 | cli, the package itself | the command line, `import npvdqn` |
@@ -40,7 +40,7 @@ LAYERS = [
     ("runners",),
     ("io",),
     ("api", "policy", "io.render", "io.tensorboard"),
-    ("jobs.presets",),
+    ("experiments",),
     ("analysis",),
     ("jobs",),
     ("cli", ""),  # "": the package's own __init__
@@ -142,7 +142,7 @@ def test_every_module_is_in_a_layer():
 def test_a_module_belongs_to_the_longest_layer_name_that_holds_it():
     assert layer_of("npvdqn.io.render") == 6
     assert layer_of("npvdqn.io.folders") == layer_of("npvdqn.io") == 5
-    assert layer_of("npvdqn.jobs.presets") == 7 and layer_of("npvdqn.jobs.sweep") == 9
+    assert layer_of("npvdqn.experiments.presets") == 7 and layer_of("npvdqn.jobs.sweep") == 9
     assert layer_of("npvdqn") == layer_of("npvdqn.cli") == 10
     with pytest.raises(AssertionError, match="in no layer"):
         layer_of("npvdqn.iox")  # a prefix of a name is not the name's folder

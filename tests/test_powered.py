@@ -10,8 +10,8 @@ from conftest import requires
 
 from npvdqn.analysis import scores
 from npvdqn.cli import main
+from npvdqn.experiments.presets import GRID, POWERED_AGENTS, START_SETTINGS, SUITES, powered_config
 from npvdqn.jobs.powered import admitted
-from npvdqn.jobs.presets import GRID, POWERED_AGENTS, START_SETTINGS, SUITES, powered_config
 
 needs_study = requires("ray", "sweep")
 CATCH = next(e for e in SUITES["powered"] if e.name == "catch")

@@ -9,7 +9,7 @@ import pytest
 
 import npvdqn.jobs.reproduce as reproducing
 from npvdqn.cli import main
-from npvdqn.jobs.presets import EXPERIMENTS, quick, read_experiments
+from npvdqn.experiments.presets import EXPERIMENTS, quick, read_experiments
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 CLAIM_ROWS = ("| 1 |", "| 1 (time limit as termination) |", "| 2 (primary) |",

@@ -15,7 +15,7 @@ from npvdqn.analysis import stats
 from npvdqn.cli import main
 from npvdqn.config import Config, ConfigError
 from npvdqn.envs.gridworld import random_policy_return
-from npvdqn.jobs.presets import AGENTS, MIX_P, SUITES
+from npvdqn.experiments.presets import AGENTS, MIX_P, SUITES
 from npvdqn.jobs.study import greedy_share, plan
 from npvdqn.runners import env_for
 from npvdqn.runners.greedy import random_returns

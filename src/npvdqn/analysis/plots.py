@@ -20,8 +20,8 @@ from matplotlib.ticker import FuncFormatter, MaxNLocator
 
 from npvdqn.analysis import measures
 from npvdqn.analysis.stats import band
+from npvdqn.experiments.presets import read_experiments
 from npvdqn.io.tables import RunResult
-from npvdqn.jobs.presets import read_experiments
 
 FIGURES_DIR = "figures"
 STEP_BINS = 50

@@ -37,8 +37,8 @@ from npvdqn.analysis.spec_report import (
     tests_section,
     verdict,
 )
+from npvdqn.experiments.presets import MAX_REWARDS, POWERED_AGENTS, SUITES, SuiteEnv
 from npvdqn.io.tables import RunResult
-from npvdqn.jobs.presets import MAX_REWARDS, POWERED_AGENTS, SUITES, SuiteEnv
 
 MARGIN = 0.05
 """The plan's equivalence margin δ (normalised)."""

@@ -35,8 +35,8 @@ from npvdqn.analysis.stats import (
 )
 from npvdqn.config import Config, used_fields
 from npvdqn.envs import discounted_optimal_return, optimal_return, random_policy_return
+from npvdqn.experiments.presets import EXPERIMENTS, quick, read_experiments, read_manifest
 from npvdqn.io.tables import RunResult
-from npvdqn.jobs.presets import EXPERIMENTS, quick, read_experiments, read_manifest
 
 THRESHOLD_FRACTIONS = (0.90, 0.95, 0.99)
 PRIMARY_FRACTION = 0.95

@@ -30,12 +30,9 @@ from npvdqn.analysis import scores, stats
 from npvdqn.analysis.markdown import interval, number, p_value, table, write_report_file
 from npvdqn.analysis.plots import FIGURES_DIR, curve_panels, figures_folder, save_figure
 from npvdqn.analysis.spec import SPEC_FILE, EnvSpec, Hypothesis, StudySpec, parse_spec
+from npvdqn.experiments.presets import NORMALISATION, STUDY_MANIFEST
 from npvdqn.io.folders import is_complete, read_run
 from npvdqn.io.tables import RunResult
-
-STUDY_RECORD = "study.json"
-"""A study's record in OUT (`npvdqn study`): its kind, cells, provenance, wall times."""
-NORMALISATION = "normalisation.json"
 
 
 @dataclass(frozen=True)
@@ -100,7 +97,7 @@ def load(out: Path, spec: StudySpec | None = None) -> StudyData:
     spec's environments that its record has cells of."""
     out = Path(out)
     spec = spec or parse_spec(json.loads((out / SPEC_FILE).read_text()))
-    manifest = _json(out / STUDY_RECORD)
+    manifest = _json(out / STUDY_MANIFEST)
     cells = manifest.get("cells", {}).values()
     runs = {(c["env"], c["agent"]): read_run(out / c["path"])
             for c in cells if is_complete(out / c["path"])}

@@ -39,7 +39,14 @@ from npvdqn.analysis.spec_report import (
     tests,
     tests_section,
 )
-from npvdqn.jobs.presets import AGENTS, MAX_REWARDS, STUDY_MANIFEST, STUDY_SEEDS, SUITES, SuiteEnv
+from npvdqn.experiments.presets import (
+    AGENTS,
+    MAX_REWARDS,
+    STUDY_MANIFEST,
+    STUDY_SEEDS,
+    SUITES,
+    SuiteEnv,
+)
 
 
 def spec_of(suite: str) -> StudySpec:

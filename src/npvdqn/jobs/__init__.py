@@ -1,2 +1,2 @@
-"""The jobs: the paper's experiments and the studies' suites (`presets`), `npvdqn reproduce`,
-sweeps, the two studies and the speed benchmark."""
+"""The jobs: `npvdqn reproduce`, sweeps, the two studies and the speed benchmark (what they
+run is `npvdqn.experiments.presets`)."""

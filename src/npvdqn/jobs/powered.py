@@ -33,9 +33,7 @@ from npvdqn.analysis import stats
 from npvdqn.analysis.scores import METRICS
 from npvdqn.config import ConfigError
 from npvdqn.errors import Interrupted, RunFolderError
-from npvdqn.io.folders import read_run, write_json
-from npvdqn.io.provenance import provenance
-from npvdqn.jobs.presets import (
+from npvdqn.experiments.presets import (
     ADMIT_AUC,
     ADMIT_FINAL,
     BUDGETS,
@@ -45,6 +43,7 @@ from npvdqn.jobs.presets import (
     POWERED_PILOT_SEED,
     POWERED_PILOT_SEEDS,
     POWERED_QUICK_ENVS,
+    QUICK_SMOKE,
     SEEDS_MAX,
     SEEDS_MIN,
     STUDY_MANIFEST,
@@ -54,6 +53,8 @@ from npvdqn.jobs.presets import (
     SuiteEnv,
     powered_config,
 )
+from npvdqn.io.folders import read_run, write_json
+from npvdqn.io.provenance import provenance
 from npvdqn.jobs.study import (
     Cell,
     check_kind,
@@ -73,7 +74,7 @@ TUNING_FILE, PILOT_FILE, POWER_FILE = "tuning.json", "pilot.json", "power.json"
 MARGIN = analysis.MARGIN  # the equivalence margin δ, also the target minimum detectable D
 FIRST_HOLM_ALPHA = stats.ALPHA / 10
 """The power analysis's level: Holm's first step over the ten difference tests."""
-QUICK_SEEDS = 2
+QUICK_SEEDS = QUICK_SMOKE["seeds"]
 
 
 def suite(quick: bool) -> list[SuiteEnv]:

@@ -22,9 +22,7 @@ import tyro
 
 from npvdqn.analysis.spec import SPEC_FILE
 from npvdqn.config import Config
-from npvdqn.io.folders import holds_this_run, write_json
-from npvdqn.io.provenance import provenance
-from npvdqn.jobs.presets import (
+from npvdqn.experiments.presets import (
     EXPERIMENTS,
     MANIFEST,
     STUDY_MANIFEST,
@@ -32,6 +30,8 @@ from npvdqn.jobs.presets import (
     read_manifest,
     run_dir,
 )
+from npvdqn.io.folders import holds_this_run, write_json
+from npvdqn.io.provenance import provenance
 from npvdqn.util.lock import holds_folder
 
 
@@ -135,7 +135,7 @@ def reproduce(out: Path = Path("results/paper"), quick: bool = False,
 
 
 def _require_runs(out: Path) -> None:
-    from npvdqn.jobs.presets import read_experiments
+    from npvdqn.experiments.presets import read_experiments
 
     if not read_experiments(out):
         raise ReproduceError(f"invalid out={str(out)!r}: no finished preset runs in it; "

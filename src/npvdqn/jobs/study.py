@@ -32,10 +32,9 @@ import numpy as np
 from npvdqn.analysis.spec import SPEC_FILE, EnvSpec, StudySpec, load_spec
 from npvdqn.config import Config, ConfigError
 from npvdqn.errors import Interrupted, RunFolderError
-from npvdqn.io.folders import holds_this_run, read_run, write_json
-from npvdqn.io.provenance import provenance
-from npvdqn.jobs.presets import (
+from npvdqn.experiments.presets import (
     AGENTS,
+    NORMALISATION,
     PILOT_SEED,
     PILOT_SEEDS,
     QUICK_ENVS,
@@ -45,10 +44,11 @@ from npvdqn.jobs.presets import (
     SuiteEnv,
     study_config,
 )
+from npvdqn.io.folders import holds_this_run, read_run, write_json
+from npvdqn.io.provenance import provenance
 from npvdqn.util.cluster import reach
 from npvdqn.util.lock import holds_folder
 
-NORMALISATION = "normalisation.json"
 CELL_RETRIES = 3  # Ray task retries of a cell whose worker process or node died
 RUNS_DIR = "runs"
 Suite = Literal["core", "minatar", "powered"]

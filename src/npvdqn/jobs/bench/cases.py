@@ -7,7 +7,7 @@ import dataclasses
 from typing import NamedTuple
 
 from npvdqn.config import PRESETS, Config
-from npvdqn.jobs.presets import SUITES, powered_config
+from npvdqn.experiments.presets import SUITES, powered_config
 from npvdqn.runners.parallel import resolve_workers
 
 BEDS = {"cartpole": (4, 2), "gridworld": (4, 4)}  # observation size, number of actions

@@ -1,4 +1,5 @@
-"""The paper's experiments as named sets of runs, in one place, and where they live on disk.
+"""The paper's experiments as named sets of runs, and the studies' suites, agents and cell
+configs, in one place, and where they live on disk.
 
 Each experiment maps run names to Configs with the paper's settings (the Config defaults:
 100,000 steps, 10 seeds). `quick` shrinks a Config to a smoke-test budget that keeps the
@@ -26,6 +27,8 @@ MANIFEST = "reproduce.json"
 """The reproduction's record in OUT: quick or full, provenance, wall times."""
 STUDY_MANIFEST = "study.json"
 """A study's record in OUT (`npvdqn study`): suite, cells, provenance, wall times."""
+NORMALISATION = "normalisation.json"
+"""A study's random and best score of each environment in OUT (the normalisation's two ends)."""
 
 
 @dataclass(frozen=True)
@@ -67,18 +70,26 @@ EXPERIMENTS: dict[str, Experiment] = {
 }
 
 
+QUICK_STEPS = 4_000
+"""`npvdqn reproduce --quick`: steps per seed."""
+QUICK_STUDY_STEPS = 2_000
+"""`npvdqn study --quick` (either study): steps per seed."""
+QUICK_SMOKE = dict(seeds=2, eval_episodes=2, grid_max_steps=100)
+"""What every quick budget shrinks alike: 2 seeds, evaluations of 2 episodes, gridworld
+episodes cut at 100 steps (the grid itself, 7×7, 20 goals, is kept)."""
+
+
 def smoke(config: Config, steps: int) -> Config:
-    """A smoke-test budget of `steps`: 2 seeds, learning from step 500, two evaluations of 2
-    episodes, gridworld episodes cut at 100 steps (the grid itself, 7×7, 20 goals, is kept)."""
-    return dataclasses.replace(config, seeds=2, steps=steps, learning_starts=500,
-                               eval_every=steps // 2, eval_episodes=2, log_every=500,
-                               grid_max_steps=100)
+    """A smoke-test budget of `steps`: `QUICK_SMOKE`, learning from step 500, two
+    evaluations."""
+    return dataclasses.replace(config, steps=steps, learning_starts=500, eval_every=steps // 2,
+                               log_every=500, **QUICK_SMOKE)
 
 
 def quick(config: Config) -> Config:
-    """`npvdqn reproduce --quick`: the smoke budget at 4,000 steps; every preset then trains
-    end to end in seconds."""
-    return smoke(config, 4_000)
+    """`npvdqn reproduce --quick`: the smoke budget at `QUICK_STEPS`; every preset then
+    trains end to end in seconds."""
+    return smoke(config, QUICK_STEPS)
 
 
 def experiment_runs(experiment: Experiment, *, is_quick: bool) -> dict[str, Config]:
@@ -329,7 +340,7 @@ def study_config(env: SuiteEnv, agent: str, *, quick: bool = False, pilot: bool 
                     on_divergence="warn", **dict(env.fields), **fields)
     if pilot:
         config = dataclasses.replace(config, seeds=PILOT_SEEDS, seed=PILOT_SEED)
-    return smoke(config, 2_000) if quick else config
+    return smoke(config, QUICK_STUDY_STEPS) if quick else config
 
 
 # ---- the second study (`npvdqn study --suite powered`, results/study2/PLAN.md) ----
@@ -377,18 +388,19 @@ def powered_config(env: SuiteEnv, agent: str, settings: dict, *, seed: int, seed
                    rates: dict | None = None, quick: bool = False) -> Config:
     """One run of the second study: the environment's frozen DQN settings (`settings`: the
     start configuration, or a grid point or a shorter budget, `steps`, over it; a quick study
-    keeps 2,000 steps), the agent's fields, the controls' rates
+    keeps `QUICK_STUDY_STEPS`), the agent's fields, the controls' rates
     from the pilot (`rates`: p_mix, p_perturb), ten evaluations of 30 episodes."""
     fields = dict(POWERED_AGENTS[agent].fields)
     if agent in ("mix", "perturb"):
         fields[f"{agent}_p"] = (rates or {})[f"p_{agent}"]
     config = dict(START_SETTINGS, **settings)
-    steps = 2_000 if quick else config.pop("steps", env.steps)
+    steps = QUICK_STUDY_STEPS if quick else config.pop("steps", env.steps)
     config.pop("steps", None)
     config["hidden"] = tuple(config["hidden"])
     learning_starts = max(config["batch_size"], steps // 50)
     return Config(env=env.env, steps=steps, seeds=seeds, seed=seed,
                   learning_starts=learning_starts, eval_every=steps // 10,
-                  eval_episodes=2 if quick else EVAL_EPISODES, log_every=steps // 20,
-                  on_divergence="warn", **dict(env.fields), **config, **fields,
-                  **({"grid_max_steps": 100} if quick else {}))
+                  eval_episodes=QUICK_SMOKE["eval_episodes"] if quick else EVAL_EPISODES,
+                  log_every=steps // 20, on_divergence="warn", **dict(env.fields), **config,
+                  **fields, **({"grid_max_steps": QUICK_SMOKE["grid_max_steps"]} if quick
+                               else {}))
