@@ -1,4 +1,4 @@
-"""A study as a file (`npvdqn study --spec`, npvdqn.analysis.spec): the issue's shape works as
+"""A study as a file (`npvdqn study --spec`, npvdqn.experiments.spec): the issue's shape works as
 written, a bad spec is one line and exit code 2 before anything is written, and a small spec
 study runs end to end (Ray tasks, resumable, `npvdqn report`)."""
 
@@ -6,14 +6,15 @@ from __future__ import annotations
 
 import copy
 import json
+import pathlib
 import tomllib
 
 import pytest
 from conftest import requires
 
-from npvdqn.analysis.spec import load_spec
 from npvdqn.cli import main
 from npvdqn.errors import ConfigError
+from npvdqn.experiments.spec import load_spec
 
 TWO_AGENTS = '''
 name = "two-agents"
@@ -40,6 +41,8 @@ metric = "final"          # or "auc"
 test = "difference"       # or "equivalence"
 '''
 SOURCE = tomllib.loads(TWO_AGENTS)
+POWERED_SPEC_PATH = (pathlib.Path(__file__).resolve().parents[1] / "src" / "npvdqn"
+                     / "experiments" / "powered.toml")
 
 
 def test_the_issues_spec_works_as_written(tmp_path):
@@ -193,3 +196,31 @@ def test_a_small_spec_study_end_to_end(tmp_path, capsys):
     assert (out / "report.md").read_text().split("## Settings")[0] == before
     assert main(["report", "--out", str(out)]) == 0
     assert (out / "report.md").read_text().split("## Settings")[0] == before
+
+
+def test_the_core_study_file_trains_the_core_study_s_cells():
+    """experiments/core.toml through the spec engine gives every cell the Config that
+    `npvdqn study` trained (results/study's config.json files), mix's per-environment rates
+    included; the powered file's gridworld reference is the γ = 0.99-optimal return."""
+    from npvdqn.config import Config
+    from npvdqn.envs.gridworld import discounted_optimal_return
+    from npvdqn.experiments.presets import CORE_SPEC, MIX_P, POWERED_SPEC, SUITES, study_config
+
+    committed = pathlib.Path(__file__).resolve().parents[1] / "results" / "study" / "runs"
+    for env, suite_env in zip(CORE_SPEC.environments, SUITES["core"], strict=True):
+        for agent in CORE_SPEC.agents:
+            config = CORE_SPEC.config(env, agent, seeds=10)
+            assert config == study_config(suite_env, agent.name)
+            stored = json.loads((committed / env.name / agent.name / "config.json").read_text())
+            assert config == Config.from_dict(stored["config"]), (env.name, agent.name)
+    assert MIX_P["mountaincar"] == 0.034  # the pilot's rate, written in the file
+    gridworld = next(e for e in POWERED_SPEC.environments if e.name == "gridworld")
+    assert gridworld.best == float(discounted_optimal_return(0.99))
+
+
+def test_the_powered_study_file_is_run_by_its_suite(tmp_path, capsys):
+    from npvdqn.experiments.presets import POWERED_SPEC
+
+    assert main(["study", "--spec", str(POWERED_SPEC_PATH), "--out", str(tmp_path / "o")]) == 2
+    assert "run it with `npvdqn study --suite powered`" in capsys.readouterr().err
+    assert POWERED_SPEC.suite == "powered" and not (tmp_path / "o").exists()

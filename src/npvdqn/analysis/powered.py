@@ -24,7 +24,6 @@ from npvdqn.analysis import spec_report as engine
 from npvdqn.analysis.markdown import interval, number, p_value, table, write_report_file
 from npvdqn.analysis.plots import FIGURES_DIR, figures_folder
 from npvdqn.analysis.scores import METRICS
-from npvdqn.analysis.spec import parse_spec
 from npvdqn.analysis.spec_report import (
     StudyData,
     TestRow,
@@ -37,10 +36,10 @@ from npvdqn.analysis.spec_report import (
     tests_section,
     verdict,
 )
-from npvdqn.experiments.presets import MAX_REWARDS, POWERED_AGENTS, SUITES, SuiteEnv
+from npvdqn.experiments.presets import POWERED_SPEC, SuiteEnv
 from npvdqn.io.tables import RunResult
 
-MARGIN = 0.05
+MARGIN = POWERED_SPEC.delta
 """The plan's equivalence margin δ (normalised)."""
 
 
@@ -52,49 +51,12 @@ def seed_scores(run: RunResult, env: SuiteEnv, normalisation: dict) -> dict[str,
     return {"final": normalised[:, -1], "auc": normalised.mean(axis=1)}
 
 
-PERTURB_CAVEAT = ("agents keep their acting rule in evaluation, so `perturb`'s final score is "
-                  "that of an agent still deviating at random at its rate; the plan stands as "
-                  "registered")
-HYPOTHESES = (
-    ("H1", "NPV-DQN differs from DQN", "npv", "dqn", ""),
-    ("H2", "the selector's information matters: NPV differs from random deviation at its rate",
-     "npv", "perturb", PERTURB_CAVEAT),
-    ("H3", "the ambiguity signal matters: NPV differs from a fixed-rate short head",
-     "npv", "mix", ""),
-    ("H4", "the auxiliary task matters: a short head that only learns changes DQN",
-     "largest", "dqn", ""),
-    ("H5", "plain perturbation matters: random deviation changes the agent with the auxiliary "
-     "head", "perturb", "largest", PERTURB_CAVEAT),
-)
-"""results/study2/PLAN.md's hypotheses (key, claim, x, y, caveat), each tested on both
-metrics for a difference and for equivalence; the caveat is what a reader must know beside
-the verdict (not part of the registered plan)."""
-
-
-def _environment(env: SuiteEnv) -> dict:
-    found = MAX_REWARDS.get(env.env)
-    return {"name": env.name, "env": env.env, "steps": env.steps, "best": env.best,
-            "best_source": env.best_source, "why": env.why, **dict(env.fields),
-            **({"score": "speed", "score_limit": env.score_limit} if env.score == "speed"
-               else {}),
-            **({"max_reward": found[0], "reward_once": found[1]} if found else {})}
-
-
-SPEC = parse_spec({
-    "name": "the powered study", "plan": "results/study2/PLAN.md", "delta": MARGIN,
-    "seeds": {"pilot": 5, "min": 10, "max": 40},
-    "environments": [_environment(e) for e in SUITES["powered"]],
-    "agents": [{"name": name, "label": agent.label, **agent.fields}
-               for name, agent in POWERED_AGENTS.items()],
-    "hypotheses": [{"key": key, "claim": claim, "x": x, "y": y, "metric": list(METRICS),
-                    "test": ["difference", "equivalence"], **({"caveat": c} if c else {})}
-                   for key, claim, x, y, c in HYPOTHESES],
-    "exploratory": [{"x": x, "y": y} for x in ("npv-0.5", "npv-0.9") for y in ("npv", "dqn")],
-    "report": {"columns": ["seeds", "final", "auc", "differs", "Q"], "digits": 3},
-})
-"""The second study as the engine reads it. Its stages before the cells (tuning and
-admission, the pilot's rates, the power rule over both families) are `jobs.powered`'s; the
-exploratory pairs are the plan's γ' sensitivity."""
+SPEC = POWERED_SPEC
+"""The second study as the engine reads it (experiments/powered.toml): results/study2/PLAN.md's
+hypotheses, each tested on both metrics for a difference and for equivalence, the exploratory
+γ' pairs, the report's columns. Its stages before the cells are `jobs.powered`'s."""
+PAIRS = tuple(dict.fromkeys((h.key, h.x, h.y) for h in SPEC.hypotheses))
+"""Each hypothesis's (key, x, y), in the plan's order."""
 
 
 def _json(path: Path) -> dict:
@@ -119,7 +81,7 @@ def secondary(data: StudyData) -> list[tuple[str, str, float, float, float]]:
     """Per confirmatory environment, each hypothesis's auc difference: (key, env, mean
     difference, p, Holm-adjusted p over the whole family)."""
     rows = []
-    for key, _, x, y, _ in HYPOTHESES:
+    for key, x, y in PAIRS:
         for env in data.tested:
             if data.complete(x, y, envs=(env,)):
                 (d,) = engine.differences(data, x, y, "auc", (env,))

@@ -1,9 +1,10 @@
 """The study engine's analysis: a study folder read back, its tests, tables and figures, and the
 report of a study run from a spec (`npvdqn study --spec`), from the folder alone.
 
-Every study is a spec (`analysis.spec`): a spec study keeps its own in the folder; the two
-committed studies are instances (`analysis.study.SPEC`, `analysis.powered.SPEC`), whose reports
-add their own answer and sections to the tables written here. Per seed, the normalised `final`
+Every study is a spec (`experiments.spec`): a spec study keeps its own in the folder; the two
+committed studies are instances (experiments/core.toml and powered.toml, read by
+`analysis.study` and `analysis.powered`), whose reports add their own answer and sections to
+the tables written here. Per seed, the normalised `final`
 and `auc` of the greedy evaluations (`analysis.scores`). A `difference` or `equivalence`
 hypothesis pairs its two agents seed by seed on every tested environment: D is the mean over
 those environments of the per-environment mean difference x − y; `difference` gets the
@@ -29,8 +30,8 @@ from matplotlib.figure import Figure
 from npvdqn.analysis import scores, stats
 from npvdqn.analysis.markdown import interval, number, p_value, table, write_report_file
 from npvdqn.analysis.plots import FIGURES_DIR, curve_panels, figures_folder, save_figure
-from npvdqn.analysis.spec import SPEC_FILE, EnvSpec, Hypothesis, StudySpec, parse_spec
 from npvdqn.experiments.presets import NORMALISATION, STUDY_MANIFEST
+from npvdqn.experiments.spec import SPEC_FILE, EnvSpec, Hypothesis, StudySpec, parse_spec
 from npvdqn.io.folders import is_complete, read_run
 from npvdqn.io.tables import RunResult
 

@@ -9,9 +9,9 @@ Aggregates pool every seed of every environment: the interquartile mean (IQM) wi
 stratified-bootstrap intervals, the probability of improvement over DQN, performance profiles
 and IQM curves over the budget (Agarwal et al. 2021). The hypotheses and their tests are
 those of results/study/PLAN.md, written and committed before the study's results existed;
-`spec_of` is that plan in code, and nothing here may change it. The engine writes the tests'
-and per-environment tables and the curves; this module the answer, the verdicts, the identical
-cells, the aggregate, its figures and the settings.
+experiments/core.toml is that plan as a file, and nothing here may change it. The engine
+writes the tests' and per-environment tables and the curves; this module the answer, the
+verdicts, the identical cells, the aggregate, its figures and the settings.
 """
 
 from __future__ import annotations
@@ -28,7 +28,6 @@ from npvdqn.analysis import spec_report as engine
 from npvdqn.analysis.markdown import interval, table, write_report_file
 from npvdqn.analysis.plots import FIGURES_DIR, figures_folder, save_figure
 from npvdqn.analysis.scores import METRICS, greedy_curves, training_minutes
-from npvdqn.analysis.spec import EnvSpec, StudySpec, parse_spec
 from npvdqn.analysis.spec_report import (
     StudyData,
     TestRow,
@@ -40,49 +39,28 @@ from npvdqn.analysis.spec_report import (
     tests_section,
 )
 from npvdqn.experiments.presets import (
-    AGENTS,
-    MAX_REWARDS,
+    CORE_SPEC,
+    MINATAR_MAX_REWARD,
+    MIX_P_DEFAULT,
     STUDY_MANIFEST,
-    STUDY_SEEDS,
     SUITES,
-    SuiteEnv,
 )
+from npvdqn.experiments.spec import EnvSpec, StudySpec, parse_spec
 
 
 def spec_of(suite: str) -> StudySpec:
-    """The core study of `suite` as a spec: its environments, `presets.AGENTS` and
-    results/study/PLAN.md's hypotheses (each on both metrics, the ten tests one Holm family at
-    α = 0.05; H2 holds when H2a and H2b both hold). Nothing here may change the plan."""
-    def environment(env: SuiteEnv) -> dict:
-        found = MAX_REWARDS.get(env.env)
-        return {"name": env.name, "env": env.env, "steps": env.steps, "best": env.best,
-                "best_source": env.best_source, "why": env.why, **dict(env.fields),
-                **({"max_reward": found[0], "reward_once": found[1]} if found else {})}
-
-    envs = [environment(e) for e in SUITES[suite]]
-    plan = [("H1", "NPV-DQN (intent, gap) beats DQN", "npv", "dqn", "higher", None),
-            ("H2a", "the selector matters: NPV-DQN beats the auxiliary-only control",
-             "npv", "largest", "higher", None),
-            ("H2b", "the selector matters: NPV-DQN beats the fixed-mix control",
-             "npv", "mix", "higher", None),
-            ("H3", "NPV-DQN scores below DQN on DiscountingChain (myopia hurts)",
-             "npv", "dqn", "lower", "discountingchain"),
-            ("H4", "NPV-DQN as printed beats DQN", "npv-paper", "dqn", "higher", None)]
-    names = {e["name"] for e in envs}
-    return parse_spec({
-        "name": f"the {suite} study", "plan": "results/study/PLAN.md", "seeds": STUDY_SEEDS,
-        "environments": envs,
-        "agents": [{"name": name, "label": agent.label, **agent.fields}
-                   for name, agent in AGENTS.items()],
-        "hypotheses": [{"key": key, "claim": claim, "x": x, "y": y, "direction": direction,
-                        "metric": list(METRICS), "test": "permutation",
-                        **({"env": env} if env else {})}
-                       for key, claim, x, y, direction, env in plan
-                       if env is None or env in names],
-        "report": {"columns": ["raw final", "final (mean [95% CI])", "final IQM",
-                               "AUC (mean [95% CI])", "Q' acted", "differs", "Q"],
-                   "digits": 2, "normalise": "metric"},
-    })
+    """The core study of `suite` as the engine reads it: experiments/core.toml (results/study/
+    PLAN.md's hypotheses: each on both metrics, the ten tests one Holm family at α = 0.05; H2
+    holds when H2a and H2b both hold), or its agents and hypotheses on the minatar games."""
+    if suite == "core":
+        return CORE_SPEC
+    source = CORE_SPEC.source
+    envs = [{"name": e.name, "env": e.env, "steps": e.steps, "best": e.best,
+             "best_source": e.best_source, "why": e.why, "max_reward": MINATAR_MAX_REWARD}
+            for e in SUITES[suite]]
+    agents = [dict(a, mix_p=MIX_P_DEFAULT) if "mix_p" in a else a for a in source["agents"]]
+    return parse_spec(dict(source, name=suite, environments=envs, agents=agents,
+                           hypotheses=[h for h in source["hypotheses"] if "env" not in h]))
 
 
 def load(out: Path) -> StudyData:

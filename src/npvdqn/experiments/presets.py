@@ -4,7 +4,9 @@ configs, in one place, and where they live on disk.
 Each experiment maps run names to Configs with the paper's settings (the Config defaults:
 100,000 steps, 10 seeds). `quick` shrinks a Config to a smoke-test budget that keeps the
 algorithm and the real 7×7 grid. A reproduction stores run `r` of experiment `e` in `OUT/e/r/`;
-`read_experiments` loads every finished run back, without training anything.
+`read_experiments` loads every finished run back, without training anything. The core and
+powered studies' environments and agents are read from their files beside this one
+(core.toml, powered.toml: `CORE_SPEC`, `POWERED_SPEC`); the cell configs are built here.
 """
 
 from __future__ import annotations
@@ -17,9 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from npvdqn.config import Config
-from npvdqn.envs.gridworld import discounted_optimal_return as _gridworld_discounted
-from npvdqn.envs.gridworld import optimal_return as _gridworld_optimum
-from npvdqn.envs.toytext import optimal_return as _toytext_best
+from npvdqn.experiments.spec import EnvSpec, StudySpec, load_spec
 from npvdqn.io.folders import is_complete, read_run
 from npvdqn.io.tables import RunResult
 
@@ -154,141 +154,45 @@ class SuiteEnv:
         return np.asarray(returns)  # as measured (float32 for the core study's record)
 
 
+def _study_file(name: str) -> StudySpec:
+    return load_spec(Path(__file__).with_name(f"{name}.toml"))
+
+
+CORE_SPEC = _study_file("core")
+"""The core study as a file (experiments/core.toml): its environments, agents (mix's rates
+included), hypotheses and report settings."""
+POWERED_SPEC = _study_file("powered")
+"""The second study as a file (experiments/powered.toml): its candidate environments, agents,
+hypotheses and report settings (its stages before the cells are `jobs.powered`'s)."""
+
+
+def _suite_env(env: EnvSpec) -> SuiteEnv:
+    return SuiteEnv(env.name, env.env, env.steps, env.best, env.best_source, env.why,
+                    tuple(env.fields.items()), "speed" if env.score_limit else "return",
+                    env.score_limit)
+
+
 GYMNAX_README = ("gymnax 0.0.9 README, return of the gymnax-blines PPO/ES agent (the best "
                  "listed there)")
+MINATAR_MAX_REWARD = 1.0
+"""MinAtar's largest one-step reward: +1 an event (it bounds Q in the minatar report)."""
 SUITES: dict[str, tuple[SuiteEnv, ...]] = {
-    "core": (
-        SuiteEnv("cartpole", "cartpole", 50_000, 500.0,
-                 "computed: +1 a step up to the 500-step limit",
-                 "the paper's first bed; 2 actions, so eq. 10 as printed never lets Q' act"),
-        SuiteEnv("gridworld", "gridworld", 50_000,
-                 float(_gridworld_optimum()),
-                 "computed: npvdqn.envs.gridworld.optimal_return() (backward induction)",
-                 "the paper's second bed: a long patrol of 20 goals with a step cost"),
-        SuiteEnv("acrobot", "gymnax:Acrobot-v1", 50_000, -80.0, GYMNAX_README,
-                 "sparse −1 a step until the swing-up: a long horizon matters"),
-        SuiteEnv("mountaincar", "gymnax:MountainCar-v0", 50_000, -118.0, GYMNAX_README,
-                 "−1 a step, the goal behind a hill: hard exploration, a long horizon"),
-        SuiteEnv("catch", "gymnax:Catch-bsuite", 10_000, 1.0,
-                 "computed: every ball caught (+1 per episode)",
-                 "a 9-step episode with one reward at its end: short horizons suffice"),
-        SuiteEnv("deepsea", "gymnax:DeepSea-bsuite", 10_000, 0.99,
-                 "computed: 8 moves right at a cost of 0.01/8 each, then +1 (size 8)",
-                 "deep exploration: a myopic head sees only the cost of going right"),
-        SuiteEnv("discountingchain", "gymnax:DiscountingChain-bsuite(mapping_seed=2)", 30_000,
-                 1.1, "computed: the chain that pays 1.1 (mapping_seed=2: paid 10 steps "
-                 "after the first action; the other four pay 1.0 after 1, 3, 30, 100)",
-                 "the test of myopia: with γ = 0.99 the 1.1 paid at step 10 (0.995) beats "
-                 "the 1.0 at step 1 (0.99), with γ' = 0.7 it does not (0.031 < 0.7); Q is "
-                 "nearly undecided at the start, so the selector should hand the choice to "
-                 "Q' and take the myopic chain: NPV should score below DQN here (H3)",
-                 (("truncation_is_termination", True),)),
-        SuiteEnv("umbrellachain", "gymnax:UmbrellaChain-bsuite", 20_000, 1.0,
-                 "computed: +1 at the chain's end when the first action fetched the umbrella "
-                 "(the ±1 noise on the way has mean 0)",
-                 "credit assignment over 10 steps through noisy rewards"),
-        SuiteEnv("fourrooms", "gymnax:FourRooms-misc", 30_000, 1.0,
-                 "computed: +1 for reaching the goal within the 500-step limit",
-                 "navigation with one sparse reward"),
-    ),
+    "core": tuple(_suite_env(e) for e in CORE_SPEC.environments),
     "minatar": tuple(
         SuiteEnv(game.lower(), f"gymnax:{game}-MinAtar", 1_000_000, best, GYMNAX_README,
                  "MinAtar (Young & Tian 2019) through gymnax, the 10×10×C grid flattened "
                  "for the MLP; meant for a GPU or a Ray cluster, not for this CPU")
         for game, best in (("Asterix", 15.0), ("Breakout", 28.0), ("Freeway", 58.0),
                            ("SpaceInvaders", 131.0))),
+    "powered": tuple(_suite_env(e) for e in POWERED_SPEC.environments),
 }
-"""The study's suites. DiscountingChain runs with mapping_seed=2 (gymnax's default, 0, pays
-1.1 on the 1-step chain, where myopic and far-sighted agents agree) and with its 100-step end
-stored as a termination, as bsuite defines it (the adapter would read it as a time limit)."""
-
-
-DP_BEST = ("computed: the largest expected return within the time limit (backward induction "
-           "on the table, npvdqn.envs.toytext.optimal_return)")
-
-
-def _core_env(name: str, *, steps: int, why: str) -> SuiteEnv:
-    """The core suite's environment `name` (its env and best score) at another budget."""
-    found = next(env for env in SUITES["core"] if env.name == name)
-    return dataclasses.replace(found, steps=steps, why=why)
-
-
-SUITES["powered"] = (
-    _core_env("cartpole", steps=200_000,
-              why="2 actions: balance; the printed rule cannot act, intent/gap can"),
-    _core_env("acrobot", steps=200_000, why="−1 a step until the swing-up: a long horizon"),
-    _core_env("mountaincar", steps=200_000,
-              why="−1 a step, the goal behind a hill: hard exploration"),
-    _core_env("catch", steps=20_000, why="a 9-step episode with one reward at its end"),
-    SuiteEnv("gridworld", "gridworld", 100_000, float(_gridworld_discounted(0.99)),
-             "computed: the γ = 0.99-optimal policy's return "
-             "(npvdqn.envs.gridworld.discounted_optimal_return(0.99)); the undiscounted "
-             "optimum −296.08 is not what a γ = 0.99 learner converges to",
-             "the paper's patrol of 20 goals with a step cost"),
-    SuiteEnv("fourrooms", "gymnax:FourRooms-misc", 100_000, 1.0,
-             "an upper bound: 1 − 0/500 (no episode takes 0 steps)",
-             "navigation with one sparse reward and slippery moves; scored by speed, "
-             "1 − steps to the goal / 500, since a random walk reaches the goal in 46% of "
-             "its 500-step episodes", score="speed", score_limit=500),
-    SuiteEnv("discountingchain", "gymnax:DiscountingChain-bsuite(mapping_seed=2)", 20_000,
-             1.1, "computed: the chain that pays 1.1 (10 steps after the first action)",
-             "the first choice: 1.1 after 10 steps (0.995 at γ = 0.99) against 1.0 after "
-             "1 step (0.99); the score is a linear map of 'chose the far chain'",
-             (("truncation_is_termination", True),)),
-    SuiteEnv("cliffwalking", "toytext:CliffWalking-v1", 50_000,
-             _toytext_best("CliffWalking-v1"), DP_BEST,
-             "−1 a step, −100 and back to the start for a step into the cliff: the shortest "
-             "path runs along the cliff (the paper reads a steeper discount as risk aversion)"),
-    SuiteEnv("taxi", "toytext:Taxi-v4", 200_000, _toytext_best("Taxi-v4"), DP_BEST,
-             "pick up and drop off a passenger: 6 actions, −10 for a wrong pickup or drop"),
-    SuiteEnv("frozenlake", "toytext:FrozenLake-v1", 100_000, _toytext_best("FrozenLake-v1"),
-             DP_BEST, "slippery 4×4 ice with holes: reach the goal (+1) within 100 steps"),
-    SuiteEnv("breakout", "gymnax:Breakout-MinAtar", 500_000, 28.0, GYMNAX_README,
-             "MinAtar Breakout, the 10×10×4 grid flattened for the MLP"),
-)
-"""The second study's candidates (results/study2/PLAN.md): which of them are confirmatory is
-decided by the admission rule on DQN's tuning runs."""
-
-MAX_REWARDS: dict[str, tuple[float, bool]] = {
-    "cartpole": (1.0, False),  # +1 a step
-    "gridworld": (0.0, False),  # minus the distance to the goal
-    "gymnax:Acrobot-v1": (0.0, False),  # −1 a step, 0 on the swing-up
-    "gymnax:MountainCar-v0": (-1.0, False),  # −1 every step
-    "gymnax:Catch-bsuite": (1.0, True),  # ±1 when the ball lands, 0 before
-    "gymnax:DiscountingChain-bsuite(mapping_seed=2)": (1.1, True),  # one chain's payment
-    "gymnax:FourRooms-misc": (1.0, True),  # +1 on reaching the goal, which ends the episode
-    "toytext:CliffWalking-v1": (-1.0, False),  # −1 a step, −100 into the cliff
-    "toytext:Taxi-v4": (20.0, True),  # +20 for the drop-off that ends it; −1, −10 otherwise
-    "toytext:FrozenLake-v1": (1.0, True),  # +1 at the goal, which ends the episode
-    **{f"gymnax:{game}-MinAtar": (1.0, False)
-       for game in ("Asterix", "Breakout", "Freeway", "SpaceInvaders")},  # +1 an event
-}
-"""Each study environment's largest one-step reward, and whether a positive reward is paid at
-most once an episode with every other reward ≤ 0 (`analysis.scores.q_bound`: the bound that
-the per-environment tables' ↑ marks read). DeepSea (its noisy rewards) and UmbrellaChain (its
-±1 distractors) have none here: no ↑ marks there."""
-
+"""The studies' suites: the core and powered ones from their files; `minatar` runs the core
+study's agents on MinAtar's games. The powered suite's environments are the second study's
+candidates (results/study2/PLAN.md): which of them are confirmatory is decided by the
+admission rule on DQN's tuning runs."""
 
 RANDOM_EPISODES = 10_000
 """Episodes of the uniform random policy that measure each environment's random score."""
-
-MIX_P: dict[str, float] = {
-    "cartpole": 0.174,
-    "gridworld": 0.287,
-    "acrobot": 0.204,
-    "mountaincar": 0.034,
-    "catch": 0.255,
-    "deepsea": 0.259,
-    "discountingchain": 0.245,
-    "umbrellachain": 0.249,
-    "fourrooms": 0.244,
-}
-"""`mix` agent: the probability that the short head acts on a greedy step, per environment of
-the core suite: the rate at which NPV intent/gap's Q' acted on greedy steps in the pilot
-(`npvdqn study --pilot --out results/study/pilot`, seeds 100–102; pilot.json there,
-`short_frac_of_greedy_steps`, to 3 decimals). Set before the study ran; never changed after."""
-MIX_P_DEFAULT = 0.5
-"""`mix` on an environment the pilot did not measure (the minatar suite)."""
 
 
 @dataclass(frozen=True)
@@ -299,25 +203,24 @@ class Agent:
     fields: dict
 
 
-AGENTS: dict[str, Agent] = {
-    "dqn": Agent("DQN", dict(algo="dqn")),
-    "npv-paper": Agent("NPV-DQN as printed (paper, range)",
-                       dict(algo="npv", gamma_short=(0.7,), rule="paper", ambiguity="range")),
-    "npv": Agent("NPV-DQN (intent, gap)",
-                 dict(algo="npv", gamma_short=(0.7,), rule="intent", ambiguity="gap")),
-    "largest": Agent("control: Q' learns, never acts (largest)",
-                     dict(algo="npv", gamma_short=(0.7,), acting="largest")),
-    "mix": Agent("control: Q' acts at the pilot's rate (mix)",
-                 dict(algo="npv", gamma_short=(0.7,), acting="mix")),
-    "heads3": Agent("NPV-DQN, three heads (0.9, 0.7)",
-                    dict(algo="npv", gamma_short=(0.9, 0.7), rule="intent", ambiguity="gap")),
-    "hyperbolic": Agent("hyperbolic acting (0.9, 0.7)",
-                        dict(algo="npv", gamma_short=(0.9, 0.7), acting="hyperbolic")),
-}
-"""The study's agents: DQN; NPV-DQN as printed (paper rule, range, γ' = 0.7); NPV intent/gap;
-its auxiliary-only control (`largest`: Q' learns, never acts); its fixed-mix control (`mix`:
-Q' acts with the pilot's rate whatever the ambiguity); three heads (γ' = 0.9, 0.7); Fedus et
-al.'s hyperbolic acting over the same three heads. Everything else is the Config default."""
+def _agents(spec: StudySpec) -> dict[str, Agent]:
+    """A study file's agents, their per-environment fields (mix's rates) left out."""
+    return {a.name: Agent(a.label, {k: tuple(v) if isinstance(v, list) else v
+                                    for k, v in a.fields.items() if not isinstance(v, dict)})
+            for a in spec.agents}
+
+
+AGENTS = _agents(CORE_SPEC)
+"""The core study's agents: DQN; NPV-DQN as printed (paper rule, range, γ' = 0.7); NPV
+intent/gap; its auxiliary-only control (`largest`: Q' learns, never acts); its fixed-mix
+control (`mix`: Q' acts with the pilot's rate whatever the ambiguity); three heads (γ' = 0.9,
+0.7); Fedus et al.'s hyperbolic acting over the same three heads. Everything else is the
+Config default."""
+MIX_P: dict[str, float] = dict(CORE_SPEC.agent("mix").fields["mix_p"])
+"""`mix` agent: the probability that the short head acts on a greedy step, per environment of
+the core suite (the pilot's rates, experiments/core.toml)."""
+MIX_P_DEFAULT = 0.5
+"""`mix` on an environment the pilot did not measure (the minatar suite)."""
 
 STUDY_SEEDS = 10
 PILOT_SEED = 100
@@ -345,22 +248,7 @@ def study_config(env: SuiteEnv, agent: str, *, quick: bool = False, pilot: bool 
 
 # ---- the second study (`npvdqn study --suite powered`, results/study2/PLAN.md) ----
 
-_SHORT = dict(algo="npv", layout="shared")
-POWERED_AGENTS: dict[str, Agent] = {
-    "dqn": Agent("DQN", dict(algo="dqn")),
-    "npv": Agent("NPV-DQN (intent, gap, γ' 0.7)",
-                 dict(_SHORT, gamma_short=(0.7,), rule="intent", ambiguity="gap")),
-    "largest": Agent("control: Q' learns, never acts (largest)",
-                     dict(_SHORT, gamma_short=(0.7,), acting="largest")),
-    "mix": Agent("control: Q' acts at NPV's rate (mix)",
-                 dict(_SHORT, gamma_short=(0.7,), acting="mix")),
-    "perturb": Agent("control: random deviation at NPV's rate (perturb)",
-                     dict(_SHORT, gamma_short=(0.7,), acting="perturb")),
-    "npv-0.5": Agent("NPV-DQN, γ' 0.5",
-                     dict(_SHORT, gamma_short=(0.5,), rule="intent", ambiguity="gap")),
-    "npv-0.9": Agent("NPV-DQN, γ' 0.9",
-                     dict(_SHORT, gamma_short=(0.9,), rule="intent", ambiguity="gap")),
-}
+POWERED_AGENTS = _agents(POWERED_SPEC)
 """The second study's agents; every one with a short head on the shared layout."""
 
 START_SETTINGS: dict = dict(lr=2.5e-4, buffer_size=10_000, batch_size=128, train_every=10,

@@ -20,7 +20,6 @@ from typing import Annotated
 
 import tyro
 
-from npvdqn.analysis.spec import SPEC_FILE
 from npvdqn.config import Config
 from npvdqn.experiments.presets import (
     EXPERIMENTS,
@@ -30,6 +29,7 @@ from npvdqn.experiments.presets import (
     read_manifest,
     run_dir,
 )
+from npvdqn.experiments.spec import SPEC_FILE
 from npvdqn.io.folders import holds_this_run, write_json
 from npvdqn.io.provenance import provenance
 from npvdqn.util.lock import holds_folder

@@ -29,7 +29,6 @@ from typing import Literal
 
 import numpy as np
 
-from npvdqn.analysis.spec import SPEC_FILE, EnvSpec, StudySpec, load_spec
 from npvdqn.config import Config, ConfigError
 from npvdqn.errors import Interrupted, RunFolderError
 from npvdqn.experiments.presets import (
@@ -44,6 +43,7 @@ from npvdqn.experiments.presets import (
     SuiteEnv,
     study_config,
 )
+from npvdqn.experiments.spec import SPEC_FILE, STAGED_SUITES, EnvSpec, StudySpec, load_spec
 from npvdqn.io.folders import holds_this_run, read_run, write_json
 from npvdqn.io.provenance import provenance
 from npvdqn.util.cluster import reach
@@ -412,7 +412,7 @@ def _pilot_table(cells: list[Cell], out: Path) -> None:
     write_json(Path(out) / "pilot.json", table)
 
 
-# ---- a study from a spec (`npvdqn study --spec FILE`, npvdqn.analysis.spec) ----
+# ---- a study from a spec (`npvdqn study --spec FILE`, npvdqn.experiments.spec) ----
 
 SPEC_PILOT_SEED = 1000
 """The power rule's pilot seeds start here (the study's own seeds start at 0)."""
@@ -501,6 +501,10 @@ def _spec_study(spec: Path | dict | StudySpec, out: Path, *, address: str | None
     """The body of `spec_study`, under the folder's lock."""
     start = time.perf_counter()
     spec = spec if isinstance(spec, StudySpec) else load_spec(spec)
+    if spec.suite:
+        raise ConfigError("spec.suite", spec.suite, f"the {spec.suite} study's stages "
+                          f"({STAGED_SUITES[spec.suite]}) are not the spec engine's: run it "
+                          f"with `npvdqn study --suite {spec.suite}`")
     out = Path(out)
     if out == DEFAULT_OUT:
         raise ConfigError("out", str(out), "is the core study's folder; give a spec study its "

@@ -5,8 +5,8 @@ every cell's Config built, before anything trains: an unknown key, an agent fiel
 a hypothesis naming an agent the spec lacks or an environment without its best score is a
 `ConfigError` naming it (one line, exit code 2 at the command line). docs/studies.md describes
 the shape; `npvdqn.jobs.study.spec_study` runs it and `npvdqn.analysis.spec_report`, the one
-study engine, reports it — and the two committed studies too, whose specs
-(`npvdqn.analysis.study.SPEC`, `npvdqn.analysis.powered.SPEC`) are built from their plans.
+study engine, reports it — the two committed studies too, whose files are experiments/core.toml
+and experiments/powered.toml (`presets.CORE_SPEC`, `presets.POWERED_SPEC`).
 """
 
 from __future__ import annotations
@@ -33,7 +33,10 @@ SPEC_FILE = "spec.json"
 """The spec as a study folder keeps it (the report reads it from there)."""
 
 _TOP = {"name", "seeds", "delta", "base", "environments", "agents", "hypotheses", "plan",
-        "exploratory", "report"}
+        "exploratory", "report", "suite"}
+STAGED_SUITES = {"powered": "tuning and admission, the controls' rates from a pilot and the "
+                            "power rule over both families"}
+"""The committed studies whose stages before the cells the spec engine does not run."""
 _ENV = {"env", "name", "steps", "random", "best", "best_source", "max_reward", "reward_once",
         "why", "score", "score_limit"}
 _AGENT = {"name", "label"}
@@ -81,7 +84,20 @@ class AgentSpec:
     name: str
     label: str
     fields: dict
-    """Config fields over the spec's base."""
+    """Config fields over the spec's base; a field given as a table is one value per
+    environment, by name (the core study's `mix` rates)."""
+
+    def fields_on(self, env: EnvSpec) -> dict:
+        """The agent's fields on `env`: a per-environment table gives `env`'s value."""
+        found = {}
+        for key, value in self.fields.items():
+            if isinstance(value, dict):
+                if env.name not in value:
+                    raise ConfigError(f"agents[{self.name}].{key}", value,
+                                      f"a table of one value per environment lacks {env.name}")
+                value = value[env.name]
+            found[key] = tuple(value) if isinstance(value, list) else value
+        return found
 
 
 @dataclass(frozen=True)
@@ -139,6 +155,9 @@ class StudySpec:
     normalise: str = "curves"
     """`curves`: a seed's metric is read off its normalised curve; `metric`: the measured
     curve's metric is normalised (`analysis.spec_report.StudyData.scores`)."""
+    suite: str = ""
+    """The committed staged study this file is (`powered`): `npvdqn study --suite NAME` runs
+    it, since its stages before the cells are not the spec engine's."""
 
     def agent(self, name: str) -> AgentSpec:
         return next(a for a in self.agents if a.name == name)
@@ -150,7 +169,7 @@ class StudySpec:
         and the cell finishes (a divergence is a result)."""
         fields = {"eval_every": env.steps // 10, "eval_episodes": 10,
                   "log_every": max(env.steps // 20, 1), "on_divergence": "warn",
-                  **self.base, **env.fields, **agent.fields}
+                  **self.base, **env.fields, **agent.fields_on(env)}
         fields.setdefault("learning_starts",
                           max(fields.get("batch_size", Config.batch_size), env.steps // 50))
         return Config.from_dict({"env": env.env, "steps": env.steps, "seeds": seeds,
@@ -224,13 +243,13 @@ def _environment(table, index: int) -> EnvSpec:
     env = _name(table, "env", where).strip()
     name = _name(table, "name", where, env.split(":")[-1].split("(")[0].lower())
     best = _number(table, "best", where)
-    source = table.get("best_source", "given by the spec")
+    source = table.get("best_source")
     if best is None:
         known = known_best(env)
         if known is None:
             raise ConfigError(f"{where}.best", None, f"required: {env} does not know its best "
                                                      "score (give best = <number>)")
-        best, source = known
+        best, source = known[0], source or known[1]
     random = _number(table, "random", where)
     if random is not None and random >= best:
         raise ConfigError(f"{where}.random", random, f"must be below best ({best})")
@@ -243,7 +262,8 @@ def _environment(table, index: int) -> EnvSpec:
     elif table.get("score", "return") != "return":
         raise ConfigError(f"{where}.score", table["score"], "allowed: return, speed")
     fields = {k: v for k, v in table.items() if k not in _ENV}
-    return EnvSpec(name, env, _integer(table, "steps", where, low=10), random, best, str(source),
+    return EnvSpec(name, env, _integer(table, "steps", where, low=10), random, best,
+                   str(source or "given by the spec"),
                    fields, _number(table, "max_reward", where), once, str(table.get("why", "")),
                    limit)
 
@@ -338,6 +358,13 @@ def _seeds(value) -> SeedRule:
     return SeedRule(count=_integer({"seeds": value}, "seeds", "spec", low=1))
 
 
+def _suite(source: dict) -> str:
+    suite = source.get("suite", "")
+    if suite and suite not in STAGED_SUITES:
+        raise ConfigError("spec.suite", suite, f"allowed: {', '.join(STAGED_SUITES)}")
+    return suite
+
+
 def parse_spec(source: dict) -> StudySpec:
     """The spec of `source` (a TOML document's tables), checked whole; every cell's Config is
     built once here, so a bad field value is refused before anything trains."""
@@ -366,7 +393,7 @@ def parse_spec(source: dict) -> StudySpec:
         _unknown(t, f"exploratory[{i}]", _PAIR)
     spec = StudySpec(_name(source, "name", "spec"), _seeds(source.get("seeds", 10)), delta, base,
                      environments, agents, hypotheses, source, str(source.get("plan", "")),
-                     exploratory, **_report(source.get("report", {})))
+                     exploratory, **_report(source.get("report", {})), suite=_suite(source))
     for env in environments:
         for agent in agents:
             try:
