@@ -8,10 +8,9 @@
 from __future__ import annotations
 
 import contextlib
-import shutil
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -26,27 +25,13 @@ from npvdqn.errors import (
     RunFolderError,
     WorkerLost,
 )
-from npvdqn.io.checkpoint import (
-    Checkpoint,
-    Checkpointer,
-    load_for_resume,
-    resume_folders,
-    run_folder,
-)
+from npvdqn.io.checkpoint import Checkpoint, Checkpointer, load_for_resume, place_for_resume
 from npvdqn.io.divergence import describe_bad_value, first_bad_value
-from npvdqn.io.folders import (
-    CHECKPOINT_DIR,
-    check_output_dir,
-    holds_files,
-    is_complete,
-    staging_folder,
-    write_run,
-)
+from npvdqn.io.folders import RunPlace, place_for
 from npvdqn.io.summary import from_output
 from npvdqn.io.tables import RunResult
 from npvdqn.runners import PeriodObserver, PeriodOutput, Runner, make_runner
 from npvdqn.runners.sizes import check_fits
-from npvdqn.util.lock import hold
 
 # Where the output is not a terminal (a pipe, a log file) rich draws the bar once, at the end,
 # 80 columns wide, and cuts what does not fit with "…"; this width keeps the whole line.
@@ -128,7 +113,7 @@ def train(config: Config, *, out: str | Path | None = None, overwrite: bool = Fa
     The folder is checked before training starts (an existing non-empty one is refused
     unless `overwrite`; so are the working folder, a folder above it and one this process
     cannot write), so a refused run costs nothing and writes nothing. A run that replaces
-    another trains in a staging folder beside it (`folders.staging_folder`) and is swapped in
+    another trains in a staging folder beside it (`folders.place_for`) and is swapped in
     only when it has finished: a kill at any moment leaves the old run whole. `checkpoints`:
     save the training state (in OUT/checkpoint, or the staging folder) every
     `config.checkpoint_every` steps and at the end, so that `resume` can continue a killed
@@ -138,45 +123,44 @@ def train(config: Config, *, out: str | Path | None = None, overwrite: bool = Fa
     `config.on_divergence`); Ctrl-C raises Interrupted, which says what was saved.
     """
     if out is None:  # an unsupported env: ConfigError from make_runner, before anything
-        return _train(make_runner(config, workers=workers), None, None, progress=progress,
+        return _train(make_runner(config, workers=workers), None, progress=progress,
                       observers=observers)
-    out = Path(out)
-    with hold(out):  # one process per folder (npvdqn.util.lock): its staging folder is this one's
-        check_output_dir(out, overwrite=overwrite)
-        work = staging_folder(out) if holds_files(out) else out
-        if work != out:
-            shutil.rmtree(work, ignore_errors=True)  # a replacing run stopped before: afresh
-        return _train(make_runner(config, workers=workers), out, work, progress=progress,
+    with place_for(Path(out), overwrite=overwrite) as place:  # the folder held, checked
+        return _train(make_runner(config, workers=workers), place, progress=progress,
                       observers=observers, checkpoints=checkpoints)
 
 
 def resume(run: str | Path, *, progress: bool = False,
-           observers: Sequence[PeriodObserver] = ()) -> RunResult:
+           observers: Sequence[PeriodObserver] | Callable[[Config], Sequence[PeriodObserver]]
+           = ()) -> RunResult:
     """Continue the stopped run in folder `run` from its last checkpoint, with its stored config.
 
     `run` may also be its checkpoint folder; the results always go to the run folder. An
     `--overwrite` run of that folder that was stopped is the one continued (see
     `checkpoint.resume_folders`), and it replaces the old run when it finishes. The run folder
     is written as if the run had never stopped (the timings in summary.json are those of the
-    resumed part), and checkpoints go on at the stored `checkpoint_every`.
+    resumed part), and checkpoints go on at the stored `checkpoint_every`. `observers` may be
+    a function of the stored config that gives them (the command line's TensorBoard logger).
     """
-    with hold(run_folder(run)):
-        out, work = resume_folders(run)
-        checkpoint, runner = load_for_resume(work)  # the runner its state was checked with
-        return _train(runner, out, work, progress=progress, observers=observers,
-                      checkpoints=True, start_from=checkpoint)
+    with place_for_resume(run) as place:
+        checkpoint, runner = load_for_resume(place.work)  # the runner its state was checked with
+        found = observers(checkpoint.config) if callable(observers) else observers
+        return _train(runner, place, progress=progress, observers=found, checkpoints=True,
+                      start_from=checkpoint)
 
 
-def _train(runner: Runner, out: Path | None, work: Path | None, *, progress: bool,
+def _train(runner: Runner, place: RunPlace | None, *, progress: bool,
            observers: Sequence[PeriodObserver], checkpoints: bool = False,
            start_from: Checkpoint | None = None) -> RunResult:
     """Train the run of `runner` (the one runner of the run, handed to its checkpointer too)
-    into `work` (checkpoints), then write the run folder `out` from it.
+    into `place.work` (checkpoints), then write the run folder `place.out` from it; `place`
+    owns what a run that stops or cannot write leaves behind.
 
     `start_from` (a checkpoint.Checkpoint) continues a stopped run after its finished periods,
     so that the joined run is still the uninterrupted one (one process).
     """
     config = runner.config
+    out, work = (place.out, place.work) if place else (None, None)
     check_fits(config)  # a run that cannot fit in memory: ConfigError before compiling
     watch = _DivergenceWatch(config, start_from.periods_done if start_from else 0)
     saver = Checkpointer(runner, work, resumed=start_from) if checkpoints else None
@@ -186,49 +170,50 @@ def _train(runner: Runner, out: Path | None, work: Path | None, *, progress: boo
         with bar or contextlib.nullcontext():
             output, timings = runner.run(observers=observers, start_from=start_from)
     except KeyboardInterrupt:
-        if work != out and (saver is None or saver.saved == 0):
-            shutil.rmtree(work, ignore_errors=True)  # a replacing run that saved nothing
+        if place:
+            place.stopped(saved=_saved(saver))
         raise Interrupted(_interrupted(config, out, watch.periods_done, saver)) from None
     except DivergenceError:
-        if work != out:
-            shutil.rmtree(work, ignore_errors=True)  # the old run stays the folder's one run
+        if place:
+            place.stopped(saved=False)  # a diverged run resumes nowhere: the old run stays
         raise
     except WorkerLost as error:
-        if work != out and (saver is None or saver.saved == 0):
-            shutil.rmtree(work, ignore_errors=True)
+        if place:
+            place.stopped(saved=_saved(saver))
         stopped = _interrupted(config, out, watch.periods_done, saver, "stopped")
         raise WorkerLost(f"{error}; {stopped}") from None
     except OSError as error:  # a checkpoint could not be written (disk full, ...)
-        raise _cannot_write(config, out, work, error, saver) from None
+        raise _cannot_write(config, place, error, saver) from None
     result = from_output(config, output, timings)
-    if out is not None:
+    if place:
         # Observers that write into `work` while training (checkpoints) name what they wrote.
         keep = tuple(entry for observe in observers for entry in getattr(observe, "writes", ()))
         try:
-            write_run(result, out, overwrite=True, keep=keep, kept_in=work)
+            place.write(result, keep)
         except OSError as error:  # disk full, ...: write_run removed its temporary folder
-            raise _cannot_write(config, out, work, error, None) from None
+            raise _cannot_write(config, place, error, None) from None
     return result
 
 
-def _cannot_write(config: Config, out: Path | None, work: Path | None, error: OSError,
+def _saved(saver: Checkpointer | None) -> bool:
+    return saver is not None and saver.saved > 0
+
+
+def _cannot_write(config: Config, place: RunPlace | None, error: OSError,
                   saver: Checkpointer | None) -> RunFolderError:
     """One line for a run whose files could not be written (disk full, ...). A checkpoint
     saved before (`saver`) is kept, to resume from once there is room; otherwise what the run
-    wrote goes (its staging folder, or its checkpoint in a folder it had to itself), so the
-    folder is as it was before the run."""
+    wrote goes (`RunPlace.lost`), so the folder is as it was before the run."""
+    out = place.out if place else None
     where = f" {error.filename}" if error.filename else ""
     head = f"invalid out={str(out)!r}: cannot write{where} ({error.strerror or error})"
-    if saver is not None and saver.saved > 0:
+    if _saved(saver):
         return RunFolderError(f"{head}; checkpoint at step {saver.saved * config.eval_every:,}"
                               f": free space and resume with `npvdqn train --resume {out}`")
-    if work is not None and work != out:
-        shutil.rmtree(work, ignore_errors=True)
-        kept = ", the run it replaces is whole"
-    else:
-        kept = ""
-        if work is not None and not is_complete(work):  # it was empty when this run took it
-            shutil.rmtree(work / CHECKPOINT_DIR, ignore_errors=True)
+    kept = ""
+    if place:
+        place.lost()
+        kept = ", the run it replaces is whole" if place.replacing else ""
     return RunFolderError(f"{head}: this run is lost{kept}; free space or give another folder, "
                           "and train again")
 

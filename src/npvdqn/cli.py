@@ -28,7 +28,7 @@ from npvdqn.errors import (
     RunFolderError,
     WorkerLost,
 )
-from npvdqn.io.checkpoint import read_progress, resume_folders, run_folder
+from npvdqn.io.checkpoint import run_folder
 from npvdqn.io.folders import OutputDirError
 from npvdqn.jobs.bench import bench
 from npvdqn.jobs.reproduce import ReproduceError, plot, report, reproduce
@@ -36,7 +36,6 @@ from npvdqn.jobs.study import study as run_study
 from npvdqn.jobs.sweep import sweep
 from npvdqn.policy import greedy_episodes, greedy_rollout, load_agent
 from npvdqn.util.cache import enable_compilation_cache
-from npvdqn.util.lock import hold
 
 
 def train(config: Annotated[Config, tyro.conf.OmitArgPrefixes], out: Path = Path("runs/train"),
@@ -61,11 +60,9 @@ def train(config: Annotated[Config, tyro.conf.OmitArgPrefixes], out: Path = Path
     """
     if resume is not None:
         _refuse_flags_with_resume(config, out)
-        with hold(run_folder(resume)):  # one process per run folder (npvdqn.util.lock)
-            out, work = resume_folders(resume)  # a checkpoint folder given: its run folder
-            stored = read_progress(work).config if tensorboard is not None else None
-            result = resume_run(out, progress=not quiet,
-                                observers=_loggers(tensorboard, stored))
+        out = run_folder(resume)  # a checkpoint folder given: its run folder
+        result = resume_run(out, progress=not quiet,
+                            observers=lambda stored: _loggers(tensorboard, stored))
         config = result.config
     else:
         result = run_training(config, out=out, overwrite=overwrite, progress=not quiet,

@@ -34,6 +34,7 @@ import os
 import shutil
 import tempfile
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -44,9 +45,10 @@ import numpy as np
 
 from npvdqn.config import Config
 from npvdqn.errors import CheckpointError
-from npvdqn.io.folders import CHECKPOINT_DIR, staging_folder
+from npvdqn.io.folders import CHECKPOINT_DIR, RunPlace, staging_folder
 from npvdqn.runners import PeriodOutput, Runner, make_runner
 from npvdqn.runners.base import seed_keys
+from npvdqn.util.lock import hold
 
 STATE_FILE = "state.msgpack"
 PERIODS_DIR = "periods"
@@ -333,6 +335,14 @@ def resume_folders(path: str | Path) -> tuple[Path, Path]:
             return out, staging
         shutil.rmtree(staging)
     return out, out
+
+
+@contextlib.contextmanager
+def place_for_resume(run: str | Path) -> Iterator[RunPlace]:
+    """Hold the run folder of `run` (one process per folder) and give the place the resumed
+    run continues in (`resume_folders`)."""
+    with hold(run_folder(run)):
+        yield RunPlace(*resume_folders(run))
 
 
 def load_for_resume(run: str | Path) -> tuple[Checkpoint, Runner]:

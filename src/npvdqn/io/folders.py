@@ -6,11 +6,13 @@ holds the row count and SHA-256 of each CSV and the SHA-256 of config.json. Fold
 to a temporary sibling and swapped into place in one rename, so a crash never leaves half a run
 behind; `read_run` checks every file against `config.json` and `summary.json` and refuses a
 damaged or incomplete folder, naming the file. Here too: the checks of an output folder before
-training, the staging folder of a run that replaces another, and atomic JSON records.
+training, the staging folder of a run that replaces another, `RunPlace` (`place_for`), the one
+owner of a run's staging, swap and cleanup, and atomic JSON records.
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import errno
 import hashlib
@@ -19,6 +21,8 @@ import json
 import os
 import shutil
 import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
@@ -26,6 +30,7 @@ import pandas as pd
 from npvdqn.config import Config, ConfigError
 from npvdqn.errors import RunFolderError
 from npvdqn.io.tables import CSV_FILES, EPISODE_COLUMNS, EVAL_COLUMNS, RunResult, train_log_columns
+from npvdqn.util.lock import hold
 
 RUN_FILES = ("config.json", "episodes.csv", "evals.csv", "train_log.csv", "summary.json")
 
@@ -55,6 +60,56 @@ def staging_folder(out: Path) -> Path:
 
 def holds_files(out: Path) -> bool:
     return Path(out).is_dir() and any(Path(out).iterdir())
+
+
+@dataclass(frozen=True)
+class RunPlace:
+    """Where one run writes, and the one owner of what it leaves there: `out`, its run folder,
+    and `work`, where it trains and checkpoints — `out` itself, or the staging folder of a run
+    that replaces the run in `out`, swapped in by `write` only when the run has finished."""
+
+    out: Path
+    work: Path
+
+    @property
+    def replacing(self) -> bool:
+        return self.work != self.out
+
+    def write(self, result: RunResult, keep: tuple[str, ...] = ()) -> Path:
+        """The finished run into `out` (`write_run`: `keep`, what it wrote into `work` while
+        training, comes along; a staging folder is removed after the swap)."""
+        return write_run(result, self.out, overwrite=True, keep=keep, kept_in=self.work)
+
+    def stopped(self, *, saved: bool) -> bool:
+        """A run that stopped: a replacing run's staging folder goes unless it holds a
+        checkpoint to resume from (`saved`), so the old run stays the folder's one run. True
+        if it went."""
+        if self.replacing and not saved:
+            shutil.rmtree(self.work, ignore_errors=True)
+            return True
+        return False
+
+    def lost(self) -> None:
+        """A run that could not write and saved nothing: what it wrote goes (its staging
+        folder, or its checkpoint in a folder that held no run), so `out` is as it was."""
+        if self.replacing:
+            shutil.rmtree(self.work, ignore_errors=True)
+        elif not is_complete(self.work):  # it was empty when this run took it
+            shutil.rmtree(self.work / CHECKPOINT_DIR, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def place_for(out: Path, *, overwrite: bool) -> Iterator[RunPlace]:
+    """Hold `out` (one process per folder, `util.lock`) and give the place of a new run there,
+    checked before anything trains (`check_output_dir`): `out` itself, or a fresh staging
+    folder beside it when `out` holds a run this one replaces."""
+    out = Path(out)
+    with hold(out):  # its staging folder is this lock's too
+        check_output_dir(out, overwrite=overwrite)
+        work = staging_folder(out) if holds_files(out) else out
+        if work != out:
+            shutil.rmtree(work, ignore_errors=True)  # a replacing run stopped before: afresh
+        yield RunPlace(out, work)
 
 
 def check_output_dir(out: Path, *, overwrite: bool, ignore: tuple[str, ...] = ()) -> None:
