@@ -14,7 +14,6 @@ the answer, the secondary tests, the admission and the provenance, from the stag
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 
 import numpy as np
@@ -59,13 +58,9 @@ PAIRS = tuple(dict.fromkeys((h.key, h.x, h.y) for h in SPEC.hypotheses))
 """Each hypothesis's (key, x, y), in the plan's order."""
 
 
-def _json(path: Path) -> dict:
-    return json.loads(path.read_text()) if path.is_file() else {}
-
-
 def stage(data: StudyData, name: str) -> dict:
     """One stage's record: tuning.json, pilot.json or power.json."""
-    return _json(data.out / f"{name}.json")
+    return engine.read_json(data.out / f"{name}.json")
 
 
 def load(out: Path) -> StudyData:

@@ -89,7 +89,8 @@ class StudyData:
         return all((e.name, a) in self.runs for e in envs for a in agents)
 
 
-def _json(path: Path) -> dict:
+def read_json(path: Path) -> dict:
+    """A study's JSON record, or {} where the stage that writes it has not run."""
     return json.loads(path.read_text()) if path.is_file() else {}
 
 
@@ -98,13 +99,13 @@ def load(out: Path, spec: StudySpec | None = None) -> StudyData:
     spec's environments that its record has cells of."""
     out = Path(out)
     spec = spec or parse_spec(json.loads((out / SPEC_FILE).read_text()))
-    manifest = _json(out / STUDY_MANIFEST)
+    manifest = read_json(out / STUDY_MANIFEST)
     cells = manifest.get("cells", {}).values()
     runs = {(c["env"], c["agent"]): read_run(out / c["path"])
             for c in cells if is_complete(out / c["path"])}
     recorded = {c["env"] for c in cells}
     envs = tuple(e for e in spec.environments if e.name in recorded)
-    return StudyData(out, spec, manifest, _json(out / NORMALISATION), runs, envs, envs)
+    return StudyData(out, spec, manifest, read_json(out / NORMALISATION), runs, envs, envs)
 
 
 # ---- the tests ----
