@@ -144,6 +144,30 @@ def test_a_crash_mid_write_keeps_the_previous_checkpoint(cartpole_checkpoint, tm
     assert checkpoint.load(path).config == CARTPOLE
 
 
+def test_a_resume_builds_the_run_s_trainer_once(cartpole_checkpoint, tmp_path, monkeypatch):
+    """The checkpoint's templates, the memory check and the run share the runner's trainer
+    (it was built three times per resume: sizes.py, and twice in compiled.py)."""
+    from npvdqn import api
+    from npvdqn.errors import Interrupted
+    from npvdqn.runners import compiled
+
+    built = []
+
+    def counted(config):
+        built.append(config)
+        return make_trainer(config)
+
+    def stop(done, output, runners):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(compiled, "make_trainer", counted)
+    out = tmp_path / "cartpole"
+    shutil.copytree(cartpole_checkpoint[0], out)
+    with pytest.raises(Interrupted):
+        api.resume(out, observers=[stop])  # stopped after its first period, once compiled
+    assert built == [CARTPOLE]
+
+
 def test_killed_and_resumed_run_equals_the_uninterrupted_one(finished_run, cache_env,
                                                              tmp_path):
     out = tmp_path / "killed"

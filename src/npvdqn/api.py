@@ -161,7 +161,9 @@ def _train(runner: Runner, place: RunPlace | None, *, progress: bool,
     """
     config = runner.config
     out, work = (place.out, place.work) if place else (None, None)
-    check_fits(config)  # a run that cannot fit in memory: ConfigError before compiling
+    # A run that cannot fit in memory: ConfigError before compiling (the runner's own trainer:
+    # every runner but the host one is a CompiledRunner, and a host run is not checked).
+    check_fits(config, trainer=None if config.on_host else runner.trainer)
     watch = _DivergenceWatch(config, start_from.periods_done if start_from else 0)
     saver = Checkpointer(runner, work, resumed=start_from) if checkpoints else None
     bar = _ProgressBar(config) if progress else None

@@ -15,6 +15,7 @@ behind the same `Trainer`: `make_trainer` picks it once, and everything here and
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable, Sequence
 from functools import partial
@@ -150,7 +151,8 @@ def compile_period(trainer: Trainer, runners: RunnerState, keys: jax.Array):
 
 class CompiledRunner:
     """JAX environments: the period program compiled once and run once per evaluation period
-    in this process; the joined run is bit for bit `jax.jit(make_train(config))(keys)`."""
+    in this process; the joined run is bit for bit `jax.jit(make_train(config))(keys)`. Its
+    trainer is built once, for the memory check, a resume's templates and the run alike."""
 
     def __init__(self, config: Config):
         self.config = config
@@ -159,11 +161,16 @@ class CompiledRunner:
         self.spaces = Spaces(env.num_actions(env_params), obs_shape, 0, obs_shape)
         self._env = (env, env_params)
 
+    @functools.cached_property
+    def trainer(self) -> Trainer:
+        """The run's pure functions (`make_trainer`), built on first use."""
+        return make_trainer(self.config)
+
     def run(self, *, observers: Sequence[PeriodObserver] = (),
             start_from: Any = None) -> tuple[TrainOutput, dict]:
         config = self.config
         keys = seed_keys(config)
-        trainer = make_trainer(config)
+        trainer = self.trainer
         start = time.perf_counter()
         runners = init_runners(trainer, keys) if start_from is None else start_from.runners
         period = compile_period(trainer, runners, keys)
@@ -184,9 +191,9 @@ class CompiledRunner:
                                                  "run_seconds": run_seconds}
 
     def templates(self) -> tuple[RunnerState, PeriodOutput]:
-        trainer, keys = make_trainer(self.config), seed_keys(self.config)
-        runners = jax.eval_shape(trainer.init, keys)
-        return runners, jax.eval_shape(trainer.period, runners, keys, jnp.int32(0))[1]
+        keys = seed_keys(self.config)
+        runners = jax.eval_shape(self.trainer.init, keys)
+        return runners, jax.eval_shape(self.trainer.period, runners, keys, jnp.int32(0))[1]
 
     def saved_state(self, runners: RunnerState) -> tuple[RunnerState, bytes]:
         return runners, b""

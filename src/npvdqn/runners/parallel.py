@@ -37,7 +37,14 @@ import numpy as np
 
 from npvdqn.config import Config
 from npvdqn.errors import ConfigError, WorkerLost
-from npvdqn.runners.base import PeriodObserver, TrainOutput, loop_periods, seed_keys, stack_periods
+from npvdqn.runners.base import (
+    PeriodObserver,
+    Trainer,
+    TrainOutput,
+    loop_periods,
+    seed_keys,
+    stack_periods,
+)
 from npvdqn.runners.compiled import CompiledRunner, compile_period, init_runners, make_trainer
 from npvdqn.runners.threads import one_thread_environment, one_xla_thread, pin_threads
 from npvdqn.util.cache import enable_compilation_cache
@@ -235,9 +242,10 @@ def _wait_for(processes: list[subprocess.Popen]) -> None:
             process.kill()
 
 
-def run_parallel(config: Config, *, workers: int, observers: Sequence[PeriodObserver] = ()
-                 ) -> tuple[TrainOutput, dict]:
-    """`CompiledRunner.run` with the seeds split over `workers` processes; the same output."""
+def run_parallel(config: Config, *, workers: int, observers: Sequence[PeriodObserver] = (),
+                 trainer: Trainer | None = None) -> tuple[TrainOutput, dict]:
+    """`CompiledRunner.run` with the seeds split over `workers` processes; the same output.
+    `trainer`: the run's own (the parent reads its state's shapes), else one is built."""
     shares = split_seeds(config, workers)
     cores = available_cores()
     cache_dir = jax.config.jax_compilation_cache_dir
@@ -252,7 +260,8 @@ def run_parallel(config: Config, *, workers: int, observers: Sequence[PeriodObse
                     f"_worker({index}, {listener.address!r}, {authkey!r})")
             processes.append(subprocess.Popen([sys.executable, "-c", code],
                                               env=_worker_environment()))
-        like = jax.eval_shape(make_trainer(config).init, seed_keys(config))  # while they start
+        trainer = trainer or make_trainer(config)
+        like = jax.eval_shape(trainer.init, seed_keys(config))  # while they start
         connected = threading.Event()
         watchdog = threading.Thread(target=_report_early_exits, daemon=True,
                                     args=(processes, listener.address, authkey, connected))
@@ -292,4 +301,5 @@ class ParallelRunner(CompiledRunner):
         if start_from is not None:
             raise ConfigError("workers", self.workers, "a run resumes in one process: give "
                               "workers=1 with start_from")
-        return run_parallel(self.config, workers=self.workers, observers=observers)
+        return run_parallel(self.config, workers=self.workers, observers=observers,
+                            trainer=self.trainer)

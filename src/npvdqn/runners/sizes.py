@@ -16,9 +16,13 @@ not checked (their environments live in Python, outside any estimate).
 from __future__ import annotations
 
 import os
+from typing import TYPE_CHECKING
 
 from npvdqn.config import Config
 from npvdqn.errors import ConfigError
+
+if TYPE_CHECKING:
+    from npvdqn.runners.base import Trainer
 
 STEP_RECORD_BYTES = 24  # 4 bools, 3 float32, 2 int32 (runners.step.StepRecord)
 METRICS_BYTES, METRICS_BYTES_PER_HEAD = 5, 12  # updated, sameq; loss, target_var, q_mean [H]
@@ -38,16 +42,18 @@ def _nbytes(tree) -> int:
     return total
 
 
-def estimate(config: Config) -> dict[str, int]:
+def estimate(config: Config, trainer: Trainer | None = None) -> dict[str, int]:
     """Bytes the run needs at least, by part: `replay` (PPO: the rollout being filled),
     `networks` (online, target, Adam), `other` state (environments, episode totals, keys),
-    `outputs` (every step's records)."""
+    `outputs` (every step's records). `trainer`: the run's own (`CompiledRunner.trainer`),
+    else one is built."""
     import jax
 
     from npvdqn.runners.base import seed_keys
     from npvdqn.runners.compiled import make_trainer
 
-    state = jax.eval_shape(make_trainer(config).init, seed_keys(config))
+    trainer = trainer or make_trainer(config)
+    state = jax.eval_shape(trainer.init, seed_keys(config))
     learner = state.learner
     replay, networks = _nbytes(learner.buffer), _nbytes(learner.agent)
     per_step = (STEP_RECORD_BYTES + (PPO_METRICS_BYTES if config.is_ppo else METRICS_BYTES)
@@ -83,15 +89,17 @@ def _gb(n: float) -> str:
     return f"{n / 1e9:,.1f} GB" if n >= 1e9 else f"{n / 1e6:,.1f} MB"
 
 
-def check_fits(config: Config, limit: tuple[int, str] | None = None) -> dict[str, int] | None:
+def check_fits(config: Config, limit: tuple[int, str] | None = None, *,
+               trainer: Trainer | None = None) -> dict[str, int] | None:
     """Raise ConfigError (one line, naming the largest part's field) if the run cannot fit in
-    `limit` (default: `available()`); the estimate otherwise (None: not checked)."""
+    `limit` (default: `available()`); the estimate otherwise (None: not checked). `trainer`:
+    the run's own, so that it is not built again."""
     if config.on_host:
         return None
     limit = limit if limit is not None else available()
     if limit is None:
         return None
-    parts = estimate(config)
+    parts = estimate(config, trainer)
     need = sum(parts.values())
     have, what = limit
     if need <= have:
