@@ -160,14 +160,15 @@ def test_the_study_report_names_a_missing_cell(tmp_path, capsys):
     (before, the cell and its agent's aggregate row vanished without a word)."""
     import shutil
 
-    from npvdqn.analysis.study import _with_missing_cells, build_study_report, load
+    from npvdqn.analysis.spec_report import load
+    from npvdqn.analysis.study import build_study_report, with_missing_cells
 
     out = tmp_path / "study"
     source = pathlib.Path(__file__).resolve().parents[1] / "results" / "study"
     shutil.copytree(source, out, ignore=shutil.ignore_patterns("figures", "pilot"))
     (out / "runs" / "catch" / "mix" / "summary.json").unlink()
     data = load(out)
-    report = _with_missing_cells(data, build_study_report(data))
+    report = with_missing_cells(data, build_study_report(data))
     first, second = report.split("\n\n")[:2]
     assert "catch/mix" in second and "1 of 63 cells have no finished run" in second
     assert "catch/mix" not in first

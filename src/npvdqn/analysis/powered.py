@@ -1,5 +1,5 @@
 """The second study's report (results/study2/PLAN.md), from its folder alone: an instance of
-the study engine (`analysis.spec_report`), its spec `SPEC`.
+the study engine (`analysis.spec_report`), its spec `presets.POWERED_SPEC` (powered.toml).
 
 Per seed, two normalised metrics of the greedy evaluations: `final` (the last evaluation's
 mean episode score) and `auc` (the mean over the evaluations). An episode's score is its return,
@@ -13,7 +13,6 @@ the answer, the secondary tests, the admission and the provenance, from the stag
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +34,7 @@ from npvdqn.analysis.spec_report import (
     tests_section,
     verdict,
 )
-from npvdqn.experiments.presets import POWERED_SPEC, SuiteEnv
+from npvdqn.experiments.presets import POWER_FILE, POWERED_SPEC, TUNING_FILE, SuiteEnv
 from npvdqn.io.tables import RunResult
 
 MARGIN = POWERED_SPEC.delta
@@ -50,26 +49,13 @@ def seed_scores(run: RunResult, env: SuiteEnv, normalisation: dict) -> dict[str,
     return {"final": normalised[:, -1], "auc": normalised.mean(axis=1)}
 
 
-SPEC = POWERED_SPEC
-"""The second study as the engine reads it (experiments/powered.toml): results/study2/PLAN.md's
-hypotheses, each tested on both metrics for a difference and for equivalence, the exploratory
-γ' pairs, the report's columns. Its stages before the cells are `jobs.powered`'s."""
-PAIRS = tuple(dict.fromkeys((h.key, h.x, h.y) for h in SPEC.hypotheses))
+PAIRS = tuple(dict.fromkeys((h.key, h.x, h.y) for h in POWERED_SPEC.hypotheses))
 """Each hypothesis's (key, x, y), in the plan's order."""
 
 
 def stage(data: StudyData, name: str) -> dict:
-    """One stage's record: tuning.json, pilot.json or power.json."""
-    return engine.read_json(data.out / f"{name}.json")
-
-
-def load(out: Path) -> StudyData:
-    """The study in `out`: the environments tuning.json has, the admitted ones tested."""
-    data = engine.load(out, SPEC)
-    tuning = stage(data, "tuning")
-    envs = tuple(e for e in data.envs if e.name in tuning)
-    return dataclasses.replace(data, envs=envs,
-                               tested=tuple(e for e in envs if tuning[e.name]["admitted"]))
+    """One stage's record: `presets.TUNING_FILE`, `PILOT_FILE` or `POWER_FILE`."""
+    return engine.read_json(data.out / name)
 
 
 def secondary(data: StudyData) -> list[tuple[str, str, float, float, float]]:
@@ -94,7 +80,7 @@ def answer_section(data: StudyData, rows: list[TestRow]) -> list[str]:
                 "exists yet, so no hypothesis is tested.", ""]
     lines = [f"**The answer.** {len(envs)} of {len(data.envs)} candidate environments admitted "
              f"(DQN learns there: {', '.join(e.name for e in envs)}), "
-             f"{stage(data, 'power').get('seeds')} seeds per cell; D is the mean over those "
+             f"{stage(data, POWER_FILE).get('seeds')} seeds per cell; D is the mean over those "
              "environments of the per-environment mean difference of normalised scores (0 = "
              "random, 1 = the environment's reference score, named in its table below"
              f"{above_reference(data)}); δ = {MARGIN}."]
@@ -108,7 +94,7 @@ def answer_section(data: StudyData, rows: list[TestRow]) -> list[str]:
                      f"{interval(group['difference'].estimate, 3)}, {verdict(group)}; "
                      f"auc D = {interval(auc['difference'].estimate, 3)}, {verdict(auc)}"
                      + (f" ({caveat})." if caveat else "."))
-    mde = stage(data, "power").get("mde", {})
+    mde = stage(data, POWER_FILE).get("mde", {})
     lines.append(f"With these seeds the smallest difference the tests find with power 0.8 at "
                  f"Holm's first level is {number(mde.get('final'), 3)} (final) and "
                  f"{number(mde.get('auc'), 3)} (auc).")
@@ -141,7 +127,7 @@ def secondary_section(data: StudyData) -> list[str]:
 
 def admission_section(data: StudyData) -> list[str]:
     rows = []
-    tuning = stage(data, "tuning")
+    tuning = stage(data, TUNING_FILE)
     for env in data.envs:
         t = tuning[env.name]
         study = ([float(np.mean(data.scores(env, "dqn", m))) for m in METRICS]
@@ -199,7 +185,7 @@ def compute_sentence(out: Path) -> str:
 
 def write_powered_report(out: Path) -> Path:
     """report.md and figures/ of the second study in `out`, from its files alone."""
-    data = load(out)
+    data = engine.load(out)
     rows = tests(data)
     folder = figures_folder(out)
     if rows:

@@ -30,7 +30,7 @@ from matplotlib.figure import Figure
 from npvdqn.analysis import scores, stats
 from npvdqn.analysis.markdown import interval, number, p_value, table, write_report_file
 from npvdqn.analysis.plots import FIGURES_DIR, curve_panels, figures_folder, save_figure
-from npvdqn.experiments.presets import NORMALISATION, STUDY_MANIFEST
+from npvdqn.experiments.presets import NORMALISATION, STUDY_MANIFEST, TUNING_FILE, suite_spec
 from npvdqn.experiments.spec import SPEC_FILE, EnvSpec, Hypothesis, StudySpec, parse_spec
 from npvdqn.io.folders import is_complete, read_run
 from npvdqn.io.tables import RunResult
@@ -94,18 +94,26 @@ def read_json(path: Path) -> dict:
     return json.loads(path.read_text()) if path.is_file() else {}
 
 
-def load(out: Path, spec: StudySpec | None = None) -> StudyData:
-    """The study in `out`: `spec`, or the one the folder keeps (spec.json); it reports the
-    spec's environments that its record has cells of."""
+def load(out: Path) -> StudyData:
+    """The study in `out`, with its spec: the one the folder keeps (spec.json), or its suite's
+    (`presets.suite_spec`, the two committed studies). It reports the spec's environments that
+    its record has cells of; where an admission stage ran (tuning.json) those it names, and
+    its tests pool the admitted ones."""
     out = Path(out)
-    spec = spec or parse_spec(json.loads((out / SPEC_FILE).read_text()))
     manifest = read_json(out / STUDY_MANIFEST)
+    spec = (parse_spec(json.loads((out / SPEC_FILE).read_text())) if (out / SPEC_FILE).is_file()
+            else suite_spec(manifest["suite"]))
     cells = manifest.get("cells", {}).values()
     runs = {(c["env"], c["agent"]): read_run(out / c["path"])
             for c in cells if is_complete(out / c["path"])}
     recorded = {c["env"] for c in cells}
     envs = tuple(e for e in spec.environments if e.name in recorded)
-    return StudyData(out, spec, manifest, read_json(out / NORMALISATION), runs, envs, envs)
+    tested = envs
+    admission = read_json(out / TUNING_FILE)
+    if admission:
+        envs = tuple(e for e in envs if e.name in admission)
+        tested = tuple(e for e in envs if admission[e.name]["admitted"])
+    return StudyData(out, spec, manifest, read_json(out / NORMALISATION), runs, envs, tested)
 
 
 # ---- the tests ----

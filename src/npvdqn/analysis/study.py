@@ -1,5 +1,5 @@
 """The core study's report and figures, from its folder alone (`npvdqn study`, `npvdqn report`):
-an instance of the study engine (`analysis.spec_report`), its spec `spec_of(suite)`.
+an instance of the study engine (`analysis.spec_report`), its spec `presets.suite_spec(suite)`.
 
 Scores are normalised per environment, (s − random) / (best − random), with the random score
 measured by the study (OUT/normalisation.json) and the best one of `presets.SUITES`. Two
@@ -16,7 +16,6 @@ verdicts, the identical cells, the aggregate, its figures and the settings.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -38,35 +37,7 @@ from npvdqn.analysis.spec_report import (
     tests,
     tests_section,
 )
-from npvdqn.experiments.presets import (
-    CORE_SPEC,
-    MINATAR_MAX_REWARD,
-    MIX_P_DEFAULT,
-    STUDY_MANIFEST,
-    SUITES,
-)
-from npvdqn.experiments.spec import EnvSpec, StudySpec, parse_spec
-
-
-def spec_of(suite: str) -> StudySpec:
-    """The core study of `suite` as the engine reads it: experiments/core.toml (results/study/
-    PLAN.md's hypotheses: each on both metrics, the ten tests one Holm family at α = 0.05; H2
-    holds when H2a and H2b both hold), or its agents and hypotheses on the minatar games."""
-    if suite == "core":
-        return CORE_SPEC
-    source = CORE_SPEC.source
-    envs = [{"name": e.name, "env": e.env, "steps": e.steps, "best": e.best,
-             "best_source": e.best_source, "why": e.why, "max_reward": MINATAR_MAX_REWARD}
-            for e in SUITES[suite]]
-    agents = [dict(a, mix_p=MIX_P_DEFAULT) if "mix_p" in a else a for a in source["agents"]]
-    return parse_spec(dict(source, name=suite, environments=envs, agents=agents,
-                           hypotheses=[h for h in source["hypotheses"] if "env" not in h]))
-
-
-def load(out: Path) -> StudyData:
-    """The study in `out`, read with the spec of its suite (its record's)."""
-    manifest = json.loads((Path(out) / STUDY_MANIFEST).read_text())
-    return engine.load(out, spec_of(manifest["suite"]))
+from npvdqn.experiments.spec import EnvSpec
 
 
 def env_named(data: StudyData, name: str) -> EnvSpec:
@@ -326,13 +297,13 @@ def sample_efficiency_figure(data: StudyData, path: Path) -> Path:
 
 def write_study_report(out: Path) -> Path:
     """report.md and figures/ of the study in `out`, from its files alone."""
-    data = load(out)
+    data = engine.load(out)
     folder = figures_folder(out)
     aggregate_figure(data, folder / "aggregate.png")
     profiles_figure(data, folder / "profiles.png")
     sample_efficiency_figure(data, folder / "sample_efficiency.png")
     per_env_figure(data, folder / "per_env.png")
-    return write_report_file(out, _with_missing_cells(data, build_study_report(data)))
+    return write_report_file(out, with_missing_cells(data, build_study_report(data)))
 
 
 def missing_cells(data: StudyData) -> list[str]:
@@ -341,7 +312,7 @@ def missing_cells(data: StudyData) -> list[str]:
             if (cell["env"], cell["agent"]) not in data.runs]
 
 
-def _with_missing_cells(data: StudyData, report: str) -> str:
+def with_missing_cells(data: StudyData, report: str) -> str:
     """The report with a line after its first paragraph naming the cells it lacks (each
     left out of every table and test; an agent short of one is left out of the aggregate)."""
     missing = missing_cells(data)

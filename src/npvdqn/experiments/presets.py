@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from npvdqn.config import Config
-from npvdqn.experiments.spec import EnvSpec, StudySpec, load_spec
+from npvdqn.experiments.spec import EnvSpec, StudySpec, load_spec, parse_spec
 from npvdqn.io.folders import is_complete, read_run
 from npvdqn.io.tables import RunResult
 
@@ -193,6 +193,24 @@ admission rule on DQN's tuning runs."""
 
 RANDOM_EPISODES = 10_000
 """Episodes of the uniform random policy that measure each environment's random score."""
+TUNING_FILE, PILOT_FILE, POWER_FILE = "tuning.json", "pilot.json", "power.json"
+"""The second study's stage records in OUT: DQN's tuning and the admission (which environments
+are confirmatory), the controls' rates, the power rule's seeds."""
+
+
+def suite_spec(suite: str) -> StudySpec:
+    """The spec of a suite's study, as its report reads it: the core and powered files, or
+    the core study's agents and hypotheses (H3's DiscountingChain aside) on the minatar games
+    (mix at `MIX_P_DEFAULT`)."""
+    if suite in ("core", "powered"):
+        return CORE_SPEC if suite == "core" else POWERED_SPEC
+    source = CORE_SPEC.source
+    envs = [{"name": e.name, "env": e.env, "steps": e.steps, "best": e.best,
+             "best_source": e.best_source, "why": e.why, "max_reward": MINATAR_MAX_REWARD}
+            for e in SUITES[suite]]
+    agents = [dict(a, mix_p=MIX_P_DEFAULT) if "mix_p" in a else a for a in source["agents"]]
+    return parse_spec(dict(source, name=suite, environments=envs, agents=agents,
+                           hypotheses=[h for h in source["hypotheses"] if "env" not in h]))
 
 
 @dataclass(frozen=True)

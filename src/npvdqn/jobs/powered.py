@@ -39,6 +39,8 @@ from npvdqn.experiments.presets import (
     BUDGETS,
     EXPLORATORY_SEEDS,
     GRID,
+    PILOT_FILE,
+    POWER_FILE,
     POWERED_AGENTS,
     POWERED_PILOT_SEED,
     POWERED_PILOT_SEEDS,
@@ -48,6 +50,7 @@ from npvdqn.experiments.presets import (
     SEEDS_MIN,
     STUDY_MANIFEST,
     SUITES,
+    TUNING_FILE,
     TUNING_SEED,
     TUNING_SEEDS,
     SuiteEnv,
@@ -70,7 +73,6 @@ from npvdqn.util.cluster import reach
 from npvdqn.util.lock import holds_folder
 
 TUNING, PILOT = "tuning", "pilot"
-TUNING_FILE, PILOT_FILE, POWER_FILE = "tuning.json", "pilot.json", "power.json"
 MARGIN = analysis.MARGIN  # the equivalence margin δ, also the target minimum detectable D
 FIRST_HOLM_ALPHA = stats.ALPHA / 10
 """The power analysis's level: Holm's first step over the ten difference tests."""

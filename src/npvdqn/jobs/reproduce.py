@@ -25,6 +25,7 @@ from npvdqn.experiments.presets import (
     EXPERIMENTS,
     MANIFEST,
     STUDY_MANIFEST,
+    TUNING_FILE,
     experiment_runs,
     read_manifest,
     run_dir,
@@ -172,7 +173,7 @@ def report(out: Path = Path("results/paper")) -> Path:
             from npvdqn.analysis.spec_report import write_spec_report
 
             path = write_spec_report(Path(out))
-        elif (Path(out) / "tuning.json").is_file():  # the second, powered study
+        elif (Path(out) / TUNING_FILE).is_file():  # the second, powered study
             from npvdqn.analysis.powered import write_powered_report
 
             path = write_powered_report(Path(out))
