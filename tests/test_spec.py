@@ -1,4 +1,4 @@
-"""A study as a file (`npvdqn study --spec`, npvdqn.analysis.spec): the issue's shape works as
+"""A study as a file (`npvdqn study --spec`, npvdqn.experiments.spec): the issue's shape works as
 written, a bad spec is one line and exit code 2 before anything is written, and a small spec
 study runs end to end (Ray tasks, resumable, `npvdqn report`)."""
 
@@ -6,14 +6,15 @@ from __future__ import annotations
 
 import copy
 import json
+import pathlib
 import tomllib
 
 import pytest
 from conftest import requires
 
-from npvdqn.analysis.spec import load_spec
 from npvdqn.cli import main
 from npvdqn.errors import ConfigError
+from npvdqn.experiments.spec import load_spec
 
 TWO_AGENTS = '''
 name = "two-agents"
@@ -40,6 +41,8 @@ metric = "final"          # or "auc"
 test = "difference"       # or "equivalence"
 '''
 SOURCE = tomllib.loads(TWO_AGENTS)
+POWERED_SPEC_PATH = (pathlib.Path(__file__).resolve().parents[1] / "src" / "npvdqn"
+                     / "experiments" / "powered.toml")
 
 
 def test_the_issues_spec_works_as_written(tmp_path):
@@ -65,6 +68,29 @@ def test_an_environment_that_knows_its_best_needs_none():
     source["environments"] = [{"env": "cartpole", "steps": 1000}]
     (env,) = load_spec(source).environments
     assert env.best == 500.0 and env.random is None
+
+
+def test_a_hypothesis_with_lists_is_one_test_per_metric_and_test():
+    source = copy.deepcopy(SOURCE)
+    source["hypotheses"] = [{"x": "npv", "y": "dqn", "metric": ["final", "auc"],
+                             "test": ["difference", "equivalence"], "caveat": "read me"}]
+    found = [(h.key, h.metric, h.test, h.family, h.caveat) for h in load_spec(source).hypotheses]
+    assert found == [("H1", "final", "difference", "difference", "read me"),
+                     ("H1", "final", "equivalence", "equivalence", "read me"),
+                     ("H1", "auc", "difference", "difference", "read me"),
+                     ("H1", "auc", "equivalence", "equivalence", "read me")]
+
+
+def test_a_permutation_test_names_its_direction_and_may_name_one_environment():
+    source = copy.deepcopy(SOURCE)
+    source["hypotheses"] = [{"x": "npv", "y": "dqn", "test": "permutation",
+                             "direction": "lower", "env": "acrobot-v1"}]
+    (h,) = load_spec(source).hypotheses
+    assert (h.test, h.direction, h.env, h.claim) == (
+        "permutation", -1, "acrobot-v1", "npv scores lower than dqn")
+    source["hypotheses"][0].pop("direction")
+    with pytest.raises(ConfigError, match=r"hypotheses\[0\]\.direction=None"):
+        load_spec(source)
 
 
 def _edited(edit) -> dict:
@@ -152,8 +178,10 @@ def test_a_small_spec_study_end_to_end(tmp_path, capsys):
     assert main(["study", "--spec", str(path), "--out", str(out)]) == 0
     report = (out / "report.md").read_text()
     assert report.startswith("# small\n\n**The answer.** 1 environment (cartpole), 2 seeds")
-    for line in ("| H1 | npv differs from dqn | final | npv − dqn | difference |",
-                 "| H2 | npv is within ±δ of dqn | auc | npv − dqn | equivalence (δ = 0.1) |",
+    for line in ("| p | p (Holm) | D [90% CI] | p TOST | p TOST (Holm) | verdict |",
+                 "| H1 | npv differs from dqn | final | npv − dqn | ",
+                 "| H2 | npv is within ±δ of dqn | auc | npv − dqn | — | — | — | ",
+                 "against ±δ (δ = 0.1)", "(difference: 1 test, equivalence: 1 test)",
                  "| H1 | npv − dqn | cartpole | — | — |"):
         assert line in report
     assert "Q ≤ 100.00 (1/(1−γ) × 1, γ = 0.99)." in report
@@ -168,3 +196,31 @@ def test_a_small_spec_study_end_to_end(tmp_path, capsys):
     assert (out / "report.md").read_text().split("## Settings")[0] == before
     assert main(["report", "--out", str(out)]) == 0
     assert (out / "report.md").read_text().split("## Settings")[0] == before
+
+
+def test_the_core_study_file_trains_the_core_study_s_cells():
+    """experiments/core.toml through the spec engine gives every cell the Config that
+    `npvdqn study` trained (results/study's config.json files), mix's per-environment rates
+    included; the powered file's gridworld reference is the γ = 0.99-optimal return."""
+    from npvdqn.config import Config
+    from npvdqn.envs.gridworld import discounted_optimal_return
+    from npvdqn.experiments.presets import CORE_SPEC, MIX_P, POWERED_SPEC, SUITES, study_config
+
+    committed = pathlib.Path(__file__).resolve().parents[1] / "results" / "study" / "runs"
+    for env, suite_env in zip(CORE_SPEC.environments, SUITES["core"], strict=True):
+        for agent in CORE_SPEC.agents:
+            config = CORE_SPEC.config(env, agent, seeds=10)
+            assert config == study_config(suite_env, agent.name)
+            stored = json.loads((committed / env.name / agent.name / "config.json").read_text())
+            assert config == Config.from_dict(stored["config"]), (env.name, agent.name)
+    assert MIX_P["mountaincar"] == 0.034  # the pilot's rate, written in the file
+    gridworld = next(e for e in POWERED_SPEC.environments if e.name == "gridworld")
+    assert gridworld.best == float(discounted_optimal_return(0.99))
+
+
+def test_the_powered_study_file_is_run_by_its_suite(tmp_path, capsys):
+    from npvdqn.experiments.presets import POWERED_SPEC
+
+    assert main(["study", "--spec", str(POWERED_SPEC_PATH), "--out", str(tmp_path / "o")]) == 2
+    assert "run it with `npvdqn study --suite powered`" in capsys.readouterr().err
+    assert POWERED_SPEC.suite == "powered" and not (tmp_path / "o").exists()

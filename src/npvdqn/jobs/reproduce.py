@@ -20,18 +20,19 @@ from typing import Annotated
 
 import tyro
 
-from npvdqn.analysis.spec import SPEC_FILE
 from npvdqn.config import Config
-from npvdqn.io.folders import holds_this_run, write_json
-from npvdqn.io.provenance import provenance
-from npvdqn.jobs.presets import (
+from npvdqn.experiments.presets import (
     EXPERIMENTS,
     MANIFEST,
     STUDY_MANIFEST,
+    TUNING_FILE,
     experiment_runs,
     read_manifest,
     run_dir,
 )
+from npvdqn.experiments.spec import SPEC_FILE
+from npvdqn.io.folders import holds_this_run, write_json
+from npvdqn.io.provenance import provenance
 from npvdqn.util.lock import holds_folder
 
 
@@ -135,7 +136,7 @@ def reproduce(out: Path = Path("results/paper"), quick: bool = False,
 
 
 def _require_runs(out: Path) -> None:
-    from npvdqn.jobs.presets import read_experiments
+    from npvdqn.experiments.presets import read_experiments
 
     if not read_experiments(out):
         raise ReproduceError(f"invalid out={str(out)!r}: no finished preset runs in it; "
@@ -172,7 +173,7 @@ def report(out: Path = Path("results/paper")) -> Path:
             from npvdqn.analysis.spec_report import write_spec_report
 
             path = write_spec_report(Path(out))
-        elif (Path(out) / "tuning.json").is_file():  # the second, powered study
+        elif (Path(out) / TUNING_FILE).is_file():  # the second, powered study
             from npvdqn.analysis.powered import write_powered_report
 
             path = write_powered_report(Path(out))
