@@ -10,7 +10,8 @@ for npvdqn's 10 seeds also its default worker processes; for SB3 one torch threa
 torch's default), keeps the faster, and reports medians over the rounds with min–max. A
 process prints a line per seed at each evaluation (its wall clock, env steps, mean greedy
 return); this process measures from just before it started the child and stops it once
-every seed has reached the target. A seed's time and steps are those of its first
+every seed has reached the target (SB3, whose seeds train one after another, stops each
+seed at its target and starts the next). A seed's time and steps are those of its first
 evaluation at or above the target; a run's are those of its last seed to get there (the
 time to have all its trained agents), with the share of seeds that got there within the
 system's budget. Every system evaluates `EVALS` times over its budget (purejaxql's own
@@ -32,8 +33,9 @@ Breakout-MinAtar is left out: PQN's published MinAtar settings train 10^7 steps 
 environments, hours a run on a 2-core CPU, and a target needs published curves of every
 peer on the same game, which PureJaxRL's DQN and the zoo's DQN do not have.
 
-`--target` and `--steps` replace every target and budget, to check the script on tiny
-settings (e.g. `--envs CartPole-v1 --seeds 1 --rounds 1 --target 30 --steps 40960`).
+`--envs`, `--systems`, `--seeds` and `--threads` pick the rows and processes; `--target`
+and `--steps` replace every target and budget, to check the script on tiny settings (e.g.
+`--envs CartPole-v1 --seeds 1 --rounds 1 --target 30 --steps 40960`).
 Writes the markdown table to `--out` and the rounds' records beside it (.json).
 """
 
@@ -296,8 +298,15 @@ def check_python(name: str, python: str, modules: str) -> str | None:
     return python if done.returncode == 0 else None
 
 
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):
+        """argparse's own errors (an unknown option, a value that is no integer) as one line."""
+        print(f"invalid {message}", file=sys.stderr)
+        sys.exit(2)
+
+
 def parse(argv: Sequence[str]) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = _Parser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--envs", default="CartPole-v1,Acrobot-v1",
                         help=f"comma-separated, of {sorted(TARGETS)}")
@@ -391,6 +400,7 @@ def main(argv: Sequence[str] | None = None) -> None:
                                       peers=peers)
                 run = run_process(command, threads=variant["threads"], seeds=seeds,
                                   target=target)
+                print(f"  {run['total_seconds']:.1f} s", file=sys.stderr, flush=True)
                 outcomes.append({**run_outcome(run["curves"], seeds, target),
                                  "total_seconds": run["total_seconds"], "variant": name})
                 records.append({"round": index + 1, "env": env, "system": system,

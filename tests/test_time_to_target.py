@@ -67,6 +67,8 @@ def test_summary_over_rounds():
     (["--systems", "rllib"], "--systems='rllib'"),
     (["--seeds", "1,x"], "--seeds='1,x'"),
     (["--steps", "50000"], "--steps=50000"),
+    (["--threads", "two"], "--threads='two'"),
+    (["--rounds", "x"], "argument --rounds: invalid int value: 'x'"),
 ])
 def test_bad_options_are_one_line_and_exit_2(argv, says, capsys, tmp_path):
     with pytest.raises(SystemExit) as stop:
