@@ -24,6 +24,8 @@ from just before it started this process and stops it once every seed has reache
   greedy evaluation, so its `jax.lax.scan` over the updates is run in `evals` equal parts
   (the same update function, state carried over: the updates are those of one scan) and
   between parts `eval_episodes` greedy episodes per seed are played with its QNetwork.
+  `PEER_PYTHON benchmarks/time_to_target_peers.py --check-parts PATH/dqn.py` compares the
+  parameters of one scan and of the parts (20,000 steps, 4 parts, 2 seeds).
 - SB3's DQN: rl-baselines3-zoo's `hyperparams/dqn.yml` for the environment, seeds one after
   the other in this process; `evaluate_policy` (deterministic, `eval_episodes` episodes on a
   separate environment) every steps/evals steps. A seed whose evaluation reaches the target
@@ -118,17 +120,22 @@ def purejaxql_pqn(request: dict) -> None:
     jax.block_until_ready(jax.jit(jax.vmap(train))(rngs))
 
 
-def purejaxrl_dqn(request: dict) -> None:
-    import gymnax
-    import jax
-    import jax.numpy as jnp
+def load_dqn(path: str, name: str = "purejaxrl_dqn") -> types.ModuleType:
+    """The copy of dqn.py (an empty stand-in for its unused wandb where none is installed)."""
+    sys.modules.setdefault("wandb", types.ModuleType("wandb"))
+    return _module(name, Path(path))
 
-    sys.modules.setdefault("wandb", types.ModuleType("wandb"))  # imported, unused
-    module = _module("purejaxrl_dqn", Path(request["path"]))
-    config = dict(PUREJAXRL_MAIN, ENV_NAME=request["env"], TOTAL_TIMESTEPS=request["steps"])
-    evals, episodes = request["evals"], request["eval_episodes"]
-    part = request["steps"] // config["NUM_ENVS"] // evals
-    held = {}
+
+def in_parts(module: types.ModuleType, config: dict, part: int):
+    """dqn.py's run in parts: (start, advance), both `(rng) -> runner_state` and
+    `(rng, runner_state) -> runner_state` for one seed, to be vmapped and jitted. `advance`
+    runs `part` iterations of the script's own update function from the given state: its
+    `jax.lax.scan` is pointed at one that starts from that state (start: 0 iterations), so
+    the parts together make the updates of its one scan (the init that `train` computes again
+    is unused)."""
+    import jax
+
+    held = {"length": 0}
 
     def scan(f, init, xs, length):
         return jax.lax.scan(f, held.get("state", init), xs, held["length"])
@@ -137,11 +144,52 @@ def purejaxrl_dqn(request: dict) -> None:
     train = module.make_train(dict(config))
 
     def start(rng):
+        held.pop("state", None)
+        held["length"] = 0
         return train(rng)["runner_state"]
 
     def advance(rng, state):
-        held["state"] = state
+        held["state"], held["length"] = state, part
         return train(rng)["runner_state"]
+
+    return start, advance
+
+
+def check_parts(path: str, *, steps: int = 20_000, parts: int = 4, seeds: int = 2) -> dict:
+    """dqn.py's final parameters after `steps` (main's config, CartPole) as one scan and in
+    `parts` parts, for `seeds` seeds: whether they are the same bits, and the largest
+    difference."""
+    import jax
+    import numpy as np
+
+    config = dict(PUREJAXRL_MAIN, ENV_NAME="CartPole-v1", TOTAL_TIMESTEPS=steps)
+    rngs = jax.random.split(jax.random.PRNGKey(0), seeds)
+    whole = load_dqn(path, "purejaxrl_dqn_whole")
+    whole.jax = _Over(jax, tree_map=jax.tree.map)
+    one = jax.jit(jax.vmap(whole.make_train(dict(config))))(rngs)["runner_state"][0].params
+    start, advance = in_parts(load_dqn(path), config, steps // config["NUM_ENVS"] // parts)
+    state = jax.jit(jax.vmap(start))(rngs)
+    advance_all = jax.jit(jax.vmap(advance))
+    for _ in range(parts):
+        state = advance_all(rngs, state)
+    pairs = list(zip(jax.tree.leaves(one), jax.tree.leaves(state[0].params), strict=True))
+    return {"steps": steps, "parts": parts, "seeds": seeds,
+            "updates": int(np.asarray(state[0].n_updates)[0]),
+            "same_bits": all(np.array_equal(a, b) for a, b in pairs),
+            "max_abs_difference": max(float(np.abs(np.asarray(a) - np.asarray(b)).max())
+                                      for a, b in pairs)}
+
+
+def purejaxrl_dqn(request: dict) -> None:
+    import gymnax
+    import jax
+    import jax.numpy as jnp
+
+    module = load_dqn(request["path"])
+    config = dict(PUREJAXRL_MAIN, ENV_NAME=request["env"], TOTAL_TIMESTEPS=request["steps"])
+    evals, episodes = request["evals"], request["eval_episodes"]
+    part = request["steps"] // config["NUM_ENVS"] // evals
+    start, advance = in_parts(module, config, part)
 
     env, params = gymnax.make(request["env"])
     network = module.QNetwork(action_dim=env.action_space(params).n)
@@ -167,9 +215,7 @@ def purejaxrl_dqn(request: dict) -> None:
 
     seeds = request["seeds"]
     rngs = jax.random.split(jax.random.PRNGKey(0), seeds)
-    held["length"] = 0
     state = jax.jit(jax.vmap(start))(rngs)
-    held["length"] = part
     advance_all = jax.jit(jax.vmap(advance))
     evaluate_all = jax.jit(jax.vmap(evaluate))
     for index in range(evals):
@@ -224,4 +270,7 @@ def main(request: dict) -> None:
 
 
 if __name__ == "__main__":
-    main(json.loads(sys.argv[1]))
+    if sys.argv[1] == "--check-parts":  # PJR_VENV/bin/python ... --check-parts PATH/dqn.py
+        print(json.dumps(check_parts(sys.argv[2])))
+    else:
+        main(json.loads(sys.argv[1]))
