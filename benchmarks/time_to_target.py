@@ -54,10 +54,11 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from npvdqn.runners.threads import ONE_THREAD_XLA_FLAGS
+
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 PEER_CHILD = HERE / "time_to_target_peers.py"
-ONE_THREAD_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false"  # runners/threads.py's
 
 EVALS = 20
 THREADS = ("one", "default")
