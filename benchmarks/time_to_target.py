@@ -160,7 +160,7 @@ def npvdqn_config(system: str, env: str, *, seeds: int, steps: int | None,
                   eval_episodes: int):
     """The npvdqn Config of a system on an environment (see the module docstring)."""
     from npvdqn.config import Config
-    from npvdqn.jobs.presets import SUITES, powered_config
+    from npvdqn.experiments.presets import SUITES, powered_config
 
     study_env = next(e for e in SUITES["powered"] if e.name == STUDY_ENVS[env])
     if system in ("npvdqn-dqn", "npvdqn-npv"):
