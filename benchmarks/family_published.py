@@ -26,11 +26,24 @@ from typing import Annotated
 
 import tyro
 
-# CleanRL c51.py's defaults (its CartPole-v1 model card): the same for every member here.
-CLEANRL_C51 = ["--lr", "2.5e-4", "--batch-size", "128", "--buffer-size", "10000",
-               "--train-every", "10", "--target-update-every", "500", "--eps-start", "1.0",
-               "--eps-end", "0.05", "--exploration-fraction", "0.5", "--learning-starts",
-               "10000", "--gamma", "0.99", "--hidden", "120", "84", "--algo", "dqn"]
+# CleanRL c51.py's defaults (its CartPole-v1 model card): the same for every member here
+# (and for benchmarks/huber_divergence.py), as Config fields and as `npvdqn train` flags.
+CLEANRL_C51_FIELDS = dict(lr=2.5e-4, batch_size=128, buffer_size=10_000, train_every=10,
+                          target_update_every=500, eps_start=1.0, eps_end=0.05,
+                          exploration_fraction=0.5, learning_starts=10_000, gamma=0.99,
+                          hidden=(120, 84), algo="dqn")
+
+
+def as_flags(fields: dict) -> list[str]:
+    """`npvdqn train` flags of Config fields (a tuple's values after its one flag)."""
+    flags = []
+    for name, value in fields.items():
+        flags += [f"--{name.replace('_', '-')}",
+                  *(map(str, value) if isinstance(value, tuple) else [str(value)])]
+    return flags
+
+
+CLEANRL_C51 = as_flags(CLEANRL_C51_FIELDS)
 SUPPORT = ["--atoms", "101", "--v-min", "-100", "--v-max", "100"]
 MEMBERS = {
     "c51": ["--distributional", "c51", *SUPPORT],

@@ -34,11 +34,9 @@ import tempfile
 from pathlib import Path
 
 import tyro
+from family_published import CLEANRL_C51_FIELDS  # this script's folder
 
-CLEANRL_C51 = dict(env="cartpole", algo="dqn", seeds=1, lr=2.5e-4, batch_size=128,
-                   buffer_size=10_000, train_every=10, target_update_every=500, eps_start=1.0,
-                   eps_end=0.05, exploration_fraction=0.5, learning_starts=10_000, gamma=0.99,
-                   hidden=(120, 84))
+CLEANRL_C51 = dict(env="cartpole", seeds=1, **CLEANRL_C51_FIELDS)
 ROWS = {"dqn mse": {}, "dqn huber": {"loss": "huber"}, "qr-dqn": {"distributional": "qr"},
         "dqn huber, target copy every 5,000": {"loss": "huber", "target_update_every": 5_000}}
 
