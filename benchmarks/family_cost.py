@@ -21,8 +21,13 @@ import sys
 
 import tyro
 
-from npvdqn.jobs.bench.arithmetic import format_share, matmul_peak, share_of_peak, useful_flops
-from npvdqn.jobs.bench.cases import BEDS, FAMILY, timed_config
+from npvdqn.jobs.bench.arithmetic import (
+    achieved_gflops,
+    format_share,
+    matmul_peak,
+    share_of_peak,
+)
+from npvdqn.jobs.bench.cases import FAMILY, timed_config
 from npvdqn.jobs.bench.peers import time_project
 from npvdqn.runners.parallel import resolve_workers
 from npvdqn.runners.threads import one_xla_thread
@@ -57,7 +62,7 @@ def main(rows: tuple[str, ...] = (), steps: int = 20_000, repeats: int = 3, work
                 peaks[procs] = matmul_peak("gridworld", config.hidden, batch=config.batch_size,
                                            processes=procs, repetitions=matmul_repeats,
                                            iterations=20_000)["gflops"]
-            gflops = timing["sps"] * useful_flops(config, *BEDS["gridworld"]) / steps / 1e9
+            gflops = achieved_gflops(config, "gridworld", timing["sps"])
             share = share_of_peak(gflops, peaks[procs])
             base.setdefault(procs, timing["sps"])
             print(f"| {name} | {procs} | {timing['sps']:,.0f} ({timing['sps_min']:,.0f}-"

@@ -67,6 +67,12 @@ def useful_flops(config: Config, obs_size: int, num_actions: int) -> float:
     return (config.steps - updates) * act + updates * with_update
 
 
+def achieved_gflops(config: Config, bed: str, sps: float) -> float:
+    """GFLOP/s of a timed row: its steps/s (all seeds) times one seed's `useful_flops` per
+    environment step."""
+    return sps * useful_flops(config, *BEDS[bed]) / config.steps / 1e9
+
+
 def matmul_rate(obs_size: int, hidden: tuple[int, ...], num_actions: int, *, batch: int = 32,
                 iterations: int = 20_000, repeats: int = 3) -> float:
     """FLOP/s of a compiled loop of one minibatch's forward and backward products.

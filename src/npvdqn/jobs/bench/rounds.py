@@ -11,8 +11,8 @@ import sys
 from pathlib import Path
 
 from npvdqn.errors import ConfigError
-from npvdqn.jobs.bench.arithmetic import matmul_peak, share_of_peak, useful_flops
-from npvdqn.jobs.bench.cases import BEDS, ISSUE_LEARNING_STARTS, plan_cases, timed_config
+from npvdqn.jobs.bench.arithmetic import achieved_gflops, matmul_peak, share_of_peak
+from npvdqn.jobs.bench.cases import ISSUE_LEARNING_STARTS, plan_cases, timed_config
 from npvdqn.jobs.bench.peers import (
     SB3_UNMATCHED,
     sb3_kwargs,
@@ -110,7 +110,7 @@ def one_round(*, steps: int, repeats: int, workers: int, sb3_repeats: int, famil
     for case in cases:
         timing = time_project(case.config, repeats=repeats, workers=case.workers)
         peak = peaks[(case.bed, case.config.batch_size, case.processes)]
-        gflops = timing["sps"] * useful_flops(case.config, *BEDS[case.bed]) / steps / 1e9
+        gflops = achieved_gflops(case.config, case.bed, timing["sps"])
         rows.append({"settings": case.settings, "env": case.bed, "variant": case.variant,
                      "seeds": case.seeds, **timing, "xla_threads": "one", "gflops": gflops,
                      "peak_gflops": peak["gflops"], **share_of_peak(gflops, peak["gflops"])})
