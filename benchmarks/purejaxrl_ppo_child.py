@@ -13,6 +13,13 @@ REQUEST_JSON: {"path" (ppo.py), "config" (the dict its `make_train` takes), "see
 - curves: {"episodes": per seed, [[transitions so far, return], …] of every finished episode};
 - speed: {"sps": env steps per second of every seed together, the median of `repeats` timed
   calls after one compiled call, "compile_seconds"}.
+
+Curves train one seed per call of `make_train` compiled once for one key, as `ppo.py`'s own
+`__main__` does, and not `ppo.py`'s vmap over keys: with jax/jaxlib 0.10.2 on this CPU the
+vmapped program of 2 seeds never finishes once it runs 100 updates (51,200 CartPole steps; at
+40 updates it does): every XLA thread waits and none computes. A seed's curve does not depend
+on which seeds share its program, so the curves are PureJaxRL's; speed at several seeds
+needs the vmapped program, and runs where the installed JAX finishes it.
 """
 
 from __future__ import annotations
@@ -64,6 +71,13 @@ def main(request: dict) -> dict:
     keys = jax.vmap(jax.random.PRNGKey)(jax.numpy.arange(request["seed"],
                                                          request["seed"] + request["seeds"]))
     start = time.perf_counter()
+    if request["mode"] == "curves":
+        train = jax.jit(module.make_train(config)).lower(keys[0]).compile()
+        compile_seconds = time.perf_counter() - start
+        per_seed = [jax.device_get(train(key)["metrics"]) for key in keys]
+        info = {name: np.stack([m[name] for m in per_seed]) for name in per_seed[0]}
+        return {"episodes": _episodes(info, config, request["seeds"]),
+                "compile_seconds": compile_seconds}
     train = jax.jit(jax.vmap(module.make_train(config))).lower(keys).compile()
     compile_seconds = time.perf_counter() - start
     if request["mode"] == "speed":
@@ -76,10 +90,17 @@ def main(request: dict) -> dict:
         updates = config["TOTAL_TIMESTEPS"] // config["NUM_STEPS"] // config["NUM_ENVS"]
         steps = updates * config["NUM_STEPS"] * config["NUM_ENVS"] * request["seeds"]
         return {"sps": steps / statistics.median(times), "compile_seconds": compile_seconds}
-    info = jax.device_get(train(keys)["metrics"])  # [S, U, T, N]
+    raise ValueError(f"mode {request['mode']!r}: allowed curves, speed")
+
+
+def _episodes(info: dict, config: dict, seeds: int) -> list:
+    """Every finished episode of each seed, [transitions so far, return], in order; `info`:
+    `ppo.py`'s metrics stacked over seeds, [S, U, T, N]."""
+    import numpy as np
+
     ended = np.asarray(info["returned_episode"], bool)
     episodes = []
-    for s in range(request["seeds"]):
+    for s in range(seeds):
         # LogWrapper's timestep counts each env's steps; all N advance together, so
         # timestep · N is the seed's transitions so far (PureJaxRL's own DEBUG print).
         steps = np.asarray(info["timestep"][s])[ended[s]] * config["NUM_ENVS"]
@@ -87,7 +108,7 @@ def main(request: dict) -> dict:
         order = np.argsort(steps, kind="stable")
         episodes.append([[int(t), float(r)] for t, r in zip(steps[order], returns[order],
                                                              strict=True)])
-    return {"episodes": episodes, "compile_seconds": compile_seconds}
+    return episodes
 
 
 if __name__ == "__main__":
