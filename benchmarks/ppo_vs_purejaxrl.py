@@ -60,10 +60,12 @@ print(json.dumps({"sps": result.summary["steps_per_second"],
 """
 
 
-def npvdqn_config(env: str, *, seeds: int, steps: int, every: int) -> dict:
+def npvdqn_config(env: str, *, seeds: int, steps: int, every: int,
+                  truncation_is_termination: bool = False) -> dict:
     """npvdqn's Config fields for PureJaxRL's run of `env` (its defaults are PureJaxRL's)."""
     return {"env": f"gymnax:{env}", "algo": "ppo", "seeds": seeds, "steps": steps,
-            "eval_every": every, "eval_episodes": 1, "log_every": every}
+            "eval_every": every, "eval_episodes": 1, "log_every": every,
+            "truncation_is_termination": truncation_is_termination}
 
 
 def _run(command: list[str], env: dict | None = None) -> dict:
@@ -114,6 +116,7 @@ def interval(values: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def curves(ppo: Path, python: Path, seeds: int = 10, steps: int = 500_000, every: int = 25_000,
            envs: tuple[str, ...] = ENVS, workers: int = 0,
+           truncation_is_termination: bool = False,
            out: Path = Path("results/ppo_vs_purejaxrl")) -> None:
     """Learning curves of both sides, their 95% intervals per bin, and whether they overlap.
 
@@ -125,6 +128,8 @@ def curves(ppo: Path, python: Path, seeds: int = 10, steps: int = 500_000, every
         every: Transitions per bin of the curves.
         envs: gymnax environment ids.
         workers: npvdqn's processes (0: one per core).
+        truncation_is_termination: npvdqn's GAE stops at a time limit as PureJaxRL's does
+            (the one designed difference between the two sides, removed).
         out: Where curves.json, curves.md and curves.png go.
     """
     import npvdqn
@@ -133,7 +138,8 @@ def curves(ppo: Path, python: Path, seeds: int = 10, steps: int = 500_000, every
     found = {}
     for env in envs:
         theirs = purejaxrl(ppo, python, env, seeds=seeds, steps=steps, mode="curves")
-        config = npvdqn.Config(**npvdqn_config(env, seeds=seeds, steps=steps, every=every))
+        config = npvdqn.Config(**npvdqn_config(env, seeds=seeds, steps=steps, every=every,
+                                               truncation_is_termination=truncation_is_termination))
         run = npvdqn.train(config, out=out / f"npvdqn-{env}", overwrite=True, workers=workers)
         ours = [g[["step", "return"]].to_numpy(float) for _, g in run.episodes.groupby("seed")]
         sides = {"npvdqn": binned(ours, steps=steps, every=every),
@@ -146,6 +152,7 @@ def curves(ppo: Path, python: Path, seeds: int = 10, steps: int = 500_000, every
         found[env]["overlap"] = [lo1 <= hi2 and lo2 <= hi1 for lo1, hi1, lo2, hi2 in
                                  zip(a["low"], a["high"], b["low"], b["high"], strict=True)]
     meta = {"seeds": seeds, "steps": steps, "every": every, "config": PUREJAXRL_CONFIG,
+            "truncation_is_termination": truncation_is_termination,
             "command": sys.argv}
     (out / "curves.json").write_text(json.dumps({**meta, "envs": found}, indent=2) + "\n")
     (out / "curves.md").write_text(table(found, every=every))

@@ -4,6 +4,8 @@ code 2."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import numpy as np
 import pytest
@@ -103,3 +105,16 @@ def test_bad_ppo_input_is_one_line_and_exit_2(flags, field, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and f"invalid {field}" in err, err
     assert not (tmp_path / "x").exists()
+
+
+def test_truncation_is_termination_reaches_the_rollout_learner(tmp_path):
+    """Every gridworld episode is cut by its 3-step limit: with `truncation_is_termination`
+    the critic's targets stop at the limit (no γ·V(s')), so the logged value loss and mean
+    value differ from the default run's, where GAE bootstraps through the limit."""
+    small = Config(env="gridworld", algo="ppo", grid_max_steps=3, ppo_hidden=(8,), seeds=1,
+                   ppo_num_envs=2, ppo_num_steps=8, ppo_epochs=1, ppo_minibatches=1,
+                   steps=32, eval_every=32, log_every=32, eval_episodes=1)
+    logs = [npvdqn.train(dataclasses.replace(small, truncation_is_termination=cut),
+                         out=tmp_path / str(cut)).train_log for cut in (False, True)]
+    assert logs[0]["updates"].tolist() == logs[1]["updates"].tolist()
+    assert not np.allclose(logs[0]["loss_long"], logs[1]["loss_long"])

@@ -40,7 +40,7 @@ PPO_ACTINGS = ("npv", "largest", "mix", "perturb")  # docs/decisions.md, "PPO's 
 DQN_ONLY = ("hidden", "lr", "loss", "huber_delta", "double_q", "dueling", "n_step", "per",
             "per_alpha", "per_beta", "per_priority", "hyperbolic_k", "buffer_size",
             "batch_size", "learning_starts", "train_every", "target_update_every",
-            "truncation_is_termination", "eps_start", "eps_end", "exploration_fraction",
+            "eps_start", "eps_end", "exploration_fraction",
             "distributional", "atoms", "v_min", "v_max", "quantiles", "noisy", "noisy_sigma0",
             "gamma_schedule", "gamma_start", "gamma_growth", "gamma_every")
 """The fields that mean nothing for PPO (replay, targets, ε-greedy, the Q-network's own size
@@ -201,7 +201,9 @@ class Config:
     truncation_is_termination: bool = False
     """Paper-literal time-limit semantics: a truncation is stored as a termination, so the TD
     target does not bootstrap through a time limit, as the paper's Algorithm 2 and PureJaxRL
-    do; off by default (docs/decisions.md: a time limit is a truncation)."""
+    do (for PPO and PQN: GAE and the λ-returns stop at the limit, as PureJaxRL's `ppo.py` and
+    purejaxql's `pqn.py` on gymnax do); off by default (docs/decisions.md: a time limit is a
+    truncation)."""
 
     eps_start: float = 1.0
     """Initial ε of ε-greedy exploration, in [0, 1]."""

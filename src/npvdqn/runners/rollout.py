@@ -127,6 +127,8 @@ def make_rollout_trainer(config: Config, member: RolloutMember | None = None) ->
                 env_params)
         episode, record = jax.vmap(add_to_episode)(runner.episode, action, reward, terminated,
                                                    truncated)
+        if config.truncation_is_termination:  # the learner sees a time limit as an end
+            terminated = terminated | truncated
         written = Rollout(runner.obs, action.action, reward, terminated, truncated, next_obs)
         buffer = jax.tree.map(lambda buf, x: buf.at[step % num_steps].set(x), learner.buffer,
                               written)
