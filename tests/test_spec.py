@@ -110,6 +110,20 @@ def _edited(edit) -> dict:
     (lambda s: s["hypotheses"][0].update(test="bigger"), "invalid hypotheses[0].test='bigger'"),
     (lambda s: s["agents"][1].update(gamma_short=1.5), "invalid agents[npv].gamma_short"),
     (lambda s: s["base"].update(steps=10), "invalid base.steps=10: set by the spec itself"),
+    (lambda s: s.update(tuning={"agent": "ppo", "seeds": 1, "grid": [{"lr": 1e-3}]}),
+     "invalid tuning.agent='ppo': names no agent of the spec"),
+    (lambda s: s.update(tuning={"agent": "dqn", "seeds": 1, "grid": []}),
+     "invalid tuning.grid=[]: must list one or more tables"),
+    (lambda s: s.update(tuning={"agent": "dqn", "seeds": 1, "grid": [{"gamma_short": 0.5}]}),
+     "invalid agents[npv].gamma_short=0.7: is tuned (tuning.grid sets it)"),
+    (lambda s: s.update(tuning={"agent": "dqn", "seeds": 1, "grid": [{"lr_typo": 1}]}),
+     "invalid tuning.grid[0].lr_typo=1: unknown key"),
+    (lambda s: s.update(tuning={"agent": "dqn", "seeds": 0, "grid": [{"lr": 1e-3}]}),
+     "invalid tuning.seeds=0: must be an integer >= 1"),
+    (lambda s: s.update(tuning={"agent": "dqn", "seeds": 1, "grid": [{"lr": -1.0}]}),
+     "invalid agents[dqn].lr on acrobot-v1 with tuning.grid[0]=-1.0"),
+    (lambda s: s.update(tuning={"agent": "dqn", "seeds": 1, "metric": ["final", "auc"],
+                                "grid": [{"lr": 1e-3}]}), "invalid tuning.metric"),
 ])
 def test_a_bad_spec_is_refused_naming_it(edit, words):
     with pytest.raises(ConfigError) as error:
@@ -168,6 +182,11 @@ y = "dqn"
 metric = "auc"
 test = "equivalence"
 delta = 0.1
+[tuning]
+agent = "dqn"
+seeds = 1
+metric = "auc"
+grid = [{ lr = 1e-3 }, { lr = 5e-4 }]
 '''
 
 
@@ -188,6 +207,18 @@ def test_a_small_spec_study_end_to_end(tmp_path, capsys):
     for name in ("differences", "per_env"):
         assert (out / "figures" / f"{name}.png").stat().st_size > 5_000
     assert json.loads((out / "normalisation.json").read_text())["cartpole"]["random"] == 22.0
+    # The tuning stage: dqn on each grid point (seed 2000); the point of the higher mean auc
+    # is every agent's lr.
+    tuning = json.loads((out / "tuning.json").read_text())["cartpole"]
+    aucs = [point["auc"] for point in tuning["grid"]]
+    assert tuning["chosen"] == f"grid-{aucs.index(max(aucs))}"
+    for name in ("grid-0", "grid-1"):
+        config = json.loads((out / "tuning/cartpole" / name / "config.json").read_text())["config"]
+        assert (config["seed"], config["seeds"], config["algo"]) == (2000, 1, "dqn")
+    for agent in ("dqn", "npv"):
+        config = json.loads((out / "runs/cartpole" / agent / "config.json").read_text())["config"]
+        assert config["lr"] == tuning["settings"]["lr"]
+    assert "## Tuning" in report and f"| cartpole | {tuning['chosen']} | lr=" in report
     # Run again: both cells are finished, nothing trains, the report is the same.
     capsys.readouterr()
     assert main(["study", "--spec", str(path), "--out", str(out)]) == 0

@@ -31,7 +31,14 @@ from npvdqn.analysis import scores, stats
 from npvdqn.analysis.markdown import interval, number, p_value, table, write_report_file
 from npvdqn.analysis.plots import FIGURES_DIR, curve_panels, figures_folder, save_figure
 from npvdqn.experiments.presets import NORMALISATION, STUDY_MANIFEST, TUNING_FILE, suite_spec
-from npvdqn.experiments.spec import SPEC_FILE, EnvSpec, Hypothesis, StudySpec, parse_spec
+from npvdqn.experiments.spec import (
+    SPEC_FILE,
+    SPEC_TUNING_SEED,
+    EnvSpec,
+    Hypothesis,
+    StudySpec,
+    parse_spec,
+)
 from npvdqn.io.folders import is_complete, read_run
 from npvdqn.io.tables import RunResult
 
@@ -353,6 +360,24 @@ def per_env_section(data: StudyData) -> list[str]:
                                   (per_env_table(data, e) for e in data.envs))
 
 
+def tuning_section(data: StudyData) -> list[str]:
+    """The tuning stage's table, where the spec has one: each grid point's mean normalised
+    final and auc for the tuned agent on each environment, and the point chosen."""
+    tuning, record = data.spec.tuning, read_json(data.out / TUNING_FILE)
+    if tuning is None or not record:
+        return []
+    rows = [[env.name, point["point"], ", ".join(f"{k}={v}" for k, v in point["settings"].items())
+             or "—", number(point["final"], 3), number(point["auc"], 3),
+             "**chosen**" if point["point"] == record[env.name]["chosen"] else ""]
+            for env in data.envs if env.name in record for point in record[env.name]["grid"]]
+    return ["## Tuning", "",
+            f"`{tuning.agent}` on each grid point, {tuning.seeds} seed(s) from seed "
+            f"{SPEC_TUNING_SEED} (`tuning/<env>/grid-<i>/`); each environment's point of "
+            f"the highest mean normalised {tuning.metric} (the first on a tie) is every "
+            "agent's there (tuning.json).", "",
+            *table(["environment", "point", "settings", "final", "auc", ""], rows)]
+
+
 def per_env_figure(data: StudyData, path: Path) -> Path:
     """Each environment's mean normalised greedy curve per agent."""
     panels = []
@@ -471,7 +496,7 @@ def build_spec_report(data: StudyData, rows: list[TestRow]) -> str:
     figures = [f"![differences]({FIGURES_DIR}/differences.png)", ""] if rows else []
     lines = [f"# {data.spec.name}", "", *answer_section(data, rows), *figures,
              *tests_section(data, rows), *per_env_section(data),
-             f"![curves]({FIGURES_DIR}/per_env.png)", "",
+             f"![curves]({FIGURES_DIR}/per_env.png)", "", *tuning_section(data),
              *(exploratory_section(data, rows) if rows else []), *provenance_section(data)]
     return "\n".join(lines) + "\n"
 

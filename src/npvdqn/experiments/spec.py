@@ -31,9 +31,11 @@ PER_ENV_COLUMNS = ("seeds", "raw final", "final", "final (mean [95% CI])", "fina
 """The per-environment tables' columns a spec may choose (`[report] columns`), by header."""
 SPEC_FILE = "spec.json"
 """The spec as a study folder keeps it (the report reads it from there)."""
+SPEC_TUNING_SEED = 2000
+"""The tuning stage's seeds start here (a power rule's pilot's at 1000, the cells' at 0)."""
 
 _TOP = {"name", "seeds", "delta", "base", "environments", "agents", "hypotheses", "plan",
-        "exploratory", "report", "suite"}
+        "exploratory", "report", "suite", "tuning"}
 STAGED_SUITES = {"powered": "tuning and admission, the controls' rates from a pilot and the "
                             "power rule over both families"}
 """The committed studies whose stages before the cells the spec engine does not run."""
@@ -45,6 +47,7 @@ _HYPOTHESIS = {"x", "y", "metric", "test", "delta", "family", "key", "claim", "d
 _PAIR = {"x", "y"}
 _REPORT = {"columns", "digits", "normalise"}
 _SEED_RULE = {"pilot", "min", "max"}
+_TUNING = {"agent", "seeds", "metric", "grid"}
 _SET_BY_THE_SPEC = {"env", "steps", "seeds", "seed"}
 _CONFIG_FIELDS = {f.name for f in dataclasses.fields(Config)}
 
@@ -134,6 +137,18 @@ class SeedRule:
 
 
 @dataclass(frozen=True)
+class TuningSpec:
+    """The tuning stage: on each environment, `agent` trains once per point of `grid` (each a
+    set of Config fields) on `seeds` tuning seeds; the point whose mean normalised `metric`
+    is highest (the first on a tie) is given to every agent on that environment."""
+
+    agent: str
+    seeds: int
+    metric: str
+    grid: tuple[dict, ...]
+
+
+@dataclass(frozen=True)
 class StudySpec:
     name: str
     seeds: SeedRule
@@ -158,18 +173,21 @@ class StudySpec:
     suite: str = ""
     """The committed staged study this file is (`powered`): `npvdqn study --suite NAME` runs
     it, since its stages before the cells are not the spec engine's."""
+    tuning: TuningSpec | None = None
 
     def agent(self, name: str) -> AgentSpec:
         return next(a for a in self.agents if a.name == name)
 
-    def config(self, env: EnvSpec, agent: AgentSpec, *, seeds: int, seed: int = 0) -> Config:
-        """One cell's Config: the base, the environment's fields, the agent's; unless they set
-        them, learning from max(batch size, 2% of the budget) on (as the powered study), ten
-        greedy evaluations of ten episodes, train_log in 20 bins; a diverging seed is recorded
-        and the cell finishes (a divergence is a result)."""
+    def config(self, env: EnvSpec, agent: AgentSpec, *, seeds: int, seed: int = 0,
+               tuned: dict | None = None) -> Config:
+        """One cell's Config: the base, the environment's fields, the tuning stage's choice
+        for the environment (`tuned`), the agent's; unless they set them, learning from
+        max(batch size, 2% of the budget) on (as the powered study), ten greedy evaluations of
+        ten episodes, train_log in 20 bins; a diverging seed is recorded and the cell finishes
+        (a divergence is a result)."""
         fields = {"eval_every": env.steps // 10, "eval_episodes": 10,
                   "log_every": max(env.steps // 20, 1), "on_divergence": "warn",
-                  **self.base, **env.fields, **agent.fields_on(env)}
+                  **self.base, **env.fields, **(tuned or {}), **agent.fields_on(env)}
         fields.setdefault("learning_starts",
                           max(fields.get("batch_size", Config.batch_size), env.steps // 50))
         return Config.from_dict({"env": env.env, "steps": env.steps, "seeds": seeds,
@@ -358,6 +376,36 @@ def _seeds(value) -> SeedRule:
     return SeedRule(count=_integer({"seeds": value}, "seeds", "spec", low=1))
 
 
+def _tuning(value, agents: tuple[AgentSpec, ...]) -> TuningSpec | None:
+    """The `[tuning]` table: its agent, seeds, metric and grid; a grid field that an agent
+    sets itself would hide the choice from it, so it is refused."""
+    if value is None:
+        return None
+    table = _table(value, "tuning")
+    _unknown(table, "tuning", _TUNING)
+    names = [a.name for a in agents]
+    if table.get("agent") not in names:
+        raise ConfigError("tuning.agent", table.get("agent"),
+                          f"names no agent of the spec; agents: {', '.join(names)}")
+    grid = table.get("grid")
+    if not isinstance(grid, list) or not grid:
+        raise ConfigError("tuning.grid", grid, "must list one or more tables of Config fields")
+    for index, point in enumerate(grid):
+        where = f"tuning.grid[{index}]"
+        _unknown(_table(point, where), where, set(), config_fields=True)
+        for agent in agents:
+            shared = sorted(set(point) & set(agent.fields))
+            if shared:
+                raise ConfigError(f"agents[{agent.name}].{shared[0]}",
+                                  agent.fields[shared[0]], "is tuned (tuning.grid sets it): "
+                                  "leave it to the tuning stage or take it out of the grid")
+    metric = _names(table, "metric", "tuning", "auc", METRIC_NAMES)
+    if len(metric) != 1:
+        raise ConfigError("tuning.metric", table["metric"], "one of final, auc")
+    return TuningSpec(table["agent"], _integer(table, "seeds", "tuning", low=1), metric[0],
+                      tuple(grid))
+
+
 def _suite(source: dict) -> str:
     suite = source.get("suite", "")
     if suite and suite not in STAGED_SUITES:
@@ -393,14 +441,18 @@ def parse_spec(source: dict) -> StudySpec:
         _unknown(t, f"exploratory[{i}]", _PAIR)
     spec = StudySpec(_name(source, "name", "spec"), _seeds(source.get("seeds", 10)), delta, base,
                      environments, agents, hypotheses, source, str(source.get("plan", "")),
-                     exploratory, **_report(source.get("report", {})), suite=_suite(source))
+                     exploratory, **_report(source.get("report", {})), suite=_suite(source),
+                     tuning=_tuning(source.get("tuning"), agents))
+    points = spec.tuning.grid if spec.tuning else ({},)
     for env in environments:
-        for agent in agents:
-            try:
-                spec.config(env, agent, seeds=1)  # a bad value: refused before any training
-            except ConfigError as error:
-                raise ConfigError(f"agents[{agent.name}].{error.field} on {env.name}",
-                                  error.value, error.allowed) from None
+        for index, point in enumerate(points):
+            for agent in agents:
+                try:  # a bad value: refused before any training
+                    spec.config(env, agent, seeds=1, tuned=point)
+                except ConfigError as error:
+                    where = f" with tuning.grid[{index}]" if point else ""
+                    raise ConfigError(f"agents[{agent.name}].{error.field} on {env.name}"
+                                      f"{where}", error.value, error.allowed) from None
     return spec
 
 

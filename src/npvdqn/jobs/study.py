@@ -40,10 +40,18 @@ from npvdqn.experiments.presets import (
     RANDOM_EPISODES,
     STUDY_MANIFEST,
     SUITES,
+    TUNING_FILE,
     SuiteEnv,
     study_config,
 )
-from npvdqn.experiments.spec import SPEC_FILE, STAGED_SUITES, EnvSpec, StudySpec, load_spec
+from npvdqn.experiments.spec import (
+    SPEC_FILE,
+    SPEC_TUNING_SEED,
+    STAGED_SUITES,
+    EnvSpec,
+    StudySpec,
+    load_spec,
+)
 from npvdqn.io.folders import holds_this_run, read_run, write_json
 from npvdqn.io.provenance import provenance
 from npvdqn.util.cluster import reach
@@ -417,6 +425,7 @@ def _pilot_table(cells: list[Cell], out: Path) -> None:
 SPEC_PILOT_SEED = 1000
 """The power rule's pilot seeds start here (the study's own seeds start at 0)."""
 SPEC_PILOT = "pilot"
+SPEC_TUNING = "tuning"
 
 
 def _spec_env(env: EnvSpec) -> SuiteEnv:
@@ -426,11 +435,66 @@ def _spec_env(env: EnvSpec) -> SuiteEnv:
 
 
 def _spec_cells(spec: StudySpec, seeds: int, *, seed: int = 0, stage: str = RUNS_DIR,
-                agents: tuple[str, ...] = ()) -> list[Cell]:
+                agents: tuple[str, ...] = (), tuned: dict | None = None) -> list[Cell]:
+    """Every (environment, agent) cell of `agents` (all: ()); `tuned`: the tuning stage's
+    settings per environment."""
     chosen = [a for a in spec.agents if not agents or a.name in agents]
-    cells = [Cell(_spec_env(e), a.name, spec.config(e, a, seeds=seeds, seed=seed), stage)
+    cells = [Cell(_spec_env(e), a.name, spec.config(e, a, seeds=seeds, seed=seed,
+                                                    tuned=(tuned or {}).get(e.name)), stage)
              for e in spec.environments for a in chosen]
     return sorted(cells, key=lambda c: -c.work)
+
+
+def _run_stage(cells: list[Cell], out: Path, record: dict, stage: str) -> None:
+    """Train the unfinished `cells` of a stage before the study's own; a failure stops it."""
+    todo = [c for c in cells if not is_finished(c, out)]
+    failed = run_cells(todo, out, record=record) if todo else []
+    if failed:
+        raise RunFolderError(f"{len(failed)} {stage} run(s) failed: {', '.join(failed)}; run "
+                             "the same command again to retry them")
+
+
+def _normalised_curves(cell: Cell, env: EnvSpec, out: Path, normalisation: dict) -> np.ndarray:
+    """A finished cell's normalised greedy curve per seed [S, P], as the report scores it."""
+    from npvdqn.analysis.scores import greedy_curves, normalise
+
+    raw = greedy_curves(read_run(cell.path(out)), env.episode_scores if env.score_limit
+                        else None)[1]
+    return normalise(raw, normalisation[env.name])
+
+
+def _spec_tuning(spec: StudySpec, out: Path, normalisation: dict, record: dict) -> dict:
+    """The tuning stage, where the spec has one: its agent on every grid point of each
+    environment (`tuning/<env>/grid-<i>`, seeds from SPEC_TUNING_SEED); the point of the
+    highest mean normalised metric (the first on a tie) is each environment's settings.
+    tuning.json keeps every point's mean final and auc and the choice; returns
+    {environment: settings}."""
+    tuning = spec.tuning
+    if tuning is None:
+        return {}
+    agent = spec.agent(tuning.agent)
+    trials = {env.name: [Cell(_spec_env(env), f"grid-{i}",
+                              spec.config(env, agent, seeds=tuning.seeds, seed=SPEC_TUNING_SEED,
+                                          tuned=point), SPEC_TUNING)
+                         for i, point in enumerate(tuning.grid)]
+              for env in spec.environments}
+    _run_stage([c for cells in trials.values() for c in cells], out, record, "tuning")
+    table = {}
+    for env in spec.environments:
+        points = []
+        for cell, settings in zip(trials[env.name], tuning.grid, strict=True):
+            curves = _normalised_curves(cell, env, out, normalisation)
+            points.append({"point": cell.agent, "settings": settings,
+                           "final": float(curves[:, -1].mean()),
+                           "auc": float(curves.mean(axis=1).mean())})
+        best = max(points, key=lambda p: p[tuning.metric])  # max keeps the first of a tie
+        table[env.name] = {"agent": tuning.agent, "metric": tuning.metric, "grid": points,
+                           "chosen": best["point"], "settings": best["settings"],
+                           "admitted": True, "final": best["final"], "auc": best["auc"]}
+        print(f"tuning: {env.name}: {best['point']} ({best['settings']}), {tuning.agent} "
+              f"{tuning.metric} {best[tuning.metric]:.3f}", flush=True)
+    write_json(Path(out) / TUNING_FILE, table)
+    return {name: entry["settings"] for name, entry in table.items()}
 
 
 def _spec_normalisation(spec: StudySpec, cells: list[Cell], out: Path) -> dict:
@@ -445,7 +509,8 @@ def _spec_normalisation(spec: StudySpec, cells: list[Cell], out: Path) -> dict:
     return table
 
 
-def _spec_seeds(spec: StudySpec, out: Path, normalisation: dict, record: dict) -> int:
+def _spec_seeds(spec: StudySpec, out: Path, normalisation: dict, record: dict,
+                tuned: dict) -> int:
     """The seeds of a cell: the spec's number, or its power rule from a pilot of every
     hypothesis's agents (power.json): the smallest N in [min, max] whose minimum detectable
     D, at power 0.8 and Holm's first level over the largest family, is at most each
@@ -454,22 +519,17 @@ def _spec_seeds(spec: StudySpec, out: Path, normalisation: dict, record: dict) -
     if not rule.pilot:
         return rule.count
     from npvdqn.analysis import stats
-    from npvdqn.analysis.scores import greedy_curves, normalise
 
     agents = tuple(dict.fromkeys(a for h in spec.hypotheses for a in (h.x, h.y)))
-    cells = _spec_cells(spec, rule.pilot, seed=SPEC_PILOT_SEED, stage=SPEC_PILOT, agents=agents)
-    todo = [c for c in cells if not is_finished(c, out)]
-    failed = run_cells(todo, out, record=record) if todo else []
-    if failed:
-        raise RunFolderError(f"{len(failed)} pilot run(s) failed: {', '.join(failed)}; run "
-                             "the same command again to retry them")
+    cells = _spec_cells(spec, rule.pilot, seed=SPEC_PILOT_SEED, stage=SPEC_PILOT, agents=agents,
+                        tuned=tuned)
+    _run_stage(cells, out, record, "pilot")
     variances: dict[str, dict[str, float]] = {}
     for metric in {h.metric for h in spec.hypotheses}:
         for env in spec.environments:
             per_agent = []
             for cell in (c for c in cells if c.env.name == env.name):
-                curves = normalise(greedy_curves(read_run(cell.path(out)))[1],
-                                   normalisation[env.name])
+                curves = _normalised_curves(cell, env, out, normalisation)
                 values = curves[:, -1] if metric == "final" else curves.mean(axis=1)
                 per_agent.append(float(np.var(values, ddof=1)))
             variances.setdefault(metric, {})[env.name] = float(np.mean(per_agent))
@@ -520,8 +580,8 @@ def _spec_study(spec: Path | dict | StudySpec, out: Path, *, address: str | None
     write_json(out / SPEC_FILE, spec.source)
     print(f"study: {spec.name}, {len(spec.environments)} environment(s) × "
           f"{len(spec.agents)} agents -> {out}", flush=True)
-    finished = spec.seeds.count and all(is_finished(c, out, overwrite=overwrite)
-                                        for c in _spec_cells(spec, spec.seeds.count))
+    finished = spec.seeds.count and not spec.tuning and all(
+        is_finished(c, out, overwrite=overwrite) for c in _spec_cells(spec, spec.seeds.count))
     if not finished:  # Ray only where something may train
         start_ray(address, out)
     record = manifest.setdefault("train_seconds", {})
@@ -530,7 +590,9 @@ def _spec_study(spec: Path | dict | StudySpec, out: Path, *, address: str | None
     try:
         probes = _spec_cells(spec, 1)
         normalisation = _spec_normalisation(spec, probes, out)
-        cells = _spec_cells(spec, _spec_seeds(spec, out, normalisation, record))
+        tuned = _spec_tuning(spec, out, normalisation, record)
+        cells = _spec_cells(spec, _spec_seeds(spec, out, normalisation, record, tuned),
+                            tuned=tuned)
         manifest["cells"] = {c.label: {"env": c.env.name, "agent": c.agent,
                                        "path": str(c.path(out).relative_to(out))}
                              for c in cells}
