@@ -37,6 +37,8 @@ import numpy as np
 import tyro
 from scipy import stats
 
+from npvdqn.io.provenance import provenance
+
 ROOT = Path(__file__).resolve().parents[1]
 CHILD = Path(__file__).with_name("purejaxrl_ppo_child.py")
 ENVS = ("CartPole-v1", "Acrobot-v1")
@@ -73,6 +75,15 @@ def _run(command: list[str], env: dict | None = None) -> dict:
     if done.returncode != 0:
         sys.exit(f"ppo_vs_purejaxrl: {command[0]} failed:\n{done.stderr[-3000:]}")
     return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _versions(python: Path) -> dict:
+    """The versions of what PureJaxRL's side imports, in its own Python."""
+    names = ["jax", "jaxlib", "gymnax", "flax", "optax", "distrax"]
+    code = ("import importlib.metadata as m, json; print(json.dumps({n: m.version(n) for n in "
+            f"{names!r}}}))")
+    return json.loads(subprocess.run([str(python), "-c", code], capture_output=True, text=True,
+                                     check=True).stdout)
 
 
 def _environment(threads: str) -> dict:
@@ -153,6 +164,7 @@ def curves(ppo: Path, python: Path, seeds: int = 10, steps: int = 500_000, every
                                  zip(a["low"], a["high"], b["low"], b["high"], strict=True)]
     meta = {"seeds": seeds, "steps": steps, "every": every, "config": PUREJAXRL_CONFIG,
             "truncation_is_termination": truncation_is_termination,
+            "npvdqn": provenance(), "purejaxrl_python": _versions(python),
             "command": sys.argv}
     (out / "curves.json").write_text(json.dumps({**meta, "envs": found}, indent=2) + "\n")
     (out / "curves.md").write_text(table(found, every=every))
