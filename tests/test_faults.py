@@ -173,3 +173,68 @@ def test_the_study_report_names_a_missing_cell(tmp_path, capsys):
     assert "catch/mix" in second and "1 of 63 cells have no finished run" in second
     assert "catch/mix" not in first
     assert "report: 1 of 63 cells have no finished run" in capsys.readouterr().out
+
+
+RESULTS = pathlib.Path(__file__).resolve().parents[1] / "results"
+
+
+def _linked_study(source: pathlib.Path, out: pathlib.Path) -> pathlib.Path:
+    """A committed study's folder at `out`, every file a link to the committed one and no
+    figures (a case rewrites what it changes; the checks refuse before reading the tables)."""
+    import os
+    import shutil
+
+    shutil.copytree(source, out, copy_function=os.symlink,
+                    ignore=shutil.ignore_patterns("figures", "pilot", "tuning"))
+    (out / "report.md").unlink()
+    (out / "report.md").write_bytes((source / "report.md").read_bytes())
+    return out
+
+
+def _rewritten(cell: pathlib.Path, **fields) -> None:
+    """The cell's run written anew with `fields` changed in its config (seeds: its first ones
+    kept), as a `npvdqn train --overwrite` of those settings would leave it."""
+    import dataclasses
+
+    from npvdqn.io.folders import write_run
+
+    run = read_run(cell)
+    config = dataclasses.replace(run.config, **fields)
+    keep = {name: getattr(run, name)[lambda t: t["seed"].isin(config.seed_list)]
+            for name in ("episodes", "evals", "train_log")}
+    write_run(dataclasses.replace(run, config=config, **keep), cell, overwrite=True)
+
+
+def _suite(out: pathlib.Path, suite: str) -> None:
+    manifest = json.loads((out / "study.json").read_text())
+    (out / "study.json").unlink()
+    (out / "study.json").write_text(json.dumps({**manifest, "suite": suite}))
+
+
+@pytest.mark.parametrize("study, change, words", [
+    ("study", lambda out: __import__("shutil").rmtree(out / "runs/catch/mix"),
+     "cell catch/mix is missing (no "),
+    ("study", lambda out: (out / "runs/catch/mix/summary.json").unlink(),
+     "cell catch/mix is incomplete (no "),
+    ("study", lambda out: _rewritten(out / "runs/catch/npv", lr=0.001),
+     "cell catch/npv is not the study's: its lr is 0.001, the study's spec asks 0.0001"),
+    ("study", lambda out: _rewritten(out / "runs/catch/npv", seeds=1),
+     "cell catch/npv is not the study's: it has 1 seeds, the study's spec asks 10"),
+    ("study", lambda out: _suite(out, "minatar"),
+     "names cell cartpole/heads3, which is no cell of the minatar suite"),
+    ("study2", lambda out: __import__("shutil").rmtree(out / "runs/acrobot/mix"),
+     "cell acrobot/mix is missing (no "),
+])
+def test_a_report_refuses_a_missing_or_changed_cell_and_keeps_the_old_one(
+        tmp_path, capsys, study, change, words):
+    """`npvdqn report` on a committed study with one thing changed: one line naming the cell
+    and what differs from the spec, exit 2, report.md as it was and no figures drawn (before,
+    the powered study's report dropped a missing cell without a word and every report took
+    a cell of other settings; another suite over these cells, or one seed, was a traceback)."""
+    out = _linked_study(RESULTS / study, tmp_path / study)
+    change(out)
+    assert main(["report", "--out", str(out)]) == 2
+    err = _one_line(capsys)
+    assert f"npvdqn: error: invalid out='{out}': " in err and words in err, err
+    assert (out / "report.md").read_bytes() == (RESULTS / study / "report.md").read_bytes()
+    assert not (out / "figures").exists()

@@ -105,3 +105,31 @@ def test_the_sweep_ranking_refuses_a_damaged_trial(reproduction, tmp_path):
     cut_in_half(trial / "train_log.csv")
     with pytest.raises(RunFolderError, match="train_log.csv is damaged or incomplete"):
         ranking([point], tmp_path)
+
+
+def test_config_changes_name_each_field_that_differs_seeds_first():
+    """The rule by which a resumed job takes a run as its own and a report takes a study's
+    cell: equal configs, no changes; else one phrase a field, seeds first."""
+    from npvdqn.config import Config
+    from npvdqn.io.folders import config_changes
+
+    assert config_changes(Config(), Config(), asker="the spec") == []
+    assert config_changes(Config(lr=0.001, seeds=3), Config(), asker="the spec") == [
+        "it has 3 seeds, the spec asks 10", "its lr is 0.001, the spec asks 0.0001"]
+
+
+def test_a_finished_run_of_other_settings_is_refused_naming_the_field():
+    """A resumed job (study, reproduce) meets a committed cell trained with other settings."""
+    import dataclasses
+    from pathlib import Path
+
+    from npvdqn.config import ConfigError
+    from npvdqn.io.folders import holds_this_run, read_config
+
+    cell = Path(__file__).resolve().parents[1] / "results" / "study" / "runs" / "catch" / "npv"
+    config = read_config(cell)
+    assert holds_this_run(cell, config, overwrite=False, whose="the preset")
+    with pytest.raises(ConfigError, match=r"holds a run with other settings than the preset "
+                                          r"\(its gamma is 0.99, the preset asks 0.9\)"):
+        holds_this_run(cell, dataclasses.replace(config, gamma=0.9), overwrite=False,
+                       whose="the preset")

@@ -7,6 +7,7 @@ from __future__ import annotations
 import copy
 import json
 import pathlib
+import shutil
 import tomllib
 
 import pytest
@@ -110,6 +111,7 @@ def _edited(edit) -> dict:
     (lambda s: s["hypotheses"][0].update(test="bigger"), "invalid hypotheses[0].test='bigger'"),
     (lambda s: s["agents"][1].update(gamma_short=1.5), "invalid agents[npv].gamma_short"),
     (lambda s: s["base"].update(steps=10), "invalid base.steps=10: set by the spec itself"),
+    (lambda s: s.update(seeds=1), "invalid spec.seeds=1: must be an integer >= 2"),
 ])
 def test_a_bad_spec_is_refused_naming_it(edit, words):
     with pytest.raises(ConfigError) as error:
@@ -196,6 +198,16 @@ def test_a_small_spec_study_end_to_end(tmp_path, capsys):
     assert (out / "report.md").read_text().split("## Settings")[0] == before
     assert main(["report", "--out", str(out)]) == 0
     assert (out / "report.md").read_text().split("## Settings")[0] == before
+    # A cell gone: the report names it and stays as it was (it reports complete studies only).
+    shutil.rmtree(out / "runs" / "cartpole" / "npv")
+    written = (out / "report.md").read_bytes()
+    capsys.readouterr()
+    assert main(["report", "--out", str(out)]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"npvdqn: error: invalid out='{out}': cell cartpole/npv is missing (no "
+        f"{out / 'runs' / 'cartpole' / 'npv'}); run the study again to train it: a report needs "
+        "every cell"]
+    assert (out / "report.md").read_bytes() == written
 
 
 def test_the_core_study_file_trains_the_core_study_s_cells():

@@ -355,7 +355,7 @@ def _seeds(value) -> SeedRule:
         if rule.high < rule.low:
             raise ConfigError("seeds.max", rule.high, f"must be >= seeds.min ({rule.low})")
         return rule
-    return SeedRule(count=_integer({"seeds": value}, "seeds", "spec", low=1))
+    return SeedRule(count=_integer({"seeds": value}, "seeds", "spec", low=2))
 
 
 def _suite(source: dict) -> str:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import dataclasses
 import errno
 import hashlib
 import io
@@ -161,10 +162,25 @@ def holds_this_run(path: Path, config: Config, *, overwrite: bool, whose: str,
     except RunFolderError as error:
         print(f"{again}: {error}", flush=True)
         return False
-    if found.config == config:
+    changes = config_changes(found.config, config, asker=whose)
+    if not changes:
         return True
-    raise ConfigError("out", str(path), f"holds a run with other settings than {whose}; give "
-                                        "another folder or pass --overwrite to replace it")
+    raise ConfigError("out", str(path), f"holds a run with other settings than {whose} "
+                                        f"({changes[0]}); give another folder or pass "
+                                        "--overwrite to replace it")
+
+
+def config_changes(found: Config, wanted: Config, *, asker: str) -> list[str]:
+    """How a finished run's config differs from the one `asker` wants, a phrase a field (its
+    seeds first): `it has 1 seeds, ASKER asks 10`, `its lr is 0.001, ASKER asks 0.0001`; empty
+    exactly when the two are equal. The one rule by which a job that resumes takes a run as
+    its own (`holds_this_run`) and `npvdqn report` takes a study's cell as its spec's."""
+    if found == wanted:
+        return []
+    names = ["seeds", *(f.name for f in dataclasses.fields(Config) if f.name != "seeds")]
+    return [f"it has {found.seeds} seeds, {asker} asks {wanted.seeds}" if name == "seeds" else
+            f"its {name} is {getattr(found, name)!r}, {asker} asks {getattr(wanted, name)!r}"
+            for name in names if getattr(found, name) != getattr(wanted, name)]
 
 
 def write_run(result: RunResult, out: Path, *, overwrite: bool = False,
@@ -250,22 +266,7 @@ def read_run(path: Path) -> RunResult:
     imply; anything else raises RunFolderError naming the file.
     """
     path = Path(path)
-    missing = [name for name in RUN_FILES if not (path / name).is_file()]
-    if missing:
-        raise RunFolderError(f"invalid run={str(path)!r}: not a run folder (missing "
-                             f"{', '.join(missing)}); give a folder written by npvdqn train")
-    meta = _read_json(path, "config.json")
-    try:
-        config = Config.from_dict(meta.pop("config"))
-    except (KeyError, TypeError, ConfigError) as error:
-        raise _damaged(path, "config.json", f"no valid config: {error}") from None
-    summary = _read_json(path, "summary.json")
-    record = summary.get("files", {}).get("config.json") if isinstance(
-        summary.get("files"), dict) else None
-    if record is not None and hashlib.sha256((path / "config.json").read_bytes()).hexdigest() \
-            != record.get("sha256"):
-        raise _damaged(path, "config.json", "its SHA-256 differs from the one in summary.json "
-                       "(edited after the run?)")
+    config, meta, summary = _read_records(path)
     num_bins = -(-config.steps // config.log_every)
     per_seed = config.num_evals * config.eval_episodes
     episodes = _read_csv(path, "episodes.csv", summary, EPISODE_COLUMNS, config)
@@ -282,6 +283,34 @@ def read_run(path: Path) -> RunResult:
         summary=summary,
         meta=meta,
     )
+
+
+def read_config(path: Path) -> Config:
+    """The config of the run folder `path`, checked as `read_run` checks it (config.json whole
+    and as summary.json records it), without reading its tables."""
+    return _read_records(Path(path))[0]
+
+
+def _read_records(path: Path) -> tuple[Config, dict, dict]:
+    """(config, the rest of config.json, summary.json) of a run folder, config.json checked
+    against the SHA-256 that summary.json records."""
+    missing = [name for name in RUN_FILES if not (path / name).is_file()]
+    if missing:
+        raise RunFolderError(f"invalid run={str(path)!r}: not a run folder (missing "
+                             f"{', '.join(missing)}); give a folder written by npvdqn train")
+    meta = _read_json(path, "config.json")
+    try:
+        config = Config.from_dict(meta.pop("config"))
+    except (KeyError, TypeError, ConfigError) as error:
+        raise _damaged(path, "config.json", f"no valid config: {error}") from None
+    summary = _read_json(path, "summary.json")
+    record = summary.get("files", {}).get("config.json") if isinstance(
+        summary.get("files"), dict) else None
+    if record is not None and hashlib.sha256((path / "config.json").read_bytes()).hexdigest() \
+            != record.get("sha256"):
+        raise _damaged(path, "config.json", "its SHA-256 differs from the one in summary.json "
+                       "(edited after the run?)")
+    return config, meta, summary
 
 
 def _damaged(path: Path, name: str, why: str) -> RunFolderError:

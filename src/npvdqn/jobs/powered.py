@@ -64,6 +64,7 @@ from npvdqn.jobs.study import (
     greedy_share,
     is_finished,
     measure_random,
+    read_stage,
     read_study_record,
     run_cells,
     start_ray,
@@ -232,6 +233,20 @@ def study_cells(envs: list[SuiteEnv], tuning: dict, rates: dict, seeds: int, *,
                                                   quick=quick))
                   for agent in POWERED_AGENTS]
     return sorted(cells, key=lambda c: -c.work)
+
+
+def expected_cells(out: Path, manifest: dict) -> list[Cell]:
+    """The cells of the finished second study in `out`, with the configs its stages' records
+    (tuning.json, pilot.json, power.json) give them: those `powered_study` trains last."""
+    quick = bool(manifest.get("quick"))
+    tuning, rates, power = (read_stage(out, name) for name in (TUNING_FILE, PILOT_FILE,
+                                                               POWER_FILE))
+    try:
+        return study_cells(suite(quick), tuning, rates, power["seeds"], quick=quick)
+    except (KeyError, TypeError, ConfigError):
+        raise RunFolderError(f"invalid out={str(out)!r}: its {TUNING_FILE}, {PILOT_FILE} and "
+                             f"{POWER_FILE} do not give every environment's settings; run the "
+                             "study again") from None
 
 
 @holds_folder("out")  # one process per folder (npvdqn.util.lock)

@@ -25,12 +25,10 @@ from npvdqn.experiments.presets import (
     EXPERIMENTS,
     MANIFEST,
     STUDY_MANIFEST,
-    TUNING_FILE,
     experiment_runs,
     read_manifest,
     run_dir,
 )
-from npvdqn.experiments.spec import SPEC_FILE
 from npvdqn.io.folders import holds_this_run, write_json
 from npvdqn.io.provenance import provenance
 from npvdqn.util.lock import holds_folder
@@ -166,14 +164,19 @@ def report(out: Path = Path("results/paper")) -> Path:
     from npvdqn.analysis import report as reporting
 
     if (Path(out) / STUDY_MANIFEST).is_file():
-        from npvdqn.jobs.study import check_readable
+        from npvdqn.jobs import powered, study
 
-        check_readable(Path(out))  # a damaged study.json or normalisation.json: one line
-        if (Path(out) / SPEC_FILE).is_file():  # a study from a spec (npvdqn study --spec)
+        # A damaged study.json or normalisation.json, a missing cell or one of other settings
+        # than its spec's: one line, before anything is written.
+        manifest = study.check_readable(Path(out))
+        cells = (powered.expected_cells if manifest["suite"] == "powered"
+                 else study.expected_cells)(Path(out), manifest)
+        study.check_cells(Path(out), manifest, cells)
+        if manifest["suite"] == "spec":  # a study from a spec (npvdqn study --spec)
             from npvdqn.analysis.spec_report import write_spec_report
 
             path = write_spec_report(Path(out))
-        elif (Path(out) / TUNING_FILE).is_file():  # the second, powered study
+        elif manifest["suite"] == "powered":  # the second, powered study
             from npvdqn.analysis.powered import write_powered_report
 
             path = write_powered_report(Path(out))

@@ -43,8 +43,22 @@ from npvdqn.experiments.presets import (
     SuiteEnv,
     study_config,
 )
-from npvdqn.experiments.spec import SPEC_FILE, STAGED_SUITES, EnvSpec, StudySpec, load_spec
-from npvdqn.io.folders import holds_this_run, read_run, write_json
+from npvdqn.experiments.spec import (
+    SPEC_FILE,
+    STAGED_SUITES,
+    EnvSpec,
+    StudySpec,
+    load_spec,
+    parse_spec,
+)
+from npvdqn.io.folders import (
+    config_changes,
+    holds_this_run,
+    is_complete,
+    read_config,
+    read_run,
+    write_json,
+)
 from npvdqn.io.provenance import provenance
 from npvdqn.util.cluster import reach
 from npvdqn.util.lock import holds_folder
@@ -285,6 +299,80 @@ def check_kind(out: Path, manifest: dict | None, kind: dict, *, overwrite: bool)
     shutil.rmtree(Path(out) / RUNS_DIR, ignore_errors=True)
     (Path(out) / NORMALISATION).unlink(missing_ok=True)
     return {**kind, "cells": {}}
+
+
+def read_stage(out: Path, name: str) -> dict:
+    """A stage's record in OUT (power.json, tuning.json, ...) for `npvdqn report`; RunFolderError
+    (one line) where the stage has not run or its file is damaged."""
+    path = Path(out) / name
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise RunFolderError(f"invalid out={str(out)!r}: no {name}, so the study has not "
+                             "finished; run it again") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        data = None
+    if not isinstance(data, dict):
+        raise RunFolderError(f"{path} is damaged (not a JSON map); run the study again")
+    return data
+
+
+def expected_cells(out: Path, manifest: dict) -> list[Cell]:
+    """The cells of the finished study in `out`, with the configs its spec builds: its
+    spec.json's (the seeds of the power rule from power.json), or its suite's plan for the
+    agents its record names, as quick or pilot as it was run. (The powered study's:
+    `jobs.powered.expected_cells`.)"""
+    out = Path(out)
+    if manifest["suite"] == "spec":
+        try:
+            spec = parse_spec(json.loads((out / SPEC_FILE).read_text()))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+            raise RunFolderError(f"{out / SPEC_FILE} is damaged ({error}); run `npvdqn study "
+                                 "--spec FILE` again") from None
+        seeds = spec.seeds.count or read_stage(out, "power.json").get("seeds")
+        if isinstance(seeds, bool) or not isinstance(seeds, int):
+            raise RunFolderError(f"{out / 'power.json'} is damaged (no seeds); run the study "
+                                 "again")
+        return _spec_cells(spec, seeds)
+    pilot = bool(manifest.get("pilot"))
+    agents = () if pilot else tuple(dict.fromkeys(c["agent"] for c in manifest["cells"].values()))
+    return plan(manifest["suite"], agents, quick=bool(manifest.get("quick")), pilot=pilot)
+
+
+def check_cells(out: Path, manifest: dict, cells: list[Cell]) -> None:
+    """Refuse to report a study (RunFolderError, one line naming the cell) unless its record
+    names exactly `cells` (what its spec builds) and each holds a finished run of its config,
+    by the rule a resumed study skips a cell by (`folders.config_changes`), of 2 or more seeds
+    (a report's intervals need them); checked before the report writes anything."""
+    out = Path(out)
+    recorded = manifest.get("cells", {})
+    labels = {c.label: c for c in cells}
+    stray = next((label for label in recorded if label not in labels), None)
+    if stray is not None:
+        what = ("its spec" if manifest["suite"] == "spec" else f"the {manifest['suite']} suite"
+                + (" (quick)" if manifest.get("quick") else ""))
+        raise RunFolderError(f"invalid out={str(out)!r}: {STUDY_MANIFEST} names cell {stray}, "
+                             f"which is no cell of {what}; give the folder of that study")
+    for cell in cells:
+        path = cell.path(out)
+        where = f"invalid out={str(out)!r}: cell {cell.label}"
+        if cell.label not in recorded or recorded[cell.label].get("path") != \
+                str(path.relative_to(out)):
+            raise RunFolderError(f"{where} is not recorded in {STUDY_MANIFEST} at "
+                                 f"{path.relative_to(out)}; run the study again")
+        if not path.exists():
+            raise RunFolderError(f"{where} is missing (no {path}); run the study again to "
+                                 "train it: a report needs every cell")
+        if not is_complete(path):
+            raise RunFolderError(f"{where} is incomplete (no {path / 'summary.json'}); run the "
+                                 "study again to train it: a report needs every cell")
+        changes = config_changes(read_config(path), cell.config, asker="the study's spec")
+        if changes:
+            raise RunFolderError(f"{where} is not the study's: {changes[0]}; remove {path} and "
+                                 "run the study again to train it as the spec asks")
+        if cell.config.seeds < 2:
+            raise RunFolderError(f"{where} has 1 seed: a report's intervals need 2 or more a "
+                                 "cell; run the study with more seeds")
 
 
 DEFAULT_OUT = Path("results/study")
