@@ -79,6 +79,64 @@ def test_a_lock_left_by_a_killed_process_is_taken_over(tmp_path):
     assert not lock.lock_path(folder).exists()
 
 
+def test_a_folder_inside_a_held_one_is_refused_unless_lent_by_its_holder(tmp_path,
+                                                                         monkeypatch):
+    """A study holds its folder for its cells too: another process may not hold a folder
+    inside it, but the holder's own tasks, to which it lends the lock's token (lock.LENT), may;
+    once the holder is gone (killed, its lock file left behind) the folder inside is free."""
+    study = tmp_path / "study"
+    cell = study / "runs" / "catch" / "npv"
+    child = _holding_process(study)
+    try:
+        with (pytest.raises(lock.FolderInUse, match=rf"inside {study}, which is in use by pid "
+                                                    rf"{child.pid} on "),
+              lock.hold(cell)):
+            pass
+        assert not cell.exists() and not (study / "runs").exists()
+        monkeypatch.setenv(lock.LENT, lock.holder(study)["token"])
+        with lock.hold(cell):
+            assert lock.holder(cell)["pid"] == os.getpid()
+        monkeypatch.delenv(lock.LENT)
+    finally:
+        child.kill()
+        child.wait()
+    assert lock.lock_path(study).exists()  # stale: its holder was killed
+    with lock.hold(cell):
+        pass
+
+
+def test_a_holder_lends_the_tokens_of_its_locks_and_holds_folders_inside_them(tmp_path):
+    assert lock.lent_env() == {}
+    with lock.hold(tmp_path / "a"):
+        assert lock.lent_env() == {lock.LENT: lock.holder(tmp_path / "a")["token"]}
+        with lock.hold(tmp_path / "a" / "b"):  # inside its own folder: this process's
+            assert len(lock.lent_env()[lock.LENT].split(",")) == 2
+    assert lock.lent_env() == {}
+
+
+def test_train_into_a_cell_of_a_running_study_is_refused_naming_it(tmp_path):
+    """`npvdqn train --overwrite` into a cell of a study that another process holds (a stand-in
+    for a running `npvdqn study`, which holds its folder from its first step): one line naming
+    the holder, exit 2, nothing written in the study's folder."""
+    study = tmp_path / "q"
+    child = _holding_process(study)
+    try:
+        cell = study / "runs" / "gridworld" / "npv"
+        done = subprocess.run([*NPVDQN, "train", "--env", "gridworld", "--steps", "5000",
+                               "--overwrite", "--quiet", "--out", str(cell)],
+                              capture_output=True, text=True, timeout=120)
+    finally:
+        child.kill()
+        child.wait()
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and len(lines) == 1, done.stderr
+    assert lines[0] == (f"npvdqn: error: invalid out='{cell}': it is inside {study}, which is "
+                        f"in use by pid {child.pid} on {lock.holder(study)['host']}, started "
+                        f"{lock.holder(study)['started']}: -c {study}; wait for it to "
+                        "end or give another folder")
+    assert not study.exists()
+
+
 @pytest.mark.parametrize("command", ["study", "sweep", "reproduce"])
 def test_the_jobs_hold_their_folder_while_they_work(tmp_path, monkeypatch, command):
     """study, sweep and reproduce hold OUT's lock from their first step (checked where each

@@ -56,7 +56,7 @@ import tyro
 from npvdqn.config import Config, ConfigError
 from npvdqn.io.folders import check_output_dir, is_complete, read_run
 from npvdqn.util.cluster import reach
-from npvdqn.util.lock import holds_folder
+from npvdqn.util.lock import holds_folder, lent_env
 
 SECTIONS = ("base", "grid", "random", "sweep")
 SWEEP_KEYS = ("num_samples", "seed")
@@ -272,6 +272,7 @@ def start_ray(address: str | None, num_cpus: int | None, *,
         from npvdqn.util.cluster import ray_messages_to
 
         ray_messages_to(log_file)
+    env_vars = {**(env_vars or {}), **lent_env()}  # the tasks may write in the held folders
     light = dict(include_dashboard=False, log_to_driver=False, configure_logging=False,
                  runtime_env={"env_vars": env_vars} if env_vars else None)
     if address:

@@ -14,8 +14,12 @@ it is done; a process that opened the file just before it was removed notices th
 no longer names the file it locked and tries again, so two holders never coexist.
 
 Within one process the lock is re-entrant (a study holding its folder may train a run whose
-folder is the same path); across processes it is exclusive. On a shared file system the lock
-works as far as the file system implements flock (NFS v4 and Lustre do, across nodes).
+folder is the same path); across processes it is exclusive. A held folder's lock covers every
+folder inside it too: a process that would take one (a `train --overwrite` into a cell of a
+running study) stops with `FolderInUse` naming the holder, except the holder's own tasks: a
+job lends its folders to the processes it starts (Ray's workers) through `lent_env()`, the
+random token of each lock it holds, which the lock file records. On a shared file system the
+lock works as far as the file system implements flock (NFS v4 and Lustre do, across nodes).
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ import functools
 import inspect
 import json
 import os
+import secrets
 import socket
 import sys
 import time
@@ -35,7 +40,9 @@ from pathlib import Path
 
 from npvdqn.errors import RunFolderError
 
-_held: dict[Path, list] = {}  # lock path -> [fd, depth, created parent folders], this process
+_held: dict[Path, list] = {}  # lock path -> [fd, depth, created parent folders, token]
+LENT = "NPVDQN_LOCKS_LENT"
+"""The environment variable through which a holder lends its folders to its tasks (`lent_env`)."""
 
 
 class FolderInUse(RunFolderError):
@@ -67,6 +74,39 @@ def _describe(info: dict | None) -> str:
     command = command if len(command) <= 120 else command[:117] + "..."
     return (f"pid {info.get('pid')} on {info.get('host')}, started {info.get('started')}"
             + (f": {command}" if command else ""))
+
+
+def lent_env() -> dict[str, str]:
+    """The environment for the processes this one starts to work in its folders (Ray's
+    workers): the tokens of the locks it holds, so that its tasks may hold folders inside
+    them."""
+    tokens = [entry[3] for entry in _held.values()]
+    return {LENT: ",".join(tokens)} if tokens else {}
+
+
+def _holder_above(folder: Path) -> tuple[Path, dict | None] | None:
+    """The nearest folder above `folder` (resolved) whose lock another process holds, and its
+    record; None where there is none, or it is this process's or was lent to it."""
+    lent = set(filter(None, os.environ.get(LENT, "").split(",")))
+    for above in folder.parents:
+        path = above.parent / f".{above.name}.lock"
+        if above == above.parent or path in _held or not path.is_file():
+            continue
+        try:
+            fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)  # free: a file left by a killed holder
+        except BlockingIOError:
+            info = _read_holder(path)
+            if not (info and info.get("token") in lent):
+                return above, info
+        except OSError:
+            pass
+        finally:
+            os.close(fd)
+    return None
 
 
 def _mkdirs(folder: Path) -> list[Path]:
@@ -157,13 +197,19 @@ def hold(folder: str | Path) -> Iterator[Path]:
         finally:
             entry[1] -= 1
         return
+    above = _holder_above(folder.resolve())
+    if above is not None:
+        raise FolderInUse(f"invalid out={str(folder)!r}: it is inside {above[0]}, which is in "
+                          f"use by {_describe(above[1])}; wait for it to end or give another "
+                          "folder")
     fd, created = _acquire(path, folder)
     info = {"pid": os.getpid(), "host": socket.gethostname(),
             "started": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-            "command": [Path(sys.argv[0]).name, *sys.argv[1:]] if sys.argv else []}
+            "command": [Path(sys.argv[0]).name, *sys.argv[1:]] if sys.argv else [],
+            "token": secrets.token_hex(8)}
     os.ftruncate(fd, 0)
     os.pwrite(fd, (json.dumps(info) + "\n").encode(), 0)
-    _held[path] = [fd, 1, created]
+    _held[path] = [fd, 1, created, info["token"]]
     try:
         yield path
     finally:
