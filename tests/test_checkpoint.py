@@ -285,10 +285,11 @@ def test_resume_given_the_checkpoint_folder_writes_the_run_folder(finished_run, 
 
 
 # A real `npvdqn train` that presses Ctrl-C on itself (SIGINT to its whole process group, as a
-# terminal does: the parent and its workers) as soon as its first checkpoint has been saved, so
-# the moment does not depend on how fast the machine is.
+# terminal does: the parent and its workers; or SIGTERM, as `timeout` does) as soon as its first
+# checkpoint has been saved, so the moment does not depend on how fast the machine is.
 INTERRUPT_ITSELF = """
 import os, signal, sys
+stop = getattr(signal, sys.argv.pop(1))
 # As in a terminal: Ctrl-C raises KeyboardInterrupt. (A shell that starts pytest in the
 # background without job control makes its children ignore SIGINT; undo that here.)
 signal.signal(signal.SIGINT, signal.default_int_handler)
@@ -299,37 +300,45 @@ observe = checkpoint.Checkpointer.__call__
 def observe_then_interrupt(self, periods_done, output, runners):
     observe(self, periods_done, output, runners)
     if self.saved:
-        os.killpg(os.getpgid(0), signal.SIGINT)
+        os.killpg(os.getpgid(0), stop)
 checkpoint.Checkpointer.__call__ = observe_then_interrupt
 sys.exit(main(sys.argv[1:]))
 """
 
 
-def train_and_interrupt_itself(args: list[str], env: dict) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-c", INTERRUPT_ITSELF, "train", *args], env=env,
-                          capture_output=True, timeout=300, start_new_session=True)
+def train_and_interrupt_itself(args: list[str], env: dict, stop: str = "SIGINT"
+                               ) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", INTERRUPT_ITSELF, stop, "train", *args],
+                          env=env, capture_output=True, timeout=300, start_new_session=True)
 
 
-def test_ctrl_c_says_how_to_resume_in_one_line_and_exits_130(finished_run, cache_env, tmp_path):
+@pytest.mark.parametrize("stop, code", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_ctrl_c_or_sigterm_says_how_to_resume_in_one_line(finished_run, cache_env, tmp_path,
+                                                             stop, code):
+    """SIGTERM (`timeout`, a scheduler) is Ctrl-C too, but for its exit code, 128 + 15."""
     out = tmp_path / "interrupted"
-    proc = train_and_interrupt_itself([*RUN, "--out", str(out)], cache_env)
+    proc = train_and_interrupt_itself([*RUN, "--out", str(out)], cache_env, stop)
     err = proc.stderr
-    assert proc.returncode == 130, err.decode()[-2000:]
+    assert proc.returncode == code, err.decode()[-2000:]
     lines = err.decode().strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("npvdqn: interrupted at step "), lines
     assert f"resume with `npvdqn train --resume {out}`" in lines[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["interrupted"]  # the lock released
     finish(npvdqn_cli(["train", "--resume", str(out)], cache_env))
     for name in COMPARED:
         assert (out / name).read_bytes() == (finished_run / name).read_bytes(), name
 
 
-def test_ctrl_c_with_two_workers_prints_one_line_and_no_traceback(cache_env, tmp_path):
-    """Ctrl-C in a terminal reaches the whole process group: the parent and its workers."""
+@pytest.mark.parametrize("stop, code", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_ctrl_c_with_two_workers_prints_one_line_and_no_traceback(cache_env, tmp_path, stop,
+                                                                 code):
+    """Ctrl-C in a terminal reaches the whole process group: the parent and its workers (and
+    so may SIGTERM: `timeout` sends it to the group)."""
     out = tmp_path / "interrupted"
     flags = [f for f in RUN if f not in ("--workers", "1")] + ["--workers", "2"]
-    proc = train_and_interrupt_itself([*flags, "--out", str(out)], cache_env)
+    proc = train_and_interrupt_itself([*flags, "--out", str(out)], cache_env, stop)
     err = proc.stderr
-    assert proc.returncode == 130, err.decode()[-2000:]
+    assert proc.returncode == code, err.decode()[-2000:]
     assert "Traceback" not in err.decode()
     lines = err.decode().strip().splitlines()
     assert len(lines) == 1 and "resume with `npvdqn train --resume" in lines[0], lines

@@ -160,6 +160,26 @@ def test_quick_study_end_to_end(tmp_path, capsys):
     assert err.count("\n") == 0 and "holds a study with" in err and "--overwrite" in err
 
 
+@needs_study
+def test_ray_leaves_the_command_s_sigterm_handler_in_place():
+    """ray.init sets a SIGTERM handler that exits without a word (exit code 15); the study
+    keeps the command's own (npvdqn.cli: SIGTERM as Ctrl-C: the resume line, exit 143)."""
+    import signal
+
+    from npvdqn.jobs.study import start_ray, stop_ray
+
+    def command_s(signum, frame):
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, command_s)
+    try:
+        start_ray(None)
+        assert signal.getsignal(signal.SIGTERM) is command_s
+    finally:
+        stop_ray()
+        signal.signal(signal.SIGTERM, previous)
+
+
 @pytest.mark.parametrize("argv, words", [
     (["--agents", "ppo"], "invalid agents='ppo'"),
     (["--pilot", "--agents", "dqn"], "the pilot runs the npv agent alone"),

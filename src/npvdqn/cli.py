@@ -6,11 +6,15 @@ naming the field, the value and what is allowed, with exit code 2 and nothing wr
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import importlib.util
+import signal
 import sys
+import threading
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated
 
@@ -245,9 +249,36 @@ def _short_discounts_need_short_heads(argv: list[str]) -> None:
                           f"has none of: use --algo {with_heads}")
 
 
+@contextlib.contextmanager
+def _sigterm_as_ctrl_c() -> Iterator[list[int]]:
+    """SIGTERM (what `timeout` or a cluster's scheduler sends) handled as Ctrl-C for the block:
+    a KeyboardInterrupt, so that a run says how to resume and releases its folder's lock; the
+    signals caught are listed (the exit code says which). Only the main thread sets handlers."""
+    caught: list[int] = []
+
+    def stop(signum, frame):
+        caught.append(signum)
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is not threading.main_thread():
+        yield caught
+        return
+    previous = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield caught
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one subcommand: 0 when it succeeds, 2 for bad input (one line, no traceback), 1 for
-    a run that diverged, 130 for Ctrl-C (one line saying how to resume)."""
+    a run that diverged, 130 for Ctrl-C and 143 for SIGTERM (one line saying how to resume)."""
+    with _sigterm_as_ctrl_c() as caught:
+        code = _main(argv)
+    return 128 + signal.SIGTERM if code == 130 and caught else code
+
+
+def _main(argv: list[str] | None) -> int:
     enable_compilation_cache()
     warnings.formatwarning = _one_line_warning
     argv = _short_runs_evaluate_at_the_end(sys.argv[1:] if argv is None else list(argv))

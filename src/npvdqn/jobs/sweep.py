@@ -43,6 +43,8 @@ import math
 import os
 import re
 import shutil
+import signal
+import threading
 import time
 import tomllib
 from dataclasses import dataclass
@@ -275,11 +277,14 @@ def start_ray(address: str | None, num_cpus: int | None, *,
     env_vars = {**(env_vars or {}), **lent_env()}  # the tasks may write in the held folders
     light = dict(include_dashboard=False, log_to_driver=False, configure_logging=False,
                  runtime_env={"env_vars": env_vars} if env_vars else None)
+    on_sigterm = signal.getsignal(signal.SIGTERM)
     if address:
         ray.init(address=address, **light)
     else:
         ray.init(num_cpus=num_cpus or os.cpu_count() or 1,
                  object_store_memory=100 * 1024**2, **light)  # trials pass no arrays
+    if on_sigterm is not None and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, on_sigterm)  # Ray's exits without a word (npvdqn.cli)
 
 
 def run_trials(trials: list[Trial], out: Path, *, address: str | None = None,

@@ -97,8 +97,10 @@ def _to_host(tree):
 def _worker(index: int, address: str, authkey: bytes) -> None:
     """One worker: receive its share, compile, report ready, wait for `go`, run, send periods."""
 
-    # Ctrl-C reaches the whole process group; the parent alone answers it (and ends us).
+    # Ctrl-C reaches the whole process group, and so may SIGTERM (`timeout`, a scheduler); the
+    # parent alone answers them (and ends us).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     conn = Client(address, authkey=authkey)
     try:
         conn.send(("hello", index))
