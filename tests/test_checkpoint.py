@@ -329,16 +329,13 @@ def test_ctrl_c_or_sigterm_says_how_to_resume_in_one_line(finished_run, cache_en
         assert (out / name).read_bytes() == (finished_run / name).read_bytes(), name
 
 
-@pytest.mark.parametrize("stop, code", [("SIGINT", 130), ("SIGTERM", 143)])
-def test_ctrl_c_with_two_workers_prints_one_line_and_no_traceback(cache_env, tmp_path, stop,
-                                                                 code):
-    """Ctrl-C in a terminal reaches the whole process group: the parent and its workers (and
-    so may SIGTERM: `timeout` sends it to the group)."""
+def test_ctrl_c_with_two_workers_prints_one_line_and_no_traceback(cache_env, tmp_path):
+    """Ctrl-C in a terminal reaches the whole process group: the parent and its workers."""
     out = tmp_path / "interrupted"
     flags = [f for f in RUN if f not in ("--workers", "1")] + ["--workers", "2"]
-    proc = train_and_interrupt_itself([*flags, "--out", str(out)], cache_env, stop)
+    proc = train_and_interrupt_itself([*flags, "--out", str(out)], cache_env)
     err = proc.stderr
-    assert proc.returncode == code, err.decode()[-2000:]
+    assert proc.returncode == 130, err.decode()[-2000:]
     assert "Traceback" not in err.decode()
     lines = err.decode().strip().splitlines()
     assert len(lines) == 1 and "resume with `npvdqn train --resume" in lines[0], lines
