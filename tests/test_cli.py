@@ -70,6 +70,46 @@ def test_bad_input_exits_2_without_traceback_or_files(tmp_path, args):
     assert not out.exists()
 
 
+@pytest.mark.parametrize(("args", "line"), [
+    # --steps 0 named eval_every=0 (the short-run rule set --eval-every 0 for it)
+    (["--steps", "0"], "invalid steps=0: must be an integer >= 1001 (learning_starts + 1)"),
+    # numbers the parser cannot read were its 14-line box
+    (["--steps", "1e12"], "invalid --steps='1e12': must be an integer, written in digits"),
+    (["--seeds=1.5"], "invalid --seeds='1.5': must be an integer, written in digits"),
+    (["--lr", "abc"], "invalid --lr='abc': must be a number"),
+])
+def test_bad_input_is_one_line_naming_the_flag_as_typed(tmp_path, capsys, args, line):
+    out = tmp_path / "never"
+    assert main(["train", *args, "--out", str(out)]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [f"npvdqn: error: {line}"]
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("env", ["gymnasium:Taxi-v3", "toytext:Taxi-v3"])
+def test_an_env_gymnasium_refuses_is_one_line_without_its_warning(tmp_path, env):
+    """Gymnasium warned that Taxi-v3 is out of date before the error (a process of its own:
+    pytest would catch the warning itself)."""
+    out = tmp_path / "never"
+    proc = subprocess.run([sys.executable, "-m", "npvdqn.cli", "train", "--env", env, "--out",
+                           str(out)], capture_output=True, text=True, timeout=120)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+    assert lines[0].startswith(f"npvdqn: error: invalid env='{env}': ")
+    assert "Environment version v3 for `Taxi` is deprecated. Please use `Taxi-v4`" in lines[0]
+    assert not out.exists()
+
+
+def test_the_numbers_of_every_command_are_read_before_the_parser():
+    """Each command's int and float flags, its Config's included, are checked as typed."""
+    from npvdqn.cli import COMMANDS, _number_flags
+
+    train = _number_flags(COMMANDS["train"])
+    assert (train["--steps"], train["--lr"], train["--workers"]) == (int, float, int)
+    assert "--overwrite" not in train and "--env" not in train
+    assert _number_flags(COMMANDS["eval"]) == {"--episodes": int, "--seed": int,
+                                               "--seed-index": int}
+
+
 @pytest.mark.parametrize(("algo", "with_heads"), [("dqn", "npv"), ("ppo", "npv-ppo"),
                                                 ("pqn", "npv-pqn")])
 def test_short_discounts_beside_an_algo_without_short_heads_are_refused(tmp_path, capsys, algo,

@@ -13,6 +13,7 @@ import importlib.util
 import signal
 import sys
 import threading
+import typing
 import warnings
 from collections.abc import Iterator
 from pathlib import Path
@@ -213,13 +214,45 @@ def _short_runs_evaluate_at_the_end(argv: list[str]) -> list[str]:
     """`npvdqn train --steps N`, N below the default eval_every and no --eval-every given:
     one evaluation, at the end (said in one line), instead of refusing a first short run."""
     steps = _flag(argv, "--steps") if argv[:1] == ["train"] else None
-    if (steps is None or not steps.isdigit() or int(steps) >= Config.eval_every
+    if (steps is None or not steps.isdigit() or not 0 < int(steps) < Config.eval_every
             or _flag(argv, "--eval-every") is not None):
         return argv
     print(f"npvdqn: --steps {int(steps):,} is below the default --eval-every "
           f"{Config.eval_every:,}: one evaluation, at the end (give --eval-every for more)",
           file=sys.stderr)
     return [*argv, "--eval-every", steps]
+
+
+def _number_flags(command) -> dict[str, type]:
+    """The flags of `command` that take an int or a float (its Config's fields too), by flag."""
+    function = command.func if isinstance(command, functools.partial) else command
+    try:
+        hints = typing.get_type_hints(function)
+    except (NameError, TypeError):
+        return {}
+    if any(hint is Config for hint in hints.values()):
+        hints = {**hints, **typing.get_type_hints(Config)}
+    flags = {}
+    for name, hint in hints.items():
+        kinds = set(typing.get_args(hint) or (hint,)) - {type(None)}
+        if kinds in ({int}, {float}):
+            flags["--" + name.replace("_", "-")] = kinds.pop()
+    return flags
+
+
+def _numbers_the_parser_rejects(argv: list[str], commands: dict) -> None:
+    """A number flag whose value is not one of its type (`--steps 1e12`, `--lr abc`): refused
+    in one line naming the flag as typed (the parser's own refusal is a box of many lines)."""
+    command = commands.get(argv[0]) if argv else None
+    for flag, kind in (_number_flags(command) if command else {}).items():
+        value = _flag(argv, flag)
+        if value is None:
+            continue
+        try:
+            kind(value)
+        except ValueError:
+            raise ConfigError(flag, value, "must be an integer, written in digits" if kind is int
+                              else "must be a number") from None
 
 
 def _preset(argv: list[str]) -> tuple[list[str], dict]:
@@ -289,6 +322,7 @@ def _main(argv: list[str] | None) -> int:
     try:
         _short_discounts_need_short_heads(argv)
         argv, commands = _preset(argv)
+        _numbers_the_parser_rejects(argv, commands)
         tyro.extras.subcommand_cli_from_dict(commands, prog="npvdqn", args=argv)
     except (ConfigError, OutputDirError, ReproduceError, CheckpointError,
             RunFolderError, WorkerLost) as error:

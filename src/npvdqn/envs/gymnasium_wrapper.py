@@ -2,9 +2,11 @@
 
 ``GymnasiumEnv`` runs any of our gymnax-style environments one step at a time behind the
 ``gymnasium.Env`` API; ``PatrolGridGymnasium`` is the class behind the registered id
-``npvdqn/PatrolGrid-v0``.
+``npvdqn/PatrolGrid-v0``. ``make_quietly`` is ``gymnasium.make`` for the names users give
+(``gymnasium:ID``, ``toytext:ID``).
 """
 
+import warnings
 from typing import Any
 
 import gymnasium
@@ -14,6 +16,19 @@ import numpy as np
 from gymnasium import spaces
 
 from npvdqn.envs.gridworld import PatrolGrid, PatrolGridParams, check_params
+
+
+def make_quietly(env_id: str, **arguments) -> gymnasium.Env:
+    """``gymnasium.make(env_id, **arguments)``, its warnings held until it succeeds: a name it
+    refuses is then said in the caller's one line, without Gymnasium's warning about the same
+    name before it (``Taxi-v3``: "out of date", then the error that v3 is deprecated)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        env = gymnasium.make(env_id, **arguments)
+    for warning in caught:
+        warnings.warn_explicit(warning.message, warning.category, warning.filename,
+                               warning.lineno)
+    return env
 
 
 class GymnasiumEnv(gymnasium.Env):

@@ -19,12 +19,12 @@ start distribution (backward induction over the table): the "best" a study norma
 
 from __future__ import annotations
 
-import gymnasium
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from npvdqn.envs.gymnasium_wrapper import make_quietly
 from npvdqn.envs.gymnax_adapter import parse_gymnax_id
 from npvdqn.errors import ConfigError
 
@@ -110,7 +110,7 @@ def make_gymnasium_table(spec: str):
     name = TOYTEXT_PREFIX + spec
     env_id, arguments = parse_gymnax_id(spec, prefix=TOYTEXT_PREFIX)
     try:
-        env = gymnasium.make(env_id, **arguments)
+        env = make_quietly(env_id, **arguments)
     except Exception as error:  # noqa: BLE001 (Gymnasium's errors are of many kinds)
         raise ConfigError("env", name, f"gymnasium.make failed: {error}") from None
     if not hasattr(env.unwrapped, "P") or not hasattr(env.unwrapped, "initial_state_distrib"):

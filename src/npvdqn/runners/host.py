@@ -50,6 +50,7 @@ from jax.flatten_util import ravel_pytree
 from npvdqn.config import Config
 from npvdqn.core.agent import make_agent
 from npvdqn.core.schedules import epsilon_at
+from npvdqn.envs.gymnasium_wrapper import make_quietly
 from npvdqn.envs.registry import GYMNASIUM_PREFIX
 from npvdqn.errors import CheckpointError, ConfigError
 from npvdqn.runners.base import (
@@ -90,7 +91,7 @@ def spaces(config: Config) -> Spaces:
     """The config's Gymnasium env's spaces; ConfigError if it cannot be made or its spaces are
     not supported."""
     try:
-        env = gymnasium.make(env_id(config))
+        env = make_quietly(env_id(config))
     except (gymnasium.error.Error, ImportError) as error:
         raise ConfigError("env", config.env, f"Gymnasium cannot make it ({error})") from error
     try:
