@@ -7,6 +7,7 @@ from __future__ import annotations
 import copy
 import json
 import pathlib
+import shutil
 import tomllib
 
 import pytest
@@ -124,6 +125,7 @@ def _edited(edit) -> dict:
      "invalid agents[dqn].lr on acrobot-v1 with tuning.grid[0]=-1.0"),
     (lambda s: s.update(tuning={"agent": "dqn", "seeds": 1, "metric": ["final", "auc"],
                                 "grid": [{"lr": 1e-3}]}), "invalid tuning.metric"),
+    (lambda s: s.update(seeds=1), "invalid spec.seeds=1: must be an integer >= 2"),
 ])
 def test_a_bad_spec_is_refused_naming_it(edit, words):
     with pytest.raises(ConfigError) as error:
@@ -227,6 +229,16 @@ def test_a_small_spec_study_end_to_end(tmp_path, capsys):
     assert (out / "report.md").read_text().split("## Settings")[0] == before
     assert main(["report", "--out", str(out)]) == 0
     assert (out / "report.md").read_text().split("## Settings")[0] == before
+    # A cell gone: the report names it and stays as it was (it reports complete studies only).
+    shutil.rmtree(out / "runs" / "cartpole" / "npv")
+    written = (out / "report.md").read_bytes()
+    capsys.readouterr()
+    assert main(["report", "--out", str(out)]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"npvdqn: error: invalid out='{out}': cell cartpole/npv is missing (no "
+        f"{out / 'runs' / 'cartpole' / 'npv'}); run the study again to train it: a report needs "
+        "every cell"]
+    assert (out / "report.md").read_bytes() == written
 
 
 def test_the_core_study_file_trains_the_core_study_s_cells():

@@ -43,6 +43,8 @@ import math
 import os
 import re
 import shutil
+import signal
+import threading
 import time
 import tomllib
 from dataclasses import dataclass
@@ -56,7 +58,7 @@ import tyro
 from npvdqn.config import Config, ConfigError
 from npvdqn.io.folders import check_output_dir, is_complete, read_run
 from npvdqn.util.cluster import reach
-from npvdqn.util.lock import holds_folder
+from npvdqn.util.lock import holds_folder, lent_env
 
 SECTIONS = ("base", "grid", "random", "sweep")
 SWEEP_KEYS = ("num_samples", "seed")
@@ -272,13 +274,17 @@ def start_ray(address: str | None, num_cpus: int | None, *,
         from npvdqn.util.cluster import ray_messages_to
 
         ray_messages_to(log_file)
+    env_vars = {**(env_vars or {}), **lent_env()}  # the tasks may write in the held folders
     light = dict(include_dashboard=False, log_to_driver=False, configure_logging=False,
                  runtime_env={"env_vars": env_vars} if env_vars else None)
+    on_sigterm = signal.getsignal(signal.SIGTERM)
     if address:
         ray.init(address=address, **light)
     else:
         ray.init(num_cpus=num_cpus or os.cpu_count() or 1,
                  object_store_memory=100 * 1024**2, **light)  # trials pass no arrays
+    if on_sigterm is not None and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, on_sigterm)  # Ray's exits without a word (npvdqn.cli)
 
 
 def run_trials(trials: list[Trial], out: Path, *, address: str | None = None,
