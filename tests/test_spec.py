@@ -239,6 +239,14 @@ def test_a_small_spec_study_end_to_end(tmp_path, capsys):
         f"{out / 'runs' / 'cartpole' / 'npv'}); run the study again to train it: a report needs "
         "every cell"]
     assert (out / "report.md").read_bytes() == written
+    # A tuning record whose choice is no point of the grid: refused, the report as it was.
+    record = json.loads((out / "tuning.json").read_text())
+    record["cartpole"]["settings"] = {"lr": 0.7}
+    (out / "tuning.json").write_text(json.dumps(record))
+    assert main(["report", "--out", str(out)]) == 2
+    assert "the choice for cartpole ({'lr': 0.7}) is no point of the spec's tuning grid" in \
+        capsys.readouterr().err
+    assert (out / "report.md").read_bytes() == written
 
 
 def test_the_core_study_file_trains_the_core_study_s_cells():
