@@ -217,6 +217,16 @@ def test_a_first_short_run_evaluates_once_at_the_end(tmp_path, capsys):
     assert pd.read_csv(out / "evals.csv")["step"].unique().tolist() == [1500]
 
 
+def test_a_short_run_refused_for_another_reason_says_only_that(tmp_path, capsys):
+    """--steps 1000 is below the default learning_starts: its error line alone, not the
+    short-run line before it."""
+    out = tmp_path / "run"
+    assert main(["train", "--steps", "1000", "--out", str(out)]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        "npvdqn: error: invalid steps=1000: must be an integer >= 1001 (learning_starts + 1)"]
+    assert not out.exists()
+
+
 @pytest.mark.parametrize("quiet", [True, False])
 def test_the_summary_line_is_printed_with_or_without_the_bar(tmp_path, capsys, quiet):
     """--quiet drops the progress bar only; off a terminal the bar is one whole line, not cut

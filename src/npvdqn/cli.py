@@ -63,6 +63,8 @@ def train(config: Annotated[Config, tyro.conf.OmitArgPrefixes], out: Path = Path
             one; a gymnasium: env runs in this process, so 0 or 1). Results are the same for
             any number.
     """
+    while _SHORT_RUN:
+        print(_SHORT_RUN.pop(), file=sys.stderr)
     if resume is not None:
         _refuse_flags_with_resume(config, out)
         out = run_folder(resume)  # a checkpoint folder given: its run folder
@@ -217,10 +219,15 @@ def _short_runs_evaluate_at_the_end(argv: list[str]) -> list[str]:
     if (steps is None or not steps.isdigit() or not 0 < int(steps) < Config.eval_every
             or _flag(argv, "--eval-every") is not None):
         return argv
-    print(f"npvdqn: --steps {int(steps):,} is below the default --eval-every "
-          f"{Config.eval_every:,}: one evaluation, at the end (give --eval-every for more)",
-          file=sys.stderr)
+    _SHORT_RUN.append(f"npvdqn: --steps {int(steps):,} is below the default --eval-every "
+                      f"{Config.eval_every:,}: one evaluation, at the end (give --eval-every "
+                      "for more)")
     return [*argv, "--eval-every", steps]
+
+
+_SHORT_RUN: list[str] = []
+"""The short-run line, said by `train` once its config is valid (a refused config gets its
+one error line alone)."""
 
 
 def _number_flags(command) -> dict[str, type]:
@@ -314,6 +321,7 @@ def main(argv: list[str] | None = None) -> int:
 def _main(argv: list[str] | None) -> int:
     enable_compilation_cache()
     warnings.formatwarning = _one_line_warning
+    _SHORT_RUN.clear()
     argv = _short_runs_evaluate_at_the_end(sys.argv[1:] if argv is None else list(argv))
     missing = _missing_extras(argv)
     if missing:
