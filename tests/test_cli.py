@@ -20,15 +20,21 @@ TINY = ["--steps", "1200", "--learning-starts", "600", "--eval-every", "600",
         "--eval-episodes", "1", "--seeds", "2", "--quiet"]
 
 
-def test_train_writes_the_run_folder(tmp_path):
+def test_train_writes_the_run_folder(tmp_path, monkeypatch):
     out = tmp_path / "run"
+    # The provenance is the one taken as the training starts, not after it (a checkout that
+    # moves during a long run must not rename the code that ran).
+    made = {"versions": {"jax": "0.10.2"}}
+    monkeypatch.setattr(api, "provenance", lambda: {**made, "git_commit": "at-start"})
+    monkeypatch.setattr("npvdqn.io.summary.provenance",
+                        lambda: {**made, "git_commit": "at-the-end"})
     assert main(["train", "--env", "gridworld", "--algo", "npv", "--gamma-short", "0.8",
                  "--grid-max-steps", "100", "--out", str(out), *TINY]) == 0
     assert {p.name for p in out.iterdir()} == {"config.json", "episodes.csv", "evals.csv",
                                                "train_log.csv", "summary.json", "checkpoint"}
     meta = json.loads((out / "config.json").read_text())
     assert meta["config"]["gamma_short"] == [0.8] and meta["config"]["env"] == "gridworld"
-    assert meta["versions"]["jax"] and "git_commit" in meta
+    assert meta["versions"]["jax"] and meta["git_commit"] == "at-start"
     episodes = pd.read_csv(out / "episodes.csv")
     assert set(episodes["seed"]) == {0, 1}
     # Refused without --overwrite, and the folder is untouched.

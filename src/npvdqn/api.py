@@ -28,6 +28,7 @@ from npvdqn.errors import (
 from npvdqn.io.checkpoint import Checkpoint, Checkpointer, load_for_resume, place_for_resume
 from npvdqn.io.divergence import describe_bad_value, first_bad_value
 from npvdqn.io.folders import RunPlace, place_for
+from npvdqn.io.provenance import provenance
 from npvdqn.io.summary import from_output
 from npvdqn.io.tables import RunResult
 from npvdqn.runners import PeriodObserver, PeriodOutput, Runner, make_runner
@@ -168,6 +169,7 @@ def _train(runner: Runner, place: RunPlace | None, *, progress: bool,
     saver = Checkpointer(runner, work, resumed=start_from) if checkpoints else None
     bar = _ProgressBar(config) if progress else None
     observers = [watch, *([saver] if saver else []), *observers, *([bar.update] if bar else [])]
+    made_by = provenance()  # the commit and versions that start the training
     try:
         with bar or contextlib.nullcontext():
             output, timings = runner.run(observers=observers, start_from=start_from)
@@ -186,7 +188,7 @@ def _train(runner: Runner, place: RunPlace | None, *, progress: bool,
         raise WorkerLost(f"{error}; {stopped}") from None
     except OSError as error:  # a checkpoint could not be written (disk full, ...)
         raise _cannot_write(config, place, error, saver) from None
-    result = from_output(config, output, timings)
+    result = from_output(config, output, timings, made_by)
     if place:
         # Observers that write into `work` while training (checkpoints) name what they wrote.
         keep = tuple(entry for observe in observers for entry in getattr(observe, "writes", ()))

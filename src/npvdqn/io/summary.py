@@ -48,11 +48,14 @@ def summarize(config: Config, episodes: pd.DataFrame, evals: pd.DataFrame,
     }
 
 
-def from_output(config: Config, output, timings: dict | None = None) -> RunResult:
-    """Turn the arrays that `train` returns into the run's tables and summary."""
+def from_output(config: Config, output, timings: dict | None = None,
+                made_by: dict | None = None) -> RunResult:
+    """Turn the arrays that `train` returns into the run's tables and summary; `made_by`: the
+    provenance taken when the training started (the checkout may change during a long run),
+    else now."""
     timings = timings or {}
     episodes = episodes_table(config, output.steps)
     evals = evals_table(config, output)
     train_log = train_log_table(config, output)
     summary = summarize(config, episodes, evals, output.steps, output.metrics, timings)
-    return RunResult(config, episodes, evals, train_log, summary, provenance())
+    return RunResult(config, episodes, evals, train_log, summary, made_by or provenance())
