@@ -34,19 +34,10 @@ from npvdqn.analysis.spec_report import (
     tests_section,
     verdict,
 )
-from npvdqn.experiments.presets import POWER_FILE, POWERED_SPEC, TUNING_FILE, SuiteEnv
-from npvdqn.io.tables import RunResult
+from npvdqn.experiments.presets import POWER_FILE, POWERED_SPEC, TUNING_FILE
 
 MARGIN = POWERED_SPEC.delta
 """The plan's equivalence margin δ (normalised)."""
-
-
-def seed_scores(run: RunResult, env: SuiteEnv, normalisation: dict) -> dict[str, np.ndarray]:
-    """{"final": [S], "auc": [S]}: the normalised metrics of each seed, in seed order (an
-    episode's score is its return or its speed, `SuiteEnv.episode_scores`)."""
-    _, curves = scores.greedy_curves(run, env.episode_scores)
-    normalised = scores.normalise(curves, normalisation[env.name])
-    return {"final": normalised[:, -1], "auc": normalised.mean(axis=1)}
 
 
 PAIRS = tuple(dict.fromkeys((h.key, h.x, h.y) for h in POWERED_SPEC.hypotheses))

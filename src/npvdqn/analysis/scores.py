@@ -38,6 +38,15 @@ def normalise(values, entry: dict) -> np.ndarray:
     return (np.asarray(values, dtype=float) - entry["random"]) / (entry["best"] - entry["random"])
 
 
+def seed_scores(run: RunResult, env, normalisation: dict) -> dict[str, np.ndarray]:
+    """{"final": [S], "auc": [S]}: the normalised metrics of each seed, in seed order; `env`
+    (a `SuiteEnv` or a spec's `EnvSpec`) names its normalisation entry and scores an episode
+    (its return or its speed, `episode_scores`)."""
+    _, curves = greedy_curves(run, env.episode_scores)
+    normalised = normalise(curves, normalisation[env.name])
+    return {"final": normalised[:, -1], "auc": normalised.mean(axis=1)}
+
+
 def last_q(run: RunResult) -> float:
     """Q's mean predicted value of the taken actions in the last training bin, seed mean."""
     return float(run.train_log.groupby("seed")["q_mean_long"].last().mean())

@@ -30,7 +30,7 @@ import numpy as np
 
 from npvdqn.analysis import powered as analysis
 from npvdqn.analysis import stats
-from npvdqn.analysis.scores import METRICS
+from npvdqn.analysis.scores import METRICS, seed_scores
 from npvdqn.config import ConfigError
 from npvdqn.errors import Interrupted, RunFolderError
 from npvdqn.experiments.presets import (
@@ -96,7 +96,7 @@ def _run(cells: list[Cell], out: Path, record: dict) -> None:
 
 
 def _means(cell: Cell, out: Path, normalisation: dict) -> dict:
-    scores = analysis.seed_scores(read_run(cell.path(out)), cell.env, normalisation)
+    scores = seed_scores(read_run(cell.path(out)), cell.env, normalisation)
     return {metric: float(np.mean(values)) for metric, values in scores.items()}
 
 
@@ -197,7 +197,7 @@ def power(envs: list[SuiteEnv], out: Path, tuning: dict, normalisation: dict, *,
     for env in confirmatory:
         dqn_run = read_run(Path(out) / TUNING / env.name / tuning[env.name]["chosen"])
         npv_run = read_run(Path(out) / PILOT / env.name / "npv")
-        dqn, npv = (analysis.seed_scores(r, env, normalisation) for r in (dqn_run, npv_run))
+        dqn, npv = (seed_scores(r, env, normalisation) for r in (dqn_run, npv_run))
         variances[env.name] = {m: float(np.mean([np.var(dqn[m], ddof=1),
                                                  np.var(npv[m], ddof=1)]))
                                for m in METRICS}

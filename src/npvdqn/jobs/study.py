@@ -349,8 +349,8 @@ def _recorded_tuning(out: Path, spec: StudySpec) -> dict:
     record = read_stage(out, TUNING_FILE)
     tuned = {}
     for env in spec.environments:
-        settings = record.get(env.name, {}).get("settings") \
-            if isinstance(record.get(env.name), dict) else None
+        entry = record.get(env.name)
+        settings = entry.get("settings") if isinstance(entry, dict) else None
         if settings not in spec.tuning.grid:
             raise RunFolderError(f"{out / TUNING_FILE}: the choice for {env.name} "
                                  f"({settings}) is no point of the spec's tuning grid; run the "
@@ -554,15 +554,6 @@ def _run_stage(cells: list[Cell], out: Path, record: dict, stage: str) -> None:
                              "the same command again to retry them")
 
 
-def _normalised_curves(cell: Cell, env: EnvSpec, out: Path, normalisation: dict) -> np.ndarray:
-    """A finished cell's normalised greedy curve per seed [S, P], as the report scores it."""
-    from npvdqn.analysis.scores import greedy_curves, normalise
-
-    raw = greedy_curves(read_run(cell.path(out)), env.episode_scores if env.score_limit
-                        else None)[1]
-    return normalise(raw, normalisation[env.name])
-
-
 def _spec_tuning(spec: StudySpec, out: Path, normalisation: dict, record: dict) -> dict:
     """The tuning stage, where the spec has one: its agent on every grid point of each
     environment (`tuning/<env>/grid-<i>`, seeds from SPEC_TUNING_SEED); the point of the
@@ -572,6 +563,8 @@ def _spec_tuning(spec: StudySpec, out: Path, normalisation: dict, record: dict) 
     tuning = spec.tuning
     if tuning is None:
         return {}
+    from npvdqn.analysis.scores import seed_scores
+
     agent = spec.agent(tuning.agent)
     trials = {env.name: [Cell(_spec_env(env), f"grid-{i}",
                               spec.config(env, agent, seeds=tuning.seeds, seed=SPEC_TUNING_SEED,
@@ -583,10 +576,9 @@ def _spec_tuning(spec: StudySpec, out: Path, normalisation: dict, record: dict) 
     for env in spec.environments:
         points = []
         for cell, settings in zip(trials[env.name], tuning.grid, strict=True):
-            curves = _normalised_curves(cell, env, out, normalisation)
+            per_seed = seed_scores(read_run(cell.path(out)), env, normalisation)
             points.append({"point": cell.agent, "settings": settings,
-                           "final": float(curves[:, -1].mean()),
-                           "auc": float(curves.mean(axis=1).mean())})
+                           **{m: float(v.mean()) for m, v in per_seed.items()}})
         best = max(points, key=lambda p: p[tuning.metric])  # max keeps the first of a tie
         table[env.name] = {"agent": tuning.agent, "metric": tuning.metric, "grid": points,
                            "chosen": best["point"], "settings": best["settings"],
@@ -619,6 +611,7 @@ def _spec_seeds(spec: StudySpec, out: Path, normalisation: dict, record: dict,
     if not rule.pilot:
         return rule.count
     from npvdqn.analysis import stats
+    from npvdqn.analysis.scores import seed_scores
 
     agents = tuple(dict.fromkeys(a for h in spec.hypotheses for a in (h.x, h.y)))
     cells = _spec_cells(spec, rule.pilot, seed=SPEC_PILOT_SEED, stage=SPEC_PILOT, agents=agents,
@@ -629,8 +622,7 @@ def _spec_seeds(spec: StudySpec, out: Path, normalisation: dict, record: dict,
         for env in spec.environments:
             per_agent = []
             for cell in (c for c in cells if c.env.name == env.name):
-                curves = _normalised_curves(cell, env, out, normalisation)
-                values = curves[:, -1] if metric == "final" else curves.mean(axis=1)
+                values = seed_scores(read_run(cell.path(out)), env, normalisation)[metric]
                 per_agent.append(float(np.var(values, ddof=1)))
             variances.setdefault(metric, {})[env.name] = float(np.mean(per_agent))
     families = [h.family for h in spec.hypotheses]
