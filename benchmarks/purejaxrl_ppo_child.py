@@ -15,11 +15,13 @@ REQUEST_JSON: {"path" (ppo.py), "config" (the dict its `make_train` takes), "see
   calls after one compiled call, "compile_seconds"}.
 
 Curves train one seed per call of `make_train` compiled once for one key, as `ppo.py`'s own
-`__main__` does, and not `ppo.py`'s vmap over keys: with jax/jaxlib 0.10.2 on this CPU the
-vmapped program of 2 seeds never finishes once it runs 100 updates (51,200 CartPole steps; at
-40 updates it does): every XLA thread waits and none computes. A seed's curve does not depend
-on which seeds share its program, so the curves are PureJaxRL's; speed at several seeds
-needs the vmapped program, and runs where the installed JAX finishes it.
+`__main__` does, and not `ppo.py`'s vmap over keys: with jax/jaxlib 0.10.2 on this CPU and
+XLA's concurrency-optimised scheduler on (XLA's default), the vmapped program of 2 seeds never
+finishes once it runs 100 updates (51,200 CartPole steps; at 40 updates it does): every XLA
+thread waits and none computes. The curves were made so, and a seed's curve does not depend on
+which seeds share its program. This process inherits its parent's XLA_FLAGS, which hold
+npvdqn's flag that turns the scheduler off (`npvdqn.runners.threads.no_scheduler_hang`); with it
+the vmapped program of several seeds finishes, as speed at several seeds needs.
 """
 
 from __future__ import annotations

@@ -10,7 +10,13 @@ import sys
 import jax
 import pytest
 
-from npvdqn.runners.threads import ONE_THREAD_XLA_FLAGS, one_thread_environment, one_xla_thread
+from npvdqn.runners.threads import (
+    NO_SCHEDULER_HANG_FLAG,
+    ONE_THREAD_XLA_FLAGS,
+    no_scheduler_hang,
+    one_thread_environment,
+    one_xla_thread,
+)
 
 # In a fresh interpreter: the XLA pool's threads, XLA_FLAGS and every thread's cores after
 # make_runner, and the cores before it (a thread that ends while it is read is skipped).
@@ -40,7 +46,8 @@ def test_a_one_process_run_gets_one_xla_thread_and_keeps_its_cores():
     assert done.returncode == 0, done.stderr[-3000:]
     probe = json.loads(done.stdout.splitlines()[-1])
     assert probe["xla_threads"] == 1  # the default is one per core (2 or more here)
-    assert probe["flags"] == f"--xla_cpu_enable_fast_math=false {ONE_THREAD_XLA_FLAGS}"
+    assert probe["flags"] == (f"--xla_cpu_enable_fast_math=false {NO_SCHEDULER_HANG_FLAG} "
+                              f"{ONE_THREAD_XLA_FLAGS}")
     assert probe["thread_cores"] == [probe["cores"]]  # no thread left pinned to one core
 
 
@@ -59,3 +66,34 @@ def test_a_child_gets_the_users_flags_and_one_threads_once(monkeypatch):
     assert one_thread_environment()["XLA_FLAGS"] == ONE_THREAD_XLA_FLAGS
     monkeypatch.delenv("XLA_FLAGS")
     assert one_thread_environment()["XLA_FLAGS"] == ONE_THREAD_XLA_FLAGS
+
+
+IMPORT_PROBE = """
+import json, os, npvdqn
+from jax._src import xla_bridge
+print(json.dumps([os.environ.get("XLA_FLAGS"), xla_bridge.backends_are_initialized()]))
+"""
+
+
+@pytest.mark.parametrize(("flags", "after"), [
+    (None, NO_SCHEDULER_HANG_FLAG),
+    ("--xla_cpu_enable_fast_math=false",
+     f"--xla_cpu_enable_fast_math=false {NO_SCHEDULER_HANG_FLAG}"),
+    ("--xla_cpu_enable_concurrency_optimized_scheduler=true",  # the user's own choice stays
+     "--xla_cpu_enable_concurrency_optimized_scheduler=true"),
+])
+def test_importing_npvdqn_turns_the_hanging_scheduler_off_before_the_backend_starts(flags, after):
+    env = {key: value for key, value in os.environ.items() if key != "XLA_FLAGS"}
+    if flags is not None:
+        env["XLA_FLAGS"] = flags
+    done = subprocess.run([sys.executable, "-c", IMPORT_PROBE], env=env, capture_output=True,
+                          text=True)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert json.loads(done.stdout) == [after, False]  # importing npvdqn starts no backend
+
+
+def test_a_started_backend_keeps_its_flags(monkeypatch):
+    jax.numpy.zeros(1).block_until_ready()
+    monkeypatch.setenv("XLA_FLAGS", "")
+    assert no_scheduler_hang() is False
+    assert os.environ["XLA_FLAGS"] == ""

@@ -7,8 +7,14 @@
     returns, lengths = npvdqn.greedy_episodes(policy, episodes=5)
     npvdqn.render_gif(policy.config, npvdqn.greedy_rollout(policy), "grid.gif")
 
-Importing the package registers the patrol gridworld with Gymnasium as `npvdqn/PatrolGrid-v0`.
+Importing the package registers the patrol gridworld with Gymnasium as `npvdqn/PatrolGrid-v0`
+and, before JAX's backend starts, turns off an XLA CPU scheduler that can hang a run
+(`npvdqn.runners.threads.no_scheduler_hang`; the flag goes into XLA_FLAGS).
 """
+
+from npvdqn.runners.threads import no_scheduler_hang
+
+no_scheduler_hang()  # before any import below could start JAX's backend
 
 from npvdqn import envs  # noqa: F401  (registers npvdqn/PatrolGrid-v0)
 from npvdqn.api import resume, train

@@ -13,6 +13,15 @@ their programs are compiled (`pin_threads`).
 The thread count cannot change once the backend exists, so `one_xla_thread` acts only
 before JAX's first computation; a seed's numbers do not depend on the thread count (the
 worker-split tests check it).
+
+XLA's concurrency-optimised scheduler is off in every npvdqn process (`no_scheduler_hang`, at
+`import npvdqn`, through XLA_FLAGS: as a program's own compiler option it does not take). With
+it on, jax 0.10.2's CPU runtime sometimes stops for good in a program of a vmapped scan: every
+XLA thread waits on a result none computes, at one thread or many. PureJaxRL's `ppo.py`,
+`jax.jit(jax.vmap(make_train(config)))` over 2 keys at 51,200 CartPole transitions, stops
+every time with it on and ends in 2 s with it off; npvdqn's own runs and tests stopped now and
+then. The scheduler only orders a program's independent instructions, so a run's bits are the
+same either way (`benchmarks/committed_bits.py`).
 """
 
 from __future__ import annotations
@@ -24,6 +33,22 @@ from jax._src import xla_bridge
 
 # One Eigen thread as well: the product kernels then never wait for a second thread.
 ONE_THREAD_XLA_FLAGS = "--xla_cpu_multi_thread_eigen=false"
+
+
+NO_SCHEDULER_HANG_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
+"""The XLA flag that turns the concurrency-optimised CPU scheduler off (see above)."""
+
+
+def no_scheduler_hang() -> bool:
+    """Add NO_SCHEDULER_HANG_FLAG to XLA_FLAGS before JAX's backend starts (it reads the flags
+    once); False where the backend has started or XLA_FLAGS already names the scheduler (a
+    user's own choice is kept). Child processes inherit it with the environment."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if xla_bridge.backends_are_initialized() or \
+            "xla_cpu_enable_concurrency_optimized_scheduler" in flags:
+        return False
+    os.environ["XLA_FLAGS"] = f"{flags} {NO_SCHEDULER_HANG_FLAG}".strip()
+    return True
 
 
 def with_one_thread_flags(flags: str) -> str:
