@@ -92,8 +92,17 @@ def test_importing_npvdqn_turns_the_hanging_scheduler_off_before_the_backend_sta
     assert json.loads(done.stdout) == [after, False]  # importing npvdqn starts no backend
 
 
-def test_a_started_backend_keeps_its_flags(monkeypatch):
+def test_a_started_backend_warns_and_gives_the_flag_to_children_only(monkeypatch):
     jax.numpy.zeros(1).block_until_ready()
-    monkeypatch.setenv("XLA_FLAGS", "")
-    assert no_scheduler_hang() is False
-    assert os.environ["XLA_FLAGS"] == ""
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_enable_fast_math=false")
+    with pytest.warns(RuntimeWarning, match="backend started before `import npvdqn`"):
+        assert no_scheduler_hang() is False
+    assert os.environ["XLA_FLAGS"] == f"--xla_cpu_enable_fast_math=false {NO_SCHEDULER_HANG_FLAG}"
+
+
+def test_a_process_that_computed_before_importing_npvdqn_is_warned_once():
+    code = "import jax; jax.numpy.zeros(1).block_until_ready(); import npvdqn, npvdqn.runners"
+    env = {key: value for key, value in os.environ.items() if key != "XLA_FLAGS"}
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stderr.count("backend started before `import npvdqn`") == 1

@@ -9,7 +9,8 @@
 
 Importing the package registers the patrol gridworld with Gymnasium as `npvdqn/PatrolGrid-v0`
 and, before JAX's backend starts, turns off an XLA CPU scheduler that can hang a run
-(`npvdqn.runners.threads.no_scheduler_hang`; the flag goes into XLA_FLAGS).
+(`npvdqn.runners.threads.no_scheduler_hang`; the flag goes into XLA_FLAGS; where the backend
+has started already, a warning says so).
 """
 
 from npvdqn.runners.threads import no_scheduler_hang

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import warnings
 
 from jax._src import xla_bridge
 
@@ -40,14 +41,22 @@ NO_SCHEDULER_HANG_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false
 
 
 def no_scheduler_hang() -> bool:
-    """Add NO_SCHEDULER_HANG_FLAG to XLA_FLAGS before JAX's backend starts (it reads the flags
-    once); False where the backend has started or XLA_FLAGS already names the scheduler (a
-    user's own choice is kept). Child processes inherit it with the environment."""
+    """Add NO_SCHEDULER_HANG_FLAG to XLA_FLAGS (XLA reads it once, when JAX's backend starts;
+    child processes inherit it with the environment); True where it is in effect in this
+    process. XLA_FLAGS that already name the scheduler are the user's choice, kept as they
+    are. Where the backend has started, the flag is added for child processes only and a
+    warning says that this process keeps XLA's scheduler."""
     flags = os.environ.get("XLA_FLAGS", "")
-    if xla_bridge.backends_are_initialized() or \
-            "xla_cpu_enable_concurrency_optimized_scheduler" in flags:
+    if "xla_cpu_enable_concurrency_optimized_scheduler" in flags:
         return False
     os.environ["XLA_FLAGS"] = f"{flags} {NO_SCHEDULER_HANG_FLAG}".strip()
+    if xla_bridge.backends_are_initialized():
+        warnings.warn("JAX's backend started before `import npvdqn`, so this process keeps "
+                      "XLA's concurrency-optimised CPU scheduler, with which jax 0.10.2 can "
+                      "hang a run; import npvdqn first or set XLA_FLAGS="
+                      f"{NO_SCHEDULER_HANG_FLAG} (docs/speed.md, 'The XLA hang')",
+                      RuntimeWarning, stacklevel=2)
+        return False
     return True
 
 
