@@ -21,7 +21,7 @@ XLA thread waits on a result none computes, at one thread or many. PureJaxRL's `
 `jax.jit(jax.vmap(make_train(config)))` over 2 keys at 51,200 CartPole transitions, stops
 every time with it on and ends in 2 s with it off; npvdqn's own runs and tests stopped now and
 then. The scheduler only orders a program's independent instructions, so a run's bits are the
-same either way (`benchmarks/committed_bits.py`).
+same either way (docs/speed.md, "The XLA hang": runs trained with it on and off, compared).
 """
 
 from __future__ import annotations
