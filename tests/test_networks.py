@@ -4,6 +4,8 @@ initial values and noise."""
 
 from __future__ import annotations
 
+import re
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -67,3 +69,21 @@ def test_noisy_layer_initial_bounds_and_noise_shapes():
     assert not np.allclose(noisy, mean)
     np.testing.assert_array_equal(noisy, network.apply({"params": params}, obs,
                                                        jax.random.key(1)))
+
+
+def test_noise_is_computed_once_not_again_for_each_weight():
+    # XLA's CPU fusion may copy cheap operations into every element of the operation that
+    # uses them: the noise's hash and inverse error function then ran once per weight of
+    # the 120 x 84 outer product f(ε_in) f(ε_out)ᵀ, 10-30x slower steps (scaled_noise's
+    # docstring). The compiled forward pass must hash no key inside a weight-sized fusion.
+    network = make_q_network(4, (120, 84), num_horizons=2, layout="separate",
+                             noisy_sigma0=0.5)
+    obs = jnp.ones((32, 20))
+    params = network.init(jax.random.key(0), obs[0])
+    text = (jax.jit(lambda p, key: network.apply(p, obs, key))
+            .lower(params, jax.random.key(1)).compile().as_text())
+    computations = re.split(r"\n(?=\S)", text)
+    weight_sized = [c for c in computations if c.startswith("%fused")
+                    and "120,84]" in c.splitlines()[0]]
+    assert weight_sized, "no fusion of the 120 x 84 weights to check"
+    assert not [c for c in weight_sized if " xor(" in c or "shift-left(" in c]

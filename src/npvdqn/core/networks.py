@@ -33,9 +33,16 @@ class MLP(nn.Module):
 
 
 def scaled_noise(key: jax.Array, n: int) -> jax.Array:
-    """Fortunato et al.'s factorised noise f(ε) = sign(ε)·√|ε|, ε ~ N(0, 1), shape [n]."""
+    """Fortunato et al.'s factorised noise f(ε) = sign(ε)·√|ε|, ε ~ N(0, 1), shape [n].
+
+    The noise is summed with zeros along a new axis, which changes no value: a reduction is
+    an operation XLA does not copy into the operations that use its result, so the noise is
+    computed once. Without it XLA's CPU fusion recomputed the whole chain (the key's hash and
+    the inverse error function) for every weight of each layer's outer product
+    f(ε_in) f(ε_out)ᵀ, and a noisy step ran 10 to 30 times slower (docs/family.md, "Cost")."""
     eps = jax.random.normal(key, (n,), jnp.float32)
-    return jnp.sign(eps) * jnp.sqrt(jnp.abs(eps))
+    noise = jnp.sign(eps) * jnp.sqrt(jnp.abs(eps))
+    return jnp.stack([noise, jnp.zeros_like(noise)]).sum(axis=0)
 
 
 class NoisyDense(nn.Module):
