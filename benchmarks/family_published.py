@@ -1,16 +1,17 @@
-"""The distributional members' learning checks and their published-number comparisons.
+"""The family's learning checks and their published-number comparisons.
 
-`learning`: C51, QR-DQN and Rainbow on CartPole, 2 seeds, 200,000 steps, with CleanRL's c51.py
-CartPole settings (Adam 2.5e-4, batch 128, replay 10,000, an update every 10 steps, a target
-copy every 500, ε 1 → 0.05 over half the budget, learning from step 10,000, 101 atoms on
-[−100, 100]); the check is a mean final greedy return >= 300 (docs/family.md).
+`learning`: C51, QR-DQN, Rainbow and DQN with the growing discount on CartPole, 2 seeds,
+200,000 steps, with CleanRL's c51.py CartPole settings (Adam 2.5e-4, batch 128, replay 10,000,
+an update every 10 steps, a target copy every 500, ε 1 → 0.05 over half the budget, learning
+from step 10,000; C51's and Rainbow's 101 atoms on [−100, 100]); the check is a mean final
+greedy return >= 300 (docs/family.md).
 
 `published`: members at their published references' settings and budgets, 5 seeds: C51 with
 CleanRL's c51.py model-card settings on CartPole-v1 and Acrobot-v1 (500,000 steps), QR-DQN with
-rl-baselines3-zoo's tuned Acrobot-v1 settings (100,000 steps).
+rl-baselines3-zoo's tuned Acrobot-v1 (100,000 steps) and CartPole-v1 (50,000 steps) settings.
 
-    python benchmarks/family_published.py learning [--out runs/family] [--dry-run]
-    python benchmarks/family_published.py published [--out runs/family] [--dry-run]
+    python benchmarks/family_published.py learning [--out runs/family] [--dry-run] [--rows ...]
+    python benchmarks/family_published.py published [--out runs/family] [--dry-run] [--rows ...]
 
 Each run is one `npvdqn train`; its final greedy return is summary.json's
 `final_eval_return_mean`, and this script prints one line per run.
@@ -49,6 +50,7 @@ MEMBERS = {
     "c51": ["--distributional", "c51", *SUPPORT],
     "qr": ["--distributional", "qr"],
     "rainbow": ["--preset", "rainbow", *SUPPORT],
+    "growing": ["--gamma-schedule", "growing"],  # DQN, γ growing 0.9 -> 0.99 (Config's rule)
 }
 # The published rows: (member, env, npvdqn env, steps, flags beyond the member's), each with
 # its reference's settings and budget (docs/family.md names the source of each number).
@@ -57,10 +59,20 @@ ZOO_QRDQN_ACROBOT = [  # rl-baselines3-zoo hyperparams/qrdqn.yml, Acrobot-v1 (tu
     "--batch-size", "128", "--buffer-size", "50000", "--learning-starts", "128",
     "--gamma", "0.99", "--target-update-every", "250", "--train-every", "1",
     "--exploration-fraction", "0.12", "--eps-start", "1.0", "--eps-end", "0.1", "--algo", "dqn"]
+ZOO_QRDQN_CARTPOLE = [  # rl-baselines3-zoo hyperparams/qrdqn.yml, CartPole-v1 (tuned)
+    # The zoo collects 256 steps, then takes 128 gradient steps; the target it copies every 10
+    # steps changes only after those, so once per 128 updates. Here: one update every 2 steps
+    # (the same 128 updates per 256 steps, interleaved) and a copy every 256 steps.
+    "--distributional", "qr", "--quantiles", "10", "--hidden", "256", "256", "--lr", "2.3e-3",
+    "--batch-size", "64", "--buffer-size", "100000", "--learning-starts", "1000",
+    "--gamma", "0.99", "--target-update-every", "256", "--train-every", "2",
+    "--exploration-fraction", "0.16", "--eps-start", "1.0", "--eps-end", "0.04",
+    "--algo", "dqn"]
 PUBLISHED = [
     ("c51", "cartpole", "cartpole", 500_000, [*MEMBERS["c51"], *CLEANRL_C51]),
     ("c51", "acrobot", "gymnax:Acrobot-v1", 500_000, [*MEMBERS["c51"], *CLEANRL_C51]),
     ("qr", "acrobot", "gymnax:Acrobot-v1", 100_000, ZOO_QRDQN_ACROBOT),
+    ("qr", "cartpole", "cartpole", 50_000, ZOO_QRDQN_CARTPOLE),
 ]
 
 
@@ -83,13 +95,22 @@ def commands(kind: str, out: Path) -> list[tuple[Path, list[str]]]:
 
 
 def main(kind: Annotated[str, tyro.conf.Positional], out: Path = Path("runs/family"),
-         dry_run: bool = False) -> None:
-    """Run (or with --dry-run print) every run of `kind` (`learning` or `published`)."""
+         dry_run: bool = False, rows: tuple[str, ...] = ()) -> None:
+    """Run (or with --dry-run print) every run of `kind` (`learning` or `published`); `rows`
+    keeps only the runs whose folder name is listed (`qr-cartpole`, `c51`, ...)."""
     if kind not in ("learning", "published"):
         print(f"family_published: invalid kind={kind!r}: allowed: learning, published",
               file=sys.stderr)
         sys.exit(2)
-    for folder, argv in commands(kind, out):
+    runs = commands(kind, out)
+    unknown = sorted(set(rows) - {folder.name for folder, _ in runs})
+    if unknown:
+        print(f"family_published: invalid rows={unknown[0]!r}: allowed: "
+              f"{', '.join(folder.name for folder, _ in runs)}", file=sys.stderr)
+        sys.exit(2)
+    for folder, argv in runs:
+        if rows and folder.name not in rows:
+            continue
         print("npvdqn " + " ".join(argv), flush=True)
         if dry_run:
             continue
