@@ -35,11 +35,19 @@ def categorical_projection(values: jax.Array, probs: jax.Array, support: jax.Arr
     """The L2 projection (Bellemare et al.'s Φ) of the distribution with probability `probs`
     [Z'] on atoms `values` [Z'] onto the evenly spaced `support` [Z]: each atom's mass, after
     clipping it to [support[0], support[-1]], is split between its two neighbouring atoms in
-    proportion to its nearness (rlax's `categorical_l2_project` for an even support)."""
+    proportion to its nearness (rlax's `categorical_l2_project` for an even support).
+
+    Each atom's mass goes to its two neighbours only, added by index, rather than through a
+    dense [Z, Z'] table of nearnesses: the table's sum was most of a C51 or Rainbow update's
+    time on the CPU (docs/family.md, "Cost")."""
+    z = support.shape[0]
     delta = support[1] - support[0]
-    clipped = jnp.clip(values, support[0], support[-1])
-    nearness = jnp.clip(1.0 - jnp.abs(clipped[None, :] - support[:, None]) / delta, 0.0, 1.0)
-    return (nearness * probs[None, :]).sum(axis=-1)  # [Z]
+    position = (jnp.clip(values, support[0], support[-1]) - support[0]) / delta  # [Z'] in [0, Z-1]
+    lower = jnp.clip(jnp.floor(position), 0, z - 2)
+    upper_share = jnp.clip(position - lower, 0.0, 1.0)
+    lower = lower.astype(jnp.int32)
+    projected = jnp.zeros(z, probs.dtype).at[lower].add(probs * (1.0 - upper_share))
+    return projected.at[lower + 1].add(probs * upper_share)  # [Z]
 
 
 def categorical_target(reward_sum: jax.Array, discount: jax.Array, logits_next: jax.Array,
