@@ -14,6 +14,11 @@ A machine entry may also say `"batch_dependent": true`: there a seed's training 
 its last bits on how many seeds train beside it (seen on this project's AVX2 machine: a 3-seed
 run split 2 + 1 over two workers), so a worker split keeps episodes and evaluations exactly but
 the training log only to rounding (`batch_dependent_here`, tests/test_parallel.py).
+
+A change that alters a program's bits is registered in `results/moved_bits.json` (the rule is
+docs/bits.md): the runs it moved keep their bits only at the commit each records, where
+`train_again(run, out, src=...)` trains them with that commit's package (a git worktree), and
+are no longer compared at a later commit (`moved_by`).
 """
 
 from __future__ import annotations
@@ -21,12 +26,22 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 from npvdqn.io.provenance import cpu_model
+from npvdqn.runners.threads import with_one_thread_flags
 
 ROOT = Path(__file__).resolve().parents[3]
 MACHINES_FILE = ROOT / "results" / "bits_by_machine.json"
+MOVED_FILE = ROOT / "results" / "moved_bits.json"
+"""The changes that moved committed runs' bits, each with its runs and its check (docs/bits.md)."""
+TRAIN_AGAIN = ("import json, sys; from npvdqn.api import train; from npvdqn.config import Config; "
+               "train(Config.from_dict(json.load(open(sys.argv[1]))['config']), out=sys.argv[2])")
+"""The child that trains a stored config: only `npvdqn.api.train` and `Config.from_dict`, which
+every commit since the run folders' config.json has, so that it runs another commit's package."""
 
 
 def sha256(path: Path) -> str:
@@ -38,6 +53,76 @@ def recorded_machines() -> list[dict]:
     if not MACHINES_FILE.is_file():
         return []
     return json.loads(MACHINES_FILE.read_text())["machines"]
+
+
+def moved_changes() -> list[dict]:
+    """Every registered change that moved committed runs' bits, oldest first (none: [])."""
+    if not MOVED_FILE.is_file():
+        return []
+    return json.loads(MOVED_FILE.read_text())["changes"]
+
+
+def moved_by(run: Path) -> dict | None:
+    """The newest registered change that moved this committed run's bits, or None."""
+    key = run_key(run)
+    return next((c for c in reversed(moved_changes()) if key in c["runs"]), None)
+
+
+def train_again(run: Path, out: Path, *, src: Path | None = None) -> None:
+    """Train `run`'s config.json again into `out`, in a fresh process of one XLA thread; with
+    `src`, with the package in that folder (another commit's `src/`) instead of this one.
+    CalledProcessError, with the child's stderr, if it fails."""
+    env = dict(os.environ, XLA_FLAGS=with_one_thread_flags(os.environ.get("XLA_FLAGS", "")))
+    if src is not None:
+        env["PYTHONPATH"] = str(src)
+    subprocess.run([sys.executable, "-c", TRAIN_AGAIN, str(Path(run) / "config.json"), str(out)],
+                   check=True, capture_output=True, text=True, env=env)
+
+
+MIN_CHECK_CELLS = 3
+"""The rule's smallest subset of study cells a change trains again (docs/bits.md, step 4)."""
+EQUIVALENCE_MARGIN = 0.05
+"""The rule's widest margin for "learning did not move": the powered study's δ."""
+
+
+def _git(*args: str, root: Path) -> subprocess.CompletedProcess:
+    return subprocess.run(["git", *args], cwd=root, capture_output=True, text=True)
+
+
+def change_problems(change: dict, root: Path = ROOT) -> list[str]:
+    """What a registered change (an entry of moved_bits.json) lacks of the rule: its commit and
+    a subject that says it moves bits (checked against git where the history holds the
+    commit), committed runs that exist, checks made at its commit on at least
+    MIN_CHECK_CELLS cells of every seed that found both metrics equivalent within
+    EQUIVALENCE_MARGIN. Empty: it keeps the rule."""
+    problems, commit = [], change.get("commit", "")
+    if len(commit) != 40 or "moves the bits" not in change.get("subject", ""):
+        problems.append(f"commit {commit!r} with subject {change.get('subject')!r}: a commit "
+                        "whose subject says it moves the bits")
+    elif _git("cat-file", "-e", f"{commit}^{{commit}}", root=root).returncode == 0:
+        subject = _git("log", "-1", "--format=%s", commit, root=root).stdout.strip()
+        if subject != change["subject"]:
+            problems.append(f"{commit[:12]}'s subject is {subject!r}, not the recorded one")
+    if not change.get("runs"):
+        problems.append("no committed run: a change that moved none needs no entry")
+    problems += [f"run {run}: no config.json" for run in change.get("runs", ())
+                 if not (root / run / "config.json").is_file()]
+    if not change.get("checks"):
+        problems.append("no check that learning did not move")
+    for name in change.get("checks", ()):
+        check = json.loads((root / name).read_text())
+        if check["commit"] != commit:
+            problems.append(f"{name}: made at {check['commit']}, not at the change")
+        if len(check["cells"]) < MIN_CHECK_CELLS or check["margin"] > EQUIVALENCE_MARGIN:
+            problems.append(f"{name}: {len(check['cells'])} cells at margin {check['margin']}: "
+                            f"at least {MIN_CHECK_CELLS}, at most {EQUIVALENCE_MARGIN}")
+        for cell in check["cells"]:
+            run = root / check["study"] / "runs" / cell["cell"] / "config.json"
+            if cell["seeds"] != json.loads(run.read_text())["config"]["seeds"]:
+                problems.append(f"{name}: {cell['cell']} with {cell['seeds']} seeds, not all")
+        problems += [f"{name}: {metric} not shown equivalent (p_TOST {test['p_tost']})"
+                     for metric, test in check["tests"].items() if not test["equivalent"]]
+    return problems
 
 
 def cpu_signature() -> str:
