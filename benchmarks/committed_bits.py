@@ -20,10 +20,20 @@ differs from the one that trained it, that machine's recorded hashes (`npvdqn.io
 trains the runs with this checkout and records their hashes under that machine's name in
 `results/bits_by_machine.json`, with the commit. Record only from a commit whose code is known
 to keep the committed bits (one that passed this check where the committed runs reproduce).
+
+A run whose bits a registered change moved (`results/moved_bits.json`, docs/bits.md) is not
+compared with this checkout: it is listed as moved, with the change. It keeps its bits at the
+commit it records, which
+
+    python benchmarks/committed_bits.py --at-recorded-commit --runs RUN_FOLDER ...
+
+checks: each run is trained with the package of the commit in its config.json, checked out in a
+temporary git worktree (same Python and libraries), and compared in the same way.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import subprocess
 import sys
@@ -33,7 +43,14 @@ from pathlib import Path
 
 import tyro
 
-from npvdqn.io.committed import MACHINES_FILE, keeps_its_bits, run_key, sha256
+from npvdqn.io.committed import (
+    MACHINES_FILE,
+    keeps_its_bits,
+    moved_by,
+    run_key,
+    sha256,
+    train_again,
+)
 from npvdqn.io.provenance import git_commit
 from npvdqn.io.tables import CSV_FILES
 
@@ -63,24 +80,38 @@ RUNS = (
 )
 
 
-def retrain(run: str, out: str) -> None:
-    """The child: train `run`'s stored config into `out` (one process, one XLA thread)."""
-    from npvdqn.api import train
-    from npvdqn.config import Config
-    from npvdqn.runners.threads import one_xla_thread
+def recorded_commit(run: Path) -> str:
+    """The commit a run's config.json records; ValueError if it was trained from a dirty
+    checkout (no commit holds its code) or records none."""
+    commit = json.loads((run / "config.json").read_text()).get("git_commit")
+    if not commit or commit.endswith("+dirty"):
+        raise ValueError(f"{run} records git_commit={commit!r}: no commit holds the code that "
+                         "trained it")
+    return commit
 
-    one_xla_thread()
-    stored = json.loads((Path(run) / "config.json").read_text())["config"]
-    train(Config.from_dict(stored), out=out, workers=1)
 
-
-def retrained(run: Path) -> tuple[list[str], dict[str, str]]:
-    """Train `run`'s config again: the files that keep neither the committed bytes nor a
-    recorded machine's hashes, and the new files' hashes."""
+@contextlib.contextmanager
+def checkout(commit: str):
+    """The `src/` of `commit`, checked out in a temporary git worktree (removed afterwards)."""
     with tempfile.TemporaryDirectory() as tmp:
+        tree = Path(tmp) / "tree"
+        subprocess.run(["git", "worktree", "add", "--detach", str(tree), commit], cwd=ROOT,
+                       check=True, capture_output=True)
+        try:
+            yield tree / "src"
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=ROOT,
+                           capture_output=True)
+
+
+def retrained(run: Path, at_recorded_commit: bool = False) -> tuple[list[str], dict[str, str]]:
+    """Train `run`'s config again (with this checkout, or with the commit it records): the
+    files that keep neither the committed bytes nor a recorded machine's hashes, and the new
+    files' hashes."""
+    with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
+        src = stack.enter_context(checkout(recorded_commit(run))) if at_recorded_commit else None
         out = Path(tmp) / "run"
-        subprocess.run([sys.executable, __file__, "--child", str(run), str(out)], check=True,
-                       capture_output=True)
+        train_again(run, out, src=src)
         return keeps_its_bits(run, out, CSV_FILES), {n: sha256(out / n) for n in CSV_FILES}
 
 
@@ -99,14 +130,15 @@ def record(machine: str, hashes: dict[str, dict[str, str]]) -> None:
     MACHINES_FILE.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
 
 
-def main(runs: tuple[str, ...] = RUNS, processes: int = 2, record_as: str | None = None
-         ) -> None:
+def main(runs: tuple[str, ...] = RUNS, processes: int = 2, record_as: str | None = None,
+         at_recorded_commit: bool = False) -> None:
     """Train committed runs again and compare them byte for byte.
 
     Args:
         runs: Run folders (relative to the repository's root, or absolute).
         processes: Runs trained at the same time.
         record_as: Record the runs' hashes under this machine's name instead of comparing.
+        at_recorded_commit: Train each run with the commit its config.json records.
     """
     folders = [ROOT / run for run in runs]  # an absolute `run` stays itself
     missing = [str(f) for f in folders if not (f / "config.json").is_file()]
@@ -114,9 +146,23 @@ def main(runs: tuple[str, ...] = RUNS, processes: int = 2, record_as: str | None
         print(f"committed_bits: runs: {missing[0]} is not a run folder (it holds no "
               "config.json)", file=sys.stderr)
         sys.exit(2)
+    if at_recorded_commit:
+        try:
+            for folder in folders:
+                recorded_commit(folder)
+        except ValueError as error:
+            print(f"committed_bits: runs: {error}", file=sys.stderr)
+            sys.exit(2)
+    else:
+        for folder in [f for f in folders if moved_by(f)]:
+            change = moved_by(folder)
+            print(f"moved by {change['commit'][:12]} ({change['what']}): checked at its own "
+                  f"commit with --at-recorded-commit  {folder}", flush=True)
+        folders = [f for f in folders if not moved_by(f)]
     differing, hashes = 0, {}
     with ThreadPoolExecutor(max(1, processes)) as pool:
-        for run, (bad, new) in zip(folders, pool.map(retrained, folders), strict=True):
+        trained = pool.map(lambda f: retrained(f, at_recorded_commit), folders)
+        for run, (bad, new) in zip(folders, trained, strict=True):
             hashes[run_key(run)] = new
             if record_as is not None:
                 print(f"recorded  {run}", flush=True)
@@ -132,7 +178,4 @@ def main(runs: tuple[str, ...] = RUNS, processes: int = 2, record_as: str | None
 
 
 if __name__ == "__main__":
-    if sys.argv[1:2] == ["--child"]:
-        retrain(*sys.argv[2:4])
-    else:
-        tyro.cli(main)
+    tyro.cli(main)
