@@ -7,9 +7,10 @@ study data is read or written beyond the powered study's frozen settings).
 
 `dqn` is the powered study's DQN cell (`presets.powered_config` with the environment's
 settings in results/study2/tuning.json); `rainbow` the Rainbow preset with that cell's DQN
-settings beside it (as study 3's plan sets it); `ppo` PPO's defaults. Each learns from step 128
-and evaluates once, one episode a seed, at the end. Study 3's plan estimates its compute from
-these numbers (results/study3/PLAN.md, "Compute").
+settings beside it (`presets.with_rainbow`, as study 3's plan sets it; the preset's C51
+support, not study 3's per-environment one: the same cost); `ppo` PPO's defaults. Each learns
+from step 128 and evaluates once, one episode a seed, at the end. Study 3's plan estimates its
+compute from these numbers (results/study3/PLAN.md, "Compute").
 """
 
 from __future__ import annotations
@@ -23,14 +24,10 @@ from typing import Literal
 import tyro
 
 import npvdqn
-from npvdqn.config import PRESETS
-from npvdqn.experiments.presets import SUITES, powered_config
+from npvdqn.experiments.presets import SUITES, powered_config, with_rainbow
 
 ROOT = Path(__file__).resolve().parents[1]
 ENVS = {e.name: e for e in SUITES["powered"]}
-DQN_SETTINGS_KEPT = ("lr", "batch_size", "buffer_size", "train_every", "target_update_every",
-                     "eps_start", "eps_end", "exploration_fraction", "hidden", "loss")
-"""The DQN cell's fields that Rainbow keeps beside its preset."""
 
 
 def cell_config(env: str, learner: str, *, steps: int, seeds: int) -> npvdqn.Config:
@@ -42,9 +39,7 @@ def cell_config(env: str, learner: str, *, steps: int, seeds: int) -> npvdqn.Con
     if learner == "dqn":
         return dataclasses.replace(base, learning_starts=128, **short)
     if learner == "rainbow":
-        keep = {k: getattr(base, k) for k in DQN_SETTINGS_KEPT}
-        return dataclasses.replace(base, **{**PRESETS["rainbow"], **keep, **short},
-                                   learning_starts=128)
+        return dataclasses.replace(with_rainbow(base), **short, learning_starts=128)
     return npvdqn.Config(env=suite_env.env, algo="ppo", seeds=seeds, **short,
                          **dict(suite_env.fields))
 

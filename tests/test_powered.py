@@ -105,20 +105,20 @@ def test_powered_refuses_agents_and_pilot(tmp_path, capsys):
 
 
 def test_the_chosen_point_follows_the_plans_order():
-    from npvdqn.jobs.powered import _chosen
+    from npvdqn.jobs.powered import chosen_point
 
     ok, early, weak = {"final": 0.8, "auc": 0.5}, {"final": 0.9, "auc": 0.95}, {
         "final": 0.1, "auc": 0.1}
-    assert _chosen({"start": ok, "budgets": [], "grid": []})[0] == "start"
+    assert chosen_point({"start": ok, "budgets": [], "grid": []})[0] == "start"
     budgets = [{"point": "steps-50000", "settings": {"steps": 50_000}, **early},
                {"point": "steps-20000", "settings": {"steps": 20_000}, **ok}]
-    assert _chosen({"start": early, "budgets": budgets, "grid": []})[:2] == (
+    assert chosen_point({"start": early, "budgets": budgets, "grid": []})[:2] == (
         "steps-20000", {"steps": 20_000})
     grid = [{"point": "grid-0", "settings": {"lr": 1}, **weak},
             {"point": "grid-1", "settings": {"lr": 2}, **ok},
             {"point": "grid-2", "settings": {"lr": 3}, **ok}]  # a tie: the first wins
-    assert _chosen({"start": weak, "budgets": [], "grid": grid})[0] == "grid-1"
-    assert _chosen({"start": weak, "budgets": [], "grid": grid[:1]})[0] == "start"
+    assert chosen_point({"start": weak, "budgets": [], "grid": grid})[0] == "grid-1"
+    assert chosen_point({"start": weak, "budgets": [], "grid": grid[:1]})[0] == "start"
 
 
 def test_run_seconds_sums_every_runs_own_seconds(tmp_path):

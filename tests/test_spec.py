@@ -126,6 +126,10 @@ def _edited(edit) -> dict:
     (lambda s: s.update(tuning={"agent": "dqn", "seeds": 1, "metric": ["final", "auc"],
                                 "grid": [{"lr": 1e-3}]}), "invalid tuning.metric"),
     (lambda s: s.update(seeds=1), "invalid spec.seeds=1: must be an integer >= 2"),
+    (lambda s: s["agents"][0].update(learner="dqn"),
+     "invalid agents[dqn].learner='dqn': is for a staged suite's agents"),
+    (lambda s: s["environments"][0].update(min_reward=1.0, max_reward=0.0),
+     "invalid environments[0].min_reward=1.0: must be <= max_reward (0.0)"),
 ])
 def test_a_bad_spec_is_refused_naming_it(edit, words):
     with pytest.raises(ConfigError) as error:

@@ -33,6 +33,7 @@ from npvdqn.errors import (
     RunFolderError,
     WorkerLost,
 )
+from npvdqn.experiments.spec import STAGED_SUITES
 from npvdqn.io.checkpoint import run_folder
 from npvdqn.io.folders import OutputDirError
 from npvdqn.jobs.bench import bench
@@ -156,16 +157,27 @@ def render(run: Annotated[Path, tyro.conf.Positional], out: Path, seed_index: in
 
 @functools.wraps(run_study)
 def study(*args, **kwargs) -> Path:
-    if kwargs.get("suite") == "powered":
+    suite = kwargs.get("suite")
+    if suite in STAGED_SUITES:
         unused = [f"--{name}" for name in ("agents", "pilot") if kwargs.get(name)]
         if unused:
-            raise ConfigError("suite", "powered", f"runs its own agents and pilot; drop "
+            raise ConfigError("suite", suite, f"runs its own agents and pilot; drop "
                               f"{' '.join(unused)}")
-        from npvdqn.jobs.powered import powered_study  # SciPy and matplotlib only when it runs
-
-        return powered_study(kwargs["out"], quick=kwargs["quick"], address=kwargs["address"],
-                             overwrite=kwargs["overwrite"])
+        return _staged_study(suite)(kwargs["out"], quick=kwargs["quick"],
+                                    address=kwargs["address"], overwrite=kwargs["overwrite"])
     return run_study(*args, **kwargs)
+
+
+def _staged_study(suite: str):
+    """The job of a staged suite (`spec.STAGED_SUITES`), imported when it runs (SciPy and
+    matplotlib with it)."""
+    if suite == "powered":
+        from npvdqn.jobs.powered import powered_study
+
+        return powered_study
+    from npvdqn.jobs.study3 import study3_study
+
+    return study3_study
 
 
 COMMANDS = {"train": train, "reproduce": reproduce, "plot": plot, "report": report, "sweep": sweep,

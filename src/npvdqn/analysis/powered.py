@@ -35,13 +35,15 @@ from npvdqn.analysis.spec_report import (
     verdict,
 )
 from npvdqn.experiments.presets import POWER_FILE, POWERED_SPEC, TUNING_FILE
+from npvdqn.experiments.spec import StudySpec
 
 MARGIN = POWERED_SPEC.delta
 """The plan's equivalence margin δ (normalised)."""
 
 
-PAIRS = tuple(dict.fromkeys((h.key, h.x, h.y) for h in POWERED_SPEC.hypotheses))
-"""Each hypothesis's (key, x, y), in the plan's order."""
+def pairs(spec: StudySpec) -> tuple[tuple[str, str, str], ...]:
+    """Each hypothesis's (key, x, y), in the plan's order."""
+    return tuple(dict.fromkeys((h.key, h.x, h.y) for h in spec.hypotheses))
 
 
 def stage(data: StudyData, name: str) -> dict:
@@ -50,11 +52,11 @@ def stage(data: StudyData, name: str) -> dict:
 
 
 def secondary(data: StudyData) -> list[tuple[str, str, float, float, float]]:
-    """Per confirmatory environment, each hypothesis's auc difference: (key, env, mean
-    difference, p, Holm-adjusted p over the whole family)."""
+    """Per confirmatory environment (the hypothesis's), each hypothesis's auc difference: (key,
+    env, mean difference, p, Holm-adjusted p over the whole family)."""
     rows = []
-    for key, x, y in PAIRS:
-        for env in data.tested:
+    for key, x, y in pairs(data.spec):
+        for env in data.tested_for(x, y):
             if data.complete(x, y, envs=(env,)):
                 (d,) = engine.differences(data, x, y, "auc", (env,))
                 rows.append((key, env.name, float(d.mean()), stats.sign_flip_p([d])))
@@ -75,21 +77,31 @@ def answer_section(data: StudyData, rows: list[TestRow]) -> list[str]:
              "environments of the per-environment mean difference of normalised scores (0 = "
              "random, 1 = the environment's reference score, named in its table below"
              f"{above_reference(data)}); δ = {MARGIN}."]
+    lines += hypothesis_sentences(rows)
+    mde = stage(data, POWER_FILE).get("mde", {})
+    lines.append(f"With these seeds the smallest difference the tests find with power 0.8 at "
+                 f"Holm's first level is {number(mde.get('final'), 3)} (final) and "
+                 f"{number(mde.get('auc'), 3)} (auc).")
+    return [" ".join(lines), ""]
+
+
+def hypothesis_sentences(rows: list[TestRow], where: dict[str, str] | None = None
+                         ) -> list[str]:
+    """"KEY (x − y[, where]): final D = …, verdict; auc D = …, verdict." for each hypothesis
+    tested on both metrics, `where[KEY]` saying over what where given."""
+    lines = []
     groups = grouped(rows)
     for (key, metric, x, y), group in groups.items():
         if metric != "final":
             continue
         auc = groups[(key, "auc", x, y)]
         caveat = group["difference"].hypothesis.caveat
-        lines.append(f"{key} ({x} − {y}): final D = "
+        over = f", {where[key]}" if where and key in where else ""
+        lines.append(f"{key} ({x} − {y}{over}): final D = "
                      f"{interval(group['difference'].estimate, 3)}, {verdict(group)}; "
                      f"auc D = {interval(auc['difference'].estimate, 3)}, {verdict(auc)}"
                      + (f" ({caveat})." if caveat else "."))
-    mde = stage(data, POWER_FILE).get("mde", {})
-    lines.append(f"With these seeds the smallest difference the tests find with power 0.8 at "
-                 f"Holm's first level is {number(mde.get('final'), 3)} (final) and "
-                 f"{number(mde.get('auc'), 3)} (auc).")
-    return [" ".join(lines), ""]
+    return lines
 
 
 def above_reference(data: StudyData) -> str:

@@ -21,7 +21,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +30,7 @@ from matplotlib.figure import Figure
 from npvdqn.analysis import scores, stats
 from npvdqn.analysis.markdown import interval, number, p_value, table, write_report_file
 from npvdqn.analysis.plots import FIGURES_DIR, curve_panels, figures_folder, save_figure
+from npvdqn.config import SHORT_HORIZON_ALGOS
 from npvdqn.experiments.presets import NORMALISATION, STUDY_MANIFEST, TUNING_FILE, suite_spec
 from npvdqn.experiments.spec import (
     SPEC_FILE,
@@ -47,7 +48,9 @@ from npvdqn.io.tables import RunResult
 class StudyData:
     """A study folder read back: its spec, record, normalisation and finished cells; `envs`:
     the environments it reports, `tested`: those its tests pool (all of them, unless an
-    admission stage left some out)."""
+    admission stage left some out); `admitted`: where each learner is admitted, for a spec
+    whose agents belong to learners admitted one by one (study 3; empty otherwise), and
+    `tested` then every environment where one is."""
 
     out: Path
     spec: StudySpec
@@ -56,6 +59,15 @@ class StudyData:
     runs: dict[tuple[str, str], RunResult]
     envs: tuple[EnvSpec, ...]
     tested: tuple[EnvSpec, ...]
+    admitted: dict[str, tuple[EnvSpec, ...]] = field(default_factory=dict)
+
+    def tested_for(self, *agents: str) -> tuple[EnvSpec, ...]:
+        """The tested environments where each of `agents` is admitted: `tested`, unless the
+        agents' learners are admitted one by one (`admitted`)."""
+        if not self.admitted:
+            return self.tested
+        learners = {self.spec.agent(a).learner for a in agents}
+        return tuple(e for e in self.tested if all(e in self.admitted[n] for n in learners))
 
     @property
     def agents(self) -> list[str]:
@@ -87,12 +99,13 @@ class StudyData:
         return curves[:, -1] if metric == "final" else curves.mean(axis=1)
 
     def per_task(self, agent: str, metric: str) -> list[np.ndarray]:
-        """Each tested environment's per-seed scores of `agent`."""
-        return [self.scores(env, agent, metric) for env in self.tested]
+        """Each of the agent's tested environments' per-seed scores of `agent`."""
+        return [self.scores(env, agent, metric) for env in self.tested_for(agent)]
 
     def complete(self, *agents: str, envs: tuple[EnvSpec, ...] | None = None) -> bool:
-        """Whether every one of `envs` (the tested ones) has a finished cell of each agent."""
-        envs = self.tested if envs is None else envs
+        """Whether every one of `envs` (the agents' tested ones) has a finished cell of each
+        agent."""
+        envs = self.tested_for(*agents) if envs is None else envs
         return all((e.name, a) in self.runs for e in envs for a in agents)
 
 
@@ -105,7 +118,8 @@ def load(out: Path) -> StudyData:
     """The study in `out`, with its spec: the one the folder keeps (spec.json), or its suite's
     (`presets.suite_spec`, the two committed studies). It reports the spec's environments that
     its record has cells of; where an admission stage ran (tuning.json) those it names, and
-    its tests pool the admitted ones."""
+    its tests pool the admitted ones (per learner, where its agents have learners: tuning.json
+    then holds an entry per learner in each environment's)."""
     out = Path(out)
     manifest = read_json(out / STUDY_MANIFEST)
     spec = (parse_spec(json.loads((out / SPEC_FILE).read_text())) if (out / SPEC_FILE).is_file()
@@ -115,12 +129,18 @@ def load(out: Path) -> StudyData:
             for c in cells if is_complete(out / c["path"])}
     recorded = {c["env"] for c in cells}
     envs = tuple(e for e in spec.environments if e.name in recorded)
-    tested = envs
+    tested, admitted = envs, {}
     admission = read_json(out / TUNING_FILE)
     if admission:
         envs = tuple(e for e in envs if e.name in admission)
-        tested = tuple(e for e in envs if admission[e.name]["admitted"])
-    return StudyData(out, spec, manifest, read_json(out / NORMALISATION), runs, envs, tested)
+        admitted = {learner: tuple(e for e in envs if admission[e.name][learner]["admitted"])
+                    for learner in spec.learners}
+        if admitted:
+            tested = tuple(e for e in envs if any(e in found for found in admitted.values()))
+        else:
+            tested = tuple(e for e in envs if admission[e.name]["admitted"])
+    return StudyData(out, spec, manifest, read_json(out / NORMALISATION), runs, envs, tested,
+                     admitted)
 
 
 # ---- the tests ----
@@ -149,22 +169,23 @@ class TestRow:
 
 def differences(data: StudyData, x: str, y: str, metric: str,
                 envs: tuple[EnvSpec, ...] | None = None) -> tuple[np.ndarray, ...]:
-    """Per environment (the tested ones), x − y seed by seed, on `metric`."""
-    envs = data.tested if envs is None else envs
+    """Per environment (x's and y's tested ones), x − y seed by seed, on `metric`."""
+    envs = data.tested_for(x, y) if envs is None else envs
     return stats.paired_differences([data.scores(e, x, metric) for e in envs],
                                     [data.scores(e, y, metric) for e in envs])
 
 
 def _test(data: StudyData, h: Hypothesis) -> TestRow | None:
-    if not data.tested or not data.complete(h.x, h.y) or \
-            (h.env and h.env not in {e.name for e in data.tested}):
+    envs = data.tested_for(h.x, h.y)
+    if not envs or not data.complete(h.x, h.y, envs=envs) or \
+            (h.env and h.env not in {e.name for e in envs}):
         return None
     if h.test == "permutation" and h.env is None:
-        x, y = data.per_task(h.x, h.metric), data.per_task(h.y, h.metric)
+        x, y = ([data.scores(e, agent, h.metric) for e in envs] for agent in (h.x, h.y))
         return TestRow(h, stats.aggregate_difference_ci(x, y),
                        stats.stratified_permutation_p(x, y))
     if h.test == "permutation":
-        env = next(e for e in data.tested if e.name == h.env)
+        env = next(e for e in envs if e.name == h.env)
         x, y = data.scores(env, h.x, h.metric), data.scores(env, h.y, h.metric)
         return TestRow(h, stats.difference_of_means_ci(x, y), stats.permutation_p(x, y))
     d = differences(data, h.x, h.y, h.metric)
@@ -275,14 +296,17 @@ def tests_section(data: StudyData, rows: list[TestRow]) -> list[str]:
 # ---- each environment's table ----
 
 def acting_rate(run: RunResult) -> float:
-    """The share of training steps on which a short head acted (0 for DQN)."""
-    return float(run.summary.get("short_frac", 0.0)) if run.config.algo == "npv" else 0.0
+    """The share of training steps on which a short head acted (0 with one head)."""
+    return (float(run.summary.get("short_frac", 0.0))
+            if run.config.algo in SHORT_HORIZON_ALGOS else 0.0)
 
 
 def differ_rate(run: RunResult) -> float:
-    """The share of training steps whose action was not argmax Q (ε-random steps excluded):
-    a short head's action, or the hyperbolic sum's, that Q would not have taken."""
-    return float(run.summary.get("short_differ_frac", 0.0)) if run.config.algo == "npv" else 0.0
+    """The share of training steps whose action was not the long head's (ε-random steps
+    excluded): a short head's action, or the hyperbolic sum's, that Q would not have taken;
+    for PPO, one that differs from the long policy's own draw."""
+    return (float(run.summary.get("short_differ_frac", 0.0))
+            if run.config.algo in SHORT_HORIZON_ALGOS else 0.0)
 
 
 def q_bound(env: EnvSpec, gamma: float) -> scores.QBound | None:
@@ -337,12 +361,22 @@ def per_env_rows(data: StudyData, env: EnvSpec) -> list[list[str]]:
             for agent in data.agents if (env.name, agent) in data.runs]
 
 
+def _admission_note(data: StudyData, env: EnvSpec) -> str:
+    """", confirmatory" or ", not admitted" where an admission stage chose some environments;
+    with learners admitted one by one, ", not admitted: LEARNER, …" where one is not."""
+    if data.admitted:
+        outside = [learner for learner, envs in data.admitted.items() if env not in envs]
+        return f", not admitted: {', '.join(outside)}" if outside else ""
+    if len(data.tested) == len(data.envs):
+        return ""
+    return ", confirmatory" if env in data.tested else ", not admitted"
+
+
 def per_env_table(data: StudyData, env: EnvSpec) -> scores.EnvTable:
     entry = data.normalisation[env.name]
     runs = [r for (name, _), r in data.runs.items() if name == env.name]
     config = runs[0].config if runs else data.spec.config(env, data.spec.agents[0], seeds=1)
-    kind = ("" if len(data.tested) == len(data.envs) else
-            ", confirmatory" if env in data.tested else ", not admitted")
+    kind = _admission_note(data, env)
     random = (f"random {entry['random']:.3f} (given by the spec)" if entry.get("given")
               else f"random {entry['random']:.3f} ± {entry['random_se']:.3f} (the uniform "
                    f"random policy over {entry['episodes']:,} episodes)")
@@ -395,26 +429,26 @@ def per_env_figure(data: StudyData, path: Path) -> Path:
 
 def exploratory_section(data: StudyData, rows: list[TestRow]) -> list[str]:
     """The leave-one-environment-out D of every hypothesis tested on D (both metrics), D of
-    the spec's exploratory pairs, and each agent's IQM over every tested (environment, seed):
-    no tests, no verdicts."""
-    names = [e.name for e in data.tested]
+    the spec's exploratory pairs, and each agent's IQM over every (environment, seed) it is
+    tested on: no tests, no verdicts."""
     metrics = list(scores.METRICS)
     hypotheses = {(r.hypothesis.key, r.hypothesis.x, r.hypothesis.y): r.hypothesis
                   for r in rows if r.hypothesis.test != "permutation"}
     loo = [row for h in hypotheses.values() for row in scores.leave_one_out_rows(
-        h.key, pair(h), names,
+        h.key, pair(h), [e.name for e in data.tested_for(h.x, h.y)],
         {m: stats.task_means_ci(differences(data, h.x, h.y, m)) for m in metrics},
         {m: stats.leave_one_out(differences(data, h.x, h.y, m)) for m in metrics})]
     pairs = [[x, y, *(interval(stats.task_means_ci(differences(data, x, y, m)), 3)
                       for m in metrics)]
-             for x, y in data.spec.exploratory if data.tested and data.complete(x, y)]
+             for x, y in data.spec.exploratory if data.tested_for(x, y) and data.complete(x, y)]
     iqm = [[data.label(a), *(interval(stats.aggregate_iqm_ci(data.per_task(a, m)), 3)
                              for m in metrics)]
-           for a in data.agents if data.tested and data.complete(a)]
+           for a in data.agents if data.tested_for(a) and data.complete(a)]
     if not loo and not pairs and not iqm:
         return []
-    note = ("" if len(names) > 1 else " With one environment there is nothing left when it "
-            "is left out (—).")
+    alone = any(len(data.tested_for(h.x, h.y)) == 1 for h in hypotheses.values())
+    note = (" With one environment there is nothing left when it is left out (—)." if alone
+            else "")
     where = "tested " if len(data.tested) < len(data.envs) else ""
     return ["## Exploratory (no tests, no verdicts)", "",
             *([scores.LEAVE_ONE_OUT_INTRO + note, "",

@@ -4,21 +4,23 @@ configs, in one place, and where they live on disk.
 Each experiment maps run names to Configs with the paper's settings (the Config defaults:
 100,000 steps, 10 seeds). `quick` shrinks a Config to a smoke-test budget that keeps the
 algorithm and the real 7×7 grid. A reproduction stores run `r` of experiment `e` in `OUT/e/r/`;
-`read_experiments` loads every finished run back, without training anything. The core and
-powered studies' environments and agents are read from their files beside this one
-(core.toml, powered.toml: `CORE_SPEC`, `POWERED_SPEC`); the cell configs are built here.
+`read_experiments` loads every finished run back, without training anything. The studies'
+environments and agents are read from their files beside this one (core.toml, powered.toml,
+study3.toml: `CORE_SPEC`, `POWERED_SPEC`, `STUDY3_SPEC`); the cell configs are built here.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import math
+import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from npvdqn.config import Config
+from npvdqn.config import PRESETS, Config
 from npvdqn.experiments.spec import EnvSpec, StudySpec, load_spec, parse_spec
 from npvdqn.io.folders import is_complete, read_run
 from npvdqn.io.tables import RunResult
@@ -166,6 +168,21 @@ POWERED_SPEC = _study_file("powered")
 hypotheses and report settings (its stages before the cells are `jobs.powered`'s)."""
 
 
+def _study3_file() -> StudySpec:
+    """experiments/study3.toml, each of its environments over the powered study's of that name
+    (powered.toml: env id, reference score, why, reward facts), since study 3 runs on the
+    powered study's environments with their frozen budgets."""
+    source = tomllib.loads(Path(__file__).with_name("study3.toml").read_text())
+    powered = {e["name"]: e for e in POWERED_SPEC.source["environments"]}
+    return parse_spec(dict(source, environments=[{**powered[e["name"]], **e}
+                                                 for e in source["environments"]]))
+
+
+STUDY3_SPEC = _study3_file()
+"""Study 3 as a file (experiments/study3.toml): its environments, agents with their learners,
+hypotheses and report settings (its stages before the cells are `jobs.study3`'s)."""
+
+
 def _suite_env(env: EnvSpec) -> SuiteEnv:
     return SuiteEnv(env.name, env.env, env.steps, env.best, env.best_source, env.why,
                     tuple(env.fields.items()), "speed" if env.score_limit else "return",
@@ -185,11 +202,13 @@ SUITES: dict[str, tuple[SuiteEnv, ...]] = {
         for game, best in (("Asterix", 15.0), ("Breakout", 28.0), ("Freeway", 58.0),
                            ("SpaceInvaders", 131.0))),
     "powered": tuple(_suite_env(e) for e in POWERED_SPEC.environments),
+    "study3": tuple(_suite_env(e) for e in STUDY3_SPEC.environments),
 }
 """The studies' suites: the core and powered ones from their files; `minatar` runs the core
 study's agents on MinAtar's games. The powered suite's environments are the second study's
 candidates (results/study2/PLAN.md): which of them are confirmatory is decided by the
-admission rule on DQN's tuning runs."""
+admission rule on DQN's tuning runs; study 3's are the eight the powered study admitted, at
+the budgets it froze (results/study3/PLAN.md)."""
 
 RANDOM_EPISODES = 10_000
 """Episodes of the uniform random policy that measure each environment's random score."""
@@ -198,12 +217,16 @@ TUNING_FILE, PILOT_FILE, POWER_FILE = "tuning.json", "pilot.json", "power.json"
 are confirmatory), the controls' rates, the power rule's seeds."""
 
 
+STUDY_FILES = {"core": CORE_SPEC, "powered": POWERED_SPEC, "study3": STUDY3_SPEC}
+"""The suites whose study is a file beside this module."""
+
+
 def suite_spec(suite: str) -> StudySpec:
-    """The spec of a suite's study, as its report reads it: the core and powered files, or
+    """The spec of a suite's study, as its report reads it: its file (`STUDY_FILES`), or
     the core study's agents and hypotheses (H3's DiscountingChain aside) on the minatar games
     (mix at `MIX_P_DEFAULT`)."""
-    if suite in ("core", "powered"):
-        return CORE_SPEC if suite == "core" else POWERED_SPEC
+    if suite in STUDY_FILES:
+        return STUDY_FILES[suite]
     source = CORE_SPEC.source
     envs = [{"name": e.name, "env": e.env, "steps": e.steps, "best": e.best,
              "best_source": e.best_source, "why": e.why, "max_reward": MINATAR_MAX_REWARD}
@@ -304,9 +327,108 @@ def powered_config(env: SuiteEnv, agent: str, settings: dict, *, seed: int, seed
     config.pop("steps", None)
     config["hidden"] = tuple(config["hidden"])
     learning_starts = max(config["batch_size"], steps // 50)
-    return Config(env=env.env, steps=steps, seeds=seeds, seed=seed,
-                  learning_starts=learning_starts, eval_every=steps // 10,
-                  eval_episodes=QUICK_SMOKE["eval_episodes"] if quick else EVAL_EPISODES,
-                  log_every=steps // 20, on_divergence="warn", **dict(env.fields), **config,
-                  **fields, **({"grid_max_steps": QUICK_SMOKE["grid_max_steps"]} if quick
-                               else {}))
+    return Config(env=env.env, seeds=seeds, seed=seed, learning_starts=learning_starts,
+                  **study_schedule(steps, quick=quick), **dict(env.fields), **config, **fields)
+
+
+def study_schedule(steps: int, *, quick: bool) -> dict:
+    """The fields every run of the powered study and study 3 shares: its budget, ten greedy
+    evaluations of 30 episodes, train_log in 20 bins, a diverging seed recorded (the cell
+    finishes); a quick run's evaluations have `QUICK_SMOKE`'s episodes and gridworld cut."""
+    return dict(steps=steps, eval_every=steps // 10,
+                eval_episodes=QUICK_SMOKE["eval_episodes"] if quick else EVAL_EPISODES,
+                log_every=steps // 20, on_divergence="warn",
+                **({"grid_max_steps": QUICK_SMOKE["grid_max_steps"]} if quick else {}))
+
+
+# ---- study 3 (`npvdqn study --suite study3`, results/study3/PLAN.md) ----
+
+STUDY3_LEARNERS: dict[str, str] = {a.name: a.learner for a in STUDY3_SPEC.agents}
+"""Each agent of study 3 and its learner (`dqn`, `rainbow`, `ppo`)."""
+STUDY3_FIELDS = _agents(STUDY3_SPEC)
+"""Each agent's own fields over its learner's settings (study3.toml)."""
+POWERED_RESULTS = Path(__file__).resolve().parents[3] / "results" / "study2"
+"""The powered study's folder in this repository: study 3 takes DQN's settings and admission
+(tuning.json), the normalisation (normalisation.json) and, for H5's and H6's power, DQN's
+tuning runs and npv's pilot from it, and compares its `dqn` and `npv` cells with its cells."""
+REUSED_AGENTS = ("dqn", "npv")
+"""The powered study's agents that study 3 would re-use where they reproduce bit for bit."""
+REUSE_FILE = "reuse.json"
+"""Study 3's record in OUT of whether its `dqn` and `npv` cells equal the powered study's."""
+DISCOUNTS_FILE = "discounts.json"
+"""Study 3's record in OUT of each DQN agent's discounts at each evaluation (H5, H6)."""
+STUDY3_TUNING_SEED, STUDY3_TUNING_SEEDS = 3000, 5
+STUDY3_PILOT_SEED = 4000
+"""Study 3's pilot seeds start here, as many as its spec's `seeds.pilot` (4000–4004); its N is
+in [seeds.min, seeds.max]."""
+STUDY3_PILOT_AGENTS = {"dqn": "dqn-growing", "rainbow": "rainbow-npv", "ppo": "ppo-npv"}
+"""Each learner's pilot agent (results/study3/PLAN.md, "The number of seeds")."""
+STUDY3_GRIDS: dict[str, tuple[dict, ...]] = {
+    "rainbow": tuple(dict(lr=lr, train_every=every) for lr in (2.5e-4, 1e-3) for every in (1, 10)),
+    "ppo": tuple(dict(ppo_lr=lr, ppo_num_envs=envs) for lr in (2.5e-4, 1e-3) for envs in (4, 16)),
+}
+"""The 4-point grids, in the plan's order, tried where a learner's start fails the admission
+rule by its final score only (DQN is not tuned again)."""
+STUDY3_QUICK_ENVS = ("catch", "cartpole")
+RAINBOW_KEEPS = ("lr", "batch_size", "buffer_size", "train_every", "target_update_every",
+                 "eps_start", "eps_end", "exploration_fraction", "hidden", "loss")
+"""The DQN cell's fields that Rainbow keeps beside its preset (results/study3/PLAN.md: the
+DQN settings give the rest, ε's schedule included)."""
+
+
+def with_rainbow(config: Config) -> Config:
+    """`config` (a DQN cell's) with `--preset rainbow` beside its `RAINBOW_KEEPS` settings:
+    Rainbow's parts from the preset, the rest the cell's."""
+    return dataclasses.replace(config, **{**PRESETS["rainbow"],
+                                          **{k: getattr(config, k) for k in RAINBOW_KEEPS}})
+
+
+def c51_support(env: EnvSpec, gamma: float) -> dict:
+    """The long head's C51 support from the environment's one-step rewards:
+    [min(0, r_min), max(0, r_max)] / (1 − γ) (results/study3/PLAN.md), rounded to 9 decimals
+    (1 − 0.99 is not exact in binary: the plan's [0, 100] would be [0, 99.99999999999991];
+    the float32 support the heads use is the same either way)."""
+    return dict(v_min=round(min(0.0, env.min_reward) / (1.0 - gamma), 9),
+                v_max=round(max(0.0, env.max_reward) / (1.0 - gamma), 9))
+
+
+def growths_to_gamma(config: Config) -> int:
+    """Growths after which the growing discount reaches `gamma`: the smallest n with
+    (1 − gamma_start)·gamma_growth^n <= 1 − gamma (114 for 0.9, 0.98 and 0.99)."""
+    return math.ceil(math.log((1.0 - config.gamma) / (1.0 - config.gamma_start))
+                     / math.log(config.gamma_growth))
+
+
+_STUDY3_ENVS = {e.name: e for e in STUDY3_SPEC.environments}
+
+
+def _study3_learner(env: SuiteEnv, learner: str, settings: dict[str, dict], *, seed: int,
+                    seeds: int, quick: bool) -> Config:
+    """A learner's run on `env` with its settings there (`settings[learner]`)."""
+    if learner == "ppo":
+        steps = QUICK_STUDY_STEPS if quick else env.steps
+        return Config(env=env.env, algo="ppo", seeds=seeds, seed=seed,
+                      **study_schedule(steps, quick=quick), **dict(env.fields), **settings["ppo"])
+    dqn = powered_config(env, "dqn", settings["dqn"], seed=seed, seeds=seeds, quick=quick)
+    if learner == "dqn":
+        return dqn
+    support = c51_support(_STUDY3_ENVS[env.name], dqn.gamma)
+    return dataclasses.replace(with_rainbow(dqn), **support, **settings["rainbow"])
+
+
+
+def study3_config(env: SuiteEnv, agent: str, settings: dict[str, dict], *, seed: int,
+                  seeds: int, quick: bool = False) -> Config:
+    """One run of study 3: the agent's learner on `env` (DQN: the powered study's cell with its
+    frozen settings, `settings["dqn"]`; Rainbow: that cell with `--preset rainbow` beside its
+    DQN settings, the environment's C51 support and `settings["rainbow"]`, a grid point or {};
+    PPO: `--algo ppo`'s defaults with `settings["ppo"]`), then the agent's own fields; a
+    growing discount grows every ⌊budget / (2 · 114)⌋ steps, so that γ reaches 0.99 at half
+    of the budget, where ε reaches its end."""
+    config = dataclasses.replace(
+        _study3_learner(env, STUDY3_LEARNERS[agent], settings, seed=seed, seeds=seeds,
+                        quick=quick), **STUDY3_FIELDS[agent].fields)
+    if config.gamma_schedule == "growing":
+        config = dataclasses.replace(
+            config, gamma_every=config.steps // (2 * growths_to_gamma(config)))
+    return config

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from npvdqn.config import Config, ConfigError
+from npvdqn.config import PPO_ALGOS, PQN_ALGOS, Config, ConfigError
 
 METRIC_NAMES = ("final", "auc")
 TEST_NAMES = ("difference", "equivalence", "permutation")
@@ -37,11 +37,13 @@ SPEC_TUNING_SEED = 2000
 _TOP = {"name", "seeds", "delta", "base", "environments", "agents", "hypotheses", "plan",
         "exploratory", "report", "suite", "tuning"}
 STAGED_SUITES = {"powered": "tuning and admission, the controls' rates from a pilot and the "
-                            "power rule over both families"}
+                            "power rule over both families",
+                 "study3": "three learners' settings and admission per environment, a pilot of "
+                           "three agents and the power rule over six hypotheses"}
 """The committed studies whose stages before the cells the spec engine does not run."""
-_ENV = {"env", "name", "steps", "random", "best", "best_source", "max_reward", "reward_once",
-        "why", "score", "score_limit"}
-_AGENT = {"name", "label"}
+_ENV = {"env", "name", "steps", "random", "best", "best_source", "max_reward", "min_reward",
+        "reward_once", "why", "score", "score_limit"}
+_AGENT = {"name", "label", "learner"}
 _HYPOTHESIS = {"x", "y", "metric", "test", "delta", "family", "key", "claim", "direction",
                "env", "caveat"}
 _PAIR = {"x", "y"}
@@ -74,6 +76,8 @@ class EnvSpec:
     score_limit: int = 0
     """0: an episode scores its return; else its speed, 1 − length / `score_limit` (0 when it
     ran to the limit), for a task whose return is only "reached the goal or not"."""
+    min_reward: float | None = None
+    """The smallest reward of one step, if known (with `max_reward`, a C51 support's ends)."""
 
     def episode_scores(self, returns, lengths):
         """Each episode's score (numpy arrays of its returns and lengths)."""
@@ -89,6 +93,9 @@ class AgentSpec:
     fields: dict
     """Config fields over the spec's base; a field given as a table is one value per
     environment, by name (the core study's `mix` rates)."""
+    learner: str = ""
+    """A staged suite's learner the agent belongs to (study 3: `dqn`, `rainbow`, `ppo`), each
+    with its own settings and admission per environment; "" in a study of one learner."""
 
     def fields_on(self, env: EnvSpec) -> dict:
         """The agent's fields on `env`: a per-environment table gives `env`'s value."""
@@ -178,18 +185,25 @@ class StudySpec:
     def agent(self, name: str) -> AgentSpec:
         return next(a for a in self.agents if a.name == name)
 
+    @property
+    def learners(self) -> tuple[str, ...]:
+        """The learners its agents belong to, in the agents' order (none in a study of one)."""
+        return tuple(dict.fromkeys(a.learner for a in self.agents if a.learner))
+
     def config(self, env: EnvSpec, agent: AgentSpec, *, seeds: int, seed: int = 0,
                tuned: dict | None = None) -> Config:
         """One cell's Config: the base, the environment's fields, the tuning stage's choice
-        for the environment (`tuned`), the agent's; unless they set them, learning from
-        max(batch size, 2% of the budget) on (as the powered study), ten greedy evaluations of
-        ten episodes, train_log in 20 bins; a diverging seed is recorded and the cell finishes
-        (a divergence is a result)."""
+        for the environment (`tuned`), the agent's; unless they set them, a replay learner
+        learning from max(batch size, 2% of the budget) on (as the powered study; a rollout
+        learner, PPO or PQN, has no such field), ten greedy evaluations of ten episodes,
+        train_log in 20 bins; a diverging seed is recorded and the cell finishes (a divergence
+        is a result)."""
         fields = {"eval_every": env.steps // 10, "eval_episodes": 10,
                   "log_every": max(env.steps // 20, 1), "on_divergence": "warn",
                   **self.base, **env.fields, **(tuned or {}), **agent.fields_on(env)}
-        fields.setdefault("learning_starts",
-                          max(fields.get("batch_size", Config.batch_size), env.steps // 50))
+        if fields.get("algo", Config.algo) not in PPO_ALGOS + PQN_ALGOS:
+            fields.setdefault("learning_starts",
+                              max(fields.get("batch_size", Config.batch_size), env.steps // 50))
         return Config.from_dict({"env": env.env, "steps": env.steps, "seeds": seeds,
                                  "seed": seed, **fields})
 
@@ -280,10 +294,12 @@ def _environment(table, index: int) -> EnvSpec:
     elif table.get("score", "return") != "return":
         raise ConfigError(f"{where}.score", table["score"], "allowed: return, speed")
     fields = {k: v for k, v in table.items() if k not in _ENV}
+    low, high = _number(table, "min_reward", where), _number(table, "max_reward", where)
+    if low is not None and high is not None and low > high:
+        raise ConfigError(f"{where}.min_reward", low, f"must be <= max_reward ({high})")
     return EnvSpec(name, env, _integer(table, "steps", where, low=10), random, best,
-                   str(source or "given by the spec"),
-                   fields, _number(table, "max_reward", where), once, str(table.get("why", "")),
-                   limit)
+                   str(source or "given by the spec"), fields, high, once,
+                   str(table.get("why", "")), limit, low)
 
 
 def _agent(table, index: int) -> AgentSpec:
@@ -291,8 +307,9 @@ def _agent(table, index: int) -> AgentSpec:
     table = _table(table, where)
     _unknown(table, where, _AGENT, config_fields=True)
     name = _name(table, "name", where)
+    learner = _name(table, "learner", where) if "learner" in table else ""
     return AgentSpec(name, str(table.get("label", name)),
-                     {k: v for k, v in table.items() if k not in _AGENT})
+                     {k: v for k, v in table.items() if k not in _AGENT}, learner)
 
 
 def _pair(table, where: str, agents: set[str]) -> tuple[str, str]:
@@ -432,6 +449,12 @@ def parse_spec(source: dict) -> StudySpec:
         twice = next((n for n in names if names.count(n) > 1), None)
         if twice:
             raise ConfigError(f"{kind}.name", twice, "appears twice; give each its own name")
+    suite = _suite(source)
+    learning = next((a for a in agents if a.learner), None)
+    if learning is not None and not suite:
+        raise ConfigError(f"agents[{learning.name}].learner", learning.learner,
+                          "is for a staged suite's agents (each learner's settings and admission "
+                          f"are its stages'): {', '.join(STAGED_SUITES)}; leave it out")
     names = {a.name for a in agents}
     hypotheses = tuple(h for i, t in enumerate(source["hypotheses"])
                        for h in _hypothesis(t, i, names, {e.name for e in environments}, delta))
@@ -441,7 +464,7 @@ def parse_spec(source: dict) -> StudySpec:
         _unknown(t, f"exploratory[{i}]", _PAIR)
     spec = StudySpec(_name(source, "name", "spec"), _seeds(source.get("seeds", 10)), delta, base,
                      environments, agents, hypotheses, source, str(source.get("plan", "")),
-                     exploratory, **_report(source.get("report", {})), suite=_suite(source),
+                     exploratory, **_report(source.get("report", {})), suite=suite,
                      tuning=_tuning(source.get("tuning"), agents))
     points = spec.tuning.grid if spec.tuning else ({},)
     for env in environments:
@@ -456,15 +479,26 @@ def parse_spec(source: dict) -> StudySpec:
     return spec
 
 
-def load_spec(spec: str | Path | dict) -> StudySpec:
-    """A spec from a TOML file's path, or a dict of the same shape."""
+def _source(spec: str | Path | dict) -> dict:
+    """The tables of a TOML file's path, or the dict given."""
     if isinstance(spec, dict):
-        return parse_spec(spec)
+        return spec
     path = Path(spec)
     try:
-        source = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text())
     except OSError as error:
         raise ConfigError("spec", str(path), f"cannot be read ({error.strerror})") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as error:
         raise ConfigError("spec", str(path), f"is not TOML ({error})") from None
-    return parse_spec(source)
+
+
+def load_spec(spec: str | Path | dict) -> StudySpec:
+    """A spec from a TOML file's path, or a dict of the same shape."""
+    return parse_spec(_source(spec))
+
+
+def staged_suite_of(spec: str | Path | dict) -> str:
+    """The staged suite (`STAGED_SUITES`) a spec file or dict says it is, before it is checked
+    whole (study 3's file takes its environments' ids from the powered study's); "" if none."""
+    suite = _source(spec).get("suite", "")
+    return suite if isinstance(suite, str) and suite in STAGED_SUITES else ""

@@ -23,7 +23,7 @@ skipped once finished, so the same command goes on where it stopped:
 
 from __future__ import annotations
 
-import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +32,7 @@ from npvdqn.analysis import powered as analysis
 from npvdqn.analysis import stats
 from npvdqn.analysis.scores import METRICS, seed_scores
 from npvdqn.config import ConfigError
-from npvdqn.errors import Interrupted, RunFolderError
+from npvdqn.errors import RunFolderError
 from npvdqn.experiments.presets import (
     ADMIT_AUC,
     ADMIT_FINAL,
@@ -48,7 +48,6 @@ from npvdqn.experiments.presets import (
     QUICK_SMOKE,
     SEEDS_MAX,
     SEEDS_MIN,
-    STUDY_MANIFEST,
     SUITES,
     TUNING_FILE,
     TUNING_SEED,
@@ -57,20 +56,14 @@ from npvdqn.experiments.presets import (
     powered_config,
 )
 from npvdqn.io.folders import read_run, write_json
-from npvdqn.io.provenance import provenance
 from npvdqn.jobs.study import (
     Cell,
-    check_kind,
     greedy_share,
-    is_finished,
     measure_random,
     read_stage,
-    read_study_record,
-    run_cells,
-    start_ray,
-    stop_ray,
+    run_stage,
+    staged_study,
 )
-from npvdqn.util.cluster import reach
 from npvdqn.util.lock import holds_folder
 
 TUNING, PILOT = "tuning", "pilot"
@@ -84,27 +77,18 @@ def suite(quick: bool) -> list[SuiteEnv]:
     return [e for e in SUITES["powered"] if not quick or e.name in POWERED_QUICK_ENVS]
 
 
-def _run(cells: list[Cell], out: Path, record: dict) -> None:
-    """Train the cells not finished yet; RunFolderError naming any that failed."""
-    todo = [c for c in cells if not is_finished(c, out)]
-    if not todo:
-        return
-    failed = run_cells(todo, out, record=record)
-    if failed:
-        raise RunFolderError(f"{len(failed)} run(s) failed: {', '.join(failed)}; run the same "
-                             "command again to retry them")
-
-
-def _means(cell: Cell, out: Path, normalisation: dict) -> dict:
+def mean_scores(cell: Cell, out: Path, normalisation: dict) -> dict:
+    """The cell's mean normalised final and auc over its seeds."""
     scores = seed_scores(read_run(cell.path(out)), cell.env, normalisation)
     return {metric: float(np.mean(values)) for metric, values in scores.items()}
 
 
 def admitted(means: dict) -> bool:
+    """The admission rule: a mean normalised final >= 0.5 and an auc <= 0.9."""
     return means["final"] >= ADMIT_FINAL and means["auc"] <= ADMIT_AUC
 
 
-def _chosen(entry: dict) -> tuple[str, dict, dict]:
+def chosen_point(entry: dict) -> tuple[str, dict, dict]:
     """(name, settings, means) of the tried point chosen by the plan's rules: the start
     configuration if it is admitted; else the largest admitted shorter budget; else the grid's
     best point by final score (ties: auc, then order) if it is admitted; else the start."""
@@ -133,8 +117,8 @@ def tune(envs: list[SuiteEnv], out: Path, normalisation: dict, record: dict, *,
                                               seeds=seeds, quick=quick), TUNING)
 
     start = {e.name: cell(e, "start", {}) for e in envs}
-    _run(list(start.values()), out, record)
-    first = {e.name: _means(start[e.name], out, normalisation) for e in envs}
+    run_stage(list(start.values()), out, record)
+    first = {e.name: mean_scores(start[e.name], out, normalisation) for e in envs}
     trials: dict[str, list[tuple[Cell, dict]]] = {}
     for env in envs:
         if admitted(first[env.name]):
@@ -145,15 +129,15 @@ def tune(envs: list[SuiteEnv], out: Path, normalisation: dict, record: dict, *,
         else:
             points = [(f"grid-{i}", p) for i, p in enumerate(grid)]
         trials[env.name] = [(cell(env, name, p), p) for name, p in points]
-    _run([c for tried in trials.values() for c, _ in tried], out, record)
+    run_stage([c for tried in trials.values() for c, _ in tried], out, record)
     table = {}
     for env in envs:
         entry = {"start": first[env.name], "budgets": [], "grid": []}
         for trial, settings in trials.get(env.name, []):
             kind = "budgets" if "steps" in settings else "grid"
             entry[kind].append({"point": trial.agent, "settings": settings,
-                                **_means(trial, out, normalisation)})
-        chosen, settings, means = _chosen(entry)
+                                **mean_scores(trial, out, normalisation)})
+        chosen, settings, means = chosen_point(entry)
         entry.update(chosen=chosen, settings=settings, admitted=admitted(means),
                      final=means["final"], auc=means["auc"])
         table[env.name] = entry
@@ -171,7 +155,7 @@ def pilot(envs: list[SuiteEnv], out: Path, tuning: dict, normalisation: dict, re
     cells = [Cell(e, "npv", powered_config(e, "npv", tuning[e.name]["settings"],
                                            seed=POWERED_PILOT_SEED, seeds=seeds, quick=quick),
                   PILOT) for e in envs]
-    _run(cells, out, record)
+    run_stage(cells, out, record)
     table = {}
     for cell in cells:
         summary = read_run(cell.path(out)).summary
@@ -181,7 +165,7 @@ def pilot(envs: list[SuiteEnv], out: Path, tuning: dict, normalisation: dict, re
             "greedy_share": greedy,
             "p_mix": round(summary["short_frac"] / greedy, 3),
             "p_perturb": round(summary["short_differ_frac"] / greedy, 3),
-            **_means(cell, out, normalisation)}
+            **mean_scores(cell, out, normalisation)}
         print(f"pilot: {cell.env.name}: p_mix {table[cell.env.name]['p_mix']}, p_perturb "
               f"{table[cell.env.name]['p_perturb']}", flush=True)
     write_json(Path(out) / PILOT_FILE, table)
@@ -249,45 +233,23 @@ def expected_cells(out: Path, manifest: dict) -> list[Cell]:
                              "study again") from None
 
 
+def _stages(envs: list[SuiteEnv], quick: bool, out: Path, record: dict) -> list[Cell]:
+    """The stages before the cells (1–4); the cells."""
+    probes = [Cell(e, "dqn", powered_config(e, "dqn", {}, seed=0, seeds=1, quick=quick))
+              for e in envs]
+    normalisation = measure_random(probes, out)
+    tuning = tune(envs, out, normalisation, record, quick=quick)
+    rates = pilot(envs, out, tuning, normalisation, record, quick=quick)
+    seeds = power(envs, out, tuning, normalisation, quick=quick)["seeds"]
+    return study_cells(envs, tuning, rates, seeds, quick=quick)
+
+
 @holds_folder("out")  # one process per folder (npvdqn.util.lock)
 def powered_study(out: Path, *, quick: bool = False, address: str | None = None,
                   overwrite: bool = False) -> Path:
     """Every stage of the second study in `out` (see the module's docstring)."""
-    start = time.perf_counter()
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ConfigError("out", str(out), "is a file; give a folder path")
     envs = suite(quick)
-    kind = {"suite": "powered", "quick": quick, "pilot": False}
-    manifest = check_kind(out, read_study_record(out), kind, overwrite=overwrite)
-    if address:
-        reach(address)  # within 30 s, or one line, and nothing created (npvdqn.util.cluster)
-    out.mkdir(parents=True, exist_ok=True)
-    print(f"study: powered suite, {len(envs)} candidate environments -> {out}", flush=True)
-    start_ray(address, out)
-    record = manifest.setdefault("train_seconds", {})
-    manifest.update(provenance())
-    try:
-        probes = [Cell(e, "dqn", powered_config(e, "dqn", {}, seed=0, seeds=1, quick=quick))
-                  for e in envs]
-        normalisation = measure_random(probes, out)
-        tuning = tune(envs, out, normalisation, record, quick=quick)
-        rates = pilot(envs, out, tuning, normalisation, record, quick=quick)
-        seeds = power(envs, out, tuning, normalisation, quick=quick)["seeds"]
-        cells = study_cells(envs, tuning, rates, seeds, quick=quick)
-        manifest["cells"] = {c.label: {"env": c.env.name, "agent": c.agent,
-                                       "path": str(c.path(out).relative_to(out))}
-                             for c in cells}
-        write_json(out / STUDY_MANIFEST, manifest)
-        _run(cells, out, record)
-    except KeyboardInterrupt:
-        write_json(out / STUDY_MANIFEST, manifest)
-        raise Interrupted(f"study interrupted in {out}; the same command goes on from "
-                          "there") from None
-    finally:
-        stop_ray()
-    manifest["last_call"] = {"wall_seconds": time.perf_counter() - start, "address": address}
-    write_json(out / STUDY_MANIFEST, manifest)
-    report = analysis.write_powered_report(out)
-    print(f"study: report {report}, {time.perf_counter() - start:.0f} s", flush=True)
-    return out
+    return staged_study(out, {"suite": "powered", "quick": quick, "pilot": False},
+                        f"powered suite, {len(envs)} candidate environments",
+                        partial(_stages, envs, quick), analysis.write_powered_report,
+                        address=address, overwrite=overwrite)

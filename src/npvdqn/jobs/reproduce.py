@@ -164,13 +164,13 @@ def report(out: Path = Path("results/paper")) -> Path:
     from npvdqn.analysis import report as reporting
 
     if (Path(out) / STUDY_MANIFEST).is_file():
-        from npvdqn.jobs import powered, study
+        from npvdqn.jobs import powered, study, study3
 
         # A damaged study.json or normalisation.json, a missing cell or one of other settings
         # than its spec's: one line, before anything is written.
         manifest = study.check_readable(Path(out))
-        cells = (powered.expected_cells if manifest["suite"] == "powered"
-                 else study.expected_cells)(Path(out), manifest)
+        expected = {"powered": powered.expected_cells, "study3": study3.expected_cells}
+        cells = expected.get(manifest["suite"], study.expected_cells)(Path(out), manifest)
         study.check_cells(Path(out), manifest, cells)
         if manifest["suite"] == "spec":  # a study from a spec (npvdqn study --spec)
             from npvdqn.analysis.spec_report import write_spec_report
@@ -180,6 +180,10 @@ def report(out: Path = Path("results/paper")) -> Path:
             from npvdqn.analysis.powered import write_powered_report
 
             path = write_powered_report(Path(out))
+        elif manifest["suite"] == "study3":
+            from npvdqn.analysis.study3 import write_study3_report
+
+            path = write_study3_report(Path(out))
         else:
             from npvdqn.analysis.study import write_study_report
 

@@ -23,6 +23,7 @@ import json
 import os
 import shutil
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -52,6 +53,7 @@ from npvdqn.experiments.spec import (
     StudySpec,
     load_spec,
     parse_spec,
+    staged_suite_of,
 )
 from npvdqn.io.folders import (
     config_changes,
@@ -67,7 +69,7 @@ from npvdqn.util.lock import holds_folder
 
 CELL_RETRIES = 3  # Ray task retries of a cell whose worker process or node died
 RUNS_DIR = "runs"
-Suite = Literal["core", "minatar", "powered"]
+Suite = Literal["core", "minatar", "powered", "study3"]
 
 
 @dataclass(frozen=True)
@@ -230,6 +232,16 @@ def run_cells(cells: list[Cell], out: Path, *, record: dict) -> list[str]:
     return failed
 
 
+def run_stage(cells: list[Cell], out: Path, record: dict, stage: str = "") -> None:
+    """Train the unfinished `cells` of a stage; a failure stops the study (RunFolderError
+    naming the runs, which the same command trains again)."""
+    todo = [c for c in cells if not is_finished(c, out)]
+    failed = run_cells(todo, out, record=record) if todo else []
+    if failed:
+        raise RunFolderError(f"{len(failed)} {stage + ' ' if stage else ''}run(s) failed: "
+                             f"{', '.join(failed)}; run the same command again to retry them")
+
+
 # ---- the job ----
 
 def read_study_record(out: Path) -> dict | None:
@@ -322,8 +334,8 @@ def read_stage(out: Path, name: str) -> dict:
 def expected_cells(out: Path, manifest: dict) -> list[Cell]:
     """The cells of the finished study in `out`, with the configs its spec builds: its
     spec.json's (the seeds of the power rule from power.json), or its suite's plan for the
-    agents its record names, as quick or pilot as it was run. (The powered study's:
-    `jobs.powered.expected_cells`.)"""
+    agents its record names, as quick or pilot as it was run. (The staged studies':
+    `jobs.powered.expected_cells`, `jobs.study3.expected_cells`.)"""
     out = Path(out)
     if manifest["suite"] == "spec":
         try:
@@ -407,9 +419,10 @@ def study(suite: Suite = "core", agents: tuple[str, ...] = (),
 
     Args:
         suite: `core` (9 small environments, for this 2-core CPU), `minatar`
-            (for a GPU or a Ray cluster), or `powered`: the second study
+            (for a GPU or a Ray cluster), `powered`: the second study
             (results/study2/PLAN.md: tuning, pilot, power analysis and its own agents;
-            `npvdqn.jobs.powered`).
+            `npvdqn.jobs.powered`), or `study3`: DQN, Rainbow and PPO with their short
+            horizons (results/study3/PLAN.md; `npvdqn.jobs.study3`).
         agents: The agents to run (default: all): dqn, npv-paper, npv, largest, mix, heads3,
             hyperbolic.
         out: Folder of the study: runs/<env>/<agent>/, normalisation.json, study.json,
@@ -429,9 +442,9 @@ def study(suite: Suite = "core", agents: tuple[str, ...] = (),
         if given:
             raise ConfigError("spec", str(spec), f"names its own study; drop {' '.join(given)}")
         return _spec_study(spec, out, address=address, overwrite=overwrite)
-    if suite == "powered":
-        raise ConfigError("suite", suite, "is run by npvdqn.jobs.powered.powered_study (npvdqn "
-                                          "study --suite powered)")
+    if suite in STAGED_SUITES:
+        raise ConfigError("suite", suite, f"is a staged study ({STAGED_SUITES[suite]}): run it "
+                                          f"with `npvdqn study --suite {suite}`")
     start = time.perf_counter()
     out = Path(out)
     cells = plan(suite, agents, quick=quick, pilot=pilot)
@@ -496,6 +509,48 @@ def stop_ray() -> None:
         ray.shutdown()
 
 
+def staged_study(out: Path, kind: dict, title: str, stages: Callable[[Path, dict], list[Cell]],
+                 report: Callable[[Path], Path], *, address: str | None, overwrite: bool,
+                 after_cells: Callable[[Path], object] | None = None) -> Path:
+    """A staged study's every stage in `out` (the powered study, study 3): `stages(out,
+    record)` runs those before the cells (each run skipped once finished) and returns the
+    cells, which train next; `after_cells(out)` records what is read off them (where given);
+    `report(out)` writes the report. study.json records `kind`, the cells, the provenance and
+    the wall time; Ctrl-C says that the same command goes on where it stopped."""
+    start = time.perf_counter()
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError("out", str(out), "is a file; give a folder path")
+    manifest = check_kind(out, read_study_record(out), kind, overwrite=overwrite)
+    if address:
+        reach(address)  # within 30 s, or one line, and nothing created (npvdqn.util.cluster)
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"study: {title} -> {out}", flush=True)
+    start_ray(address, out)
+    record = manifest.setdefault("train_seconds", {})
+    manifest.update(provenance())
+    try:
+        cells = stages(out, record)
+        manifest["cells"] = {c.label: {"env": c.env.name, "agent": c.agent,
+                                       "path": str(c.path(out).relative_to(out))}
+                             for c in cells}
+        write_json(out / STUDY_MANIFEST, manifest)
+        run_stage(cells, out, record)
+        if after_cells is not None:
+            after_cells(out)
+    except KeyboardInterrupt:
+        write_json(out / STUDY_MANIFEST, manifest)
+        raise Interrupted(f"study interrupted in {out}; the same command goes on from "
+                          "there") from None
+    finally:
+        stop_ray()
+    manifest["last_call"] = {"wall_seconds": time.perf_counter() - start, "address": address}
+    write_json(out / STUDY_MANIFEST, manifest)
+    path = report(out)
+    print(f"study: report {path}, {time.perf_counter() - start:.0f} s", flush=True)
+    return out
+
+
 def greedy_share(config: Config) -> float:
     """The expected share of a run's steps that act greedily: 1 − the mean ε of its schedule."""
     import numpy as np
@@ -545,15 +600,6 @@ def _spec_cells(spec: StudySpec, seeds: int, *, seed: int = 0, stage: str = RUNS
     return sorted(cells, key=lambda c: -c.work)
 
 
-def _run_stage(cells: list[Cell], out: Path, record: dict, stage: str) -> None:
-    """Train the unfinished `cells` of a stage before the study's own; a failure stops it."""
-    todo = [c for c in cells if not is_finished(c, out)]
-    failed = run_cells(todo, out, record=record) if todo else []
-    if failed:
-        raise RunFolderError(f"{len(failed)} {stage} run(s) failed: {', '.join(failed)}; run "
-                             "the same command again to retry them")
-
-
 def _spec_tuning(spec: StudySpec, out: Path, normalisation: dict, record: dict) -> dict:
     """The tuning stage, where the spec has one: its agent on every grid point of each
     environment (`tuning/<env>/grid-<i>`, seeds from SPEC_TUNING_SEED); the point of the
@@ -571,7 +617,7 @@ def _spec_tuning(spec: StudySpec, out: Path, normalisation: dict, record: dict) 
                                           tuned=point), SPEC_TUNING)
                          for i, point in enumerate(tuning.grid)]
               for env in spec.environments}
-    _run_stage([c for cells in trials.values() for c in cells], out, record, "tuning")
+    run_stage([c for cells in trials.values() for c in cells], out, record, "tuning")
     table = {}
     for env in spec.environments:
         points = []
@@ -616,7 +662,7 @@ def _spec_seeds(spec: StudySpec, out: Path, normalisation: dict, record: dict,
     agents = tuple(dict.fromkeys(a for h in spec.hypotheses for a in (h.x, h.y)))
     cells = _spec_cells(spec, rule.pilot, seed=SPEC_PILOT_SEED, stage=SPEC_PILOT, agents=agents,
                         tuned=tuned)
-    _run_stage(cells, out, record, "pilot")
+    run_stage(cells, out, record, "pilot")
     variances: dict[str, dict[str, float]] = {}
     for metric in {h.metric for h in spec.hypotheses}:
         for env in spec.environments:
@@ -652,11 +698,12 @@ def _spec_study(spec: Path | dict | StudySpec, out: Path, *, address: str | None
                 overwrite: bool = False) -> Path:
     """The body of `spec_study`, under the folder's lock."""
     start = time.perf_counter()
+    suite = spec.suite if isinstance(spec, StudySpec) else staged_suite_of(spec)
+    if suite:  # before the file is read whole: study 3's takes its environments from another
+        raise ConfigError("spec.suite", suite, f"the {suite} study's stages "
+                          f"({STAGED_SUITES[suite]}) are not the spec engine's: run it "
+                          f"with `npvdqn study --suite {suite}`")
     spec = spec if isinstance(spec, StudySpec) else load_spec(spec)
-    if spec.suite:
-        raise ConfigError("spec.suite", spec.suite, f"the {spec.suite} study's stages "
-                          f"({STAGED_SUITES[spec.suite]}) are not the spec engine's: run it "
-                          f"with `npvdqn study --suite {spec.suite}`")
     out = Path(out)
     if out == DEFAULT_OUT:
         raise ConfigError("out", str(out), "is the core study's folder; give a spec study its "
