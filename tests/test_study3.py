@@ -245,6 +245,8 @@ def test_a_grid_is_tried_where_the_start_fails_by_its_final_score_only():
 
 
 def test_study3_refuses_agents_and_pilot_and_a_file_as_out(tmp_path, capsys):
+    assert main(["study", "--suite", "core", "--before-cells", "--out", str(tmp_path)]) == 2
+    assert "only for a staged suite: powered, study3" in capsys.readouterr().err
     assert main(["study", "--suite", "study3", "--pilot", "--out", str(tmp_path / "s")]) == 2
     err = capsys.readouterr().err.strip()
     assert "invalid suite='study3': runs its own agents and pilot; drop --pilot" in err
@@ -264,7 +266,16 @@ def test_the_study3_file_is_run_by_its_suite(tmp_path, capsys):
 @needs_study
 def test_quick_study3_end_to_end(tmp_path, capsys):
     out = tmp_path / "study3"
+    # --before-cells: every stage up to the power analysis, no cell trained (the plan's dated
+    # section is written there); the same command without it goes on from there.
+    assert main(["study", "--suite", "study3", "--quick", "--before-cells", "--out",
+                 str(out)]) == 0
+    assert (out / "power.json").is_file() and not (out / "runs").exists()
+    assert not (out / "report.md").exists()
+    assert "stopped before the cells (--before-cells)" in capsys.readouterr().out
     assert main(["study", "--suite", "study3", "--quick", "--out", str(out)]) == 0
+    went_on = capsys.readouterr().out
+    assert "done in" in went_on and "(tuning/" not in went_on and "(pilot/" not in went_on
     tuning = json.loads((out / "tuning.json").read_text())
     assert set(tuning) == {"catch", "cartpole"}
     for name, entry in tuning.items():

@@ -164,7 +164,8 @@ def study(*args, **kwargs) -> Path:
             raise ConfigError("suite", suite, f"runs its own agents and pilot; drop "
                               f"{' '.join(unused)}")
         return _staged_study(suite)(kwargs["out"], quick=kwargs["quick"],
-                                    address=kwargs["address"], overwrite=kwargs["overwrite"])
+                                    address=kwargs["address"], overwrite=kwargs["overwrite"],
+                                    before_cells=kwargs.get("before_cells", False))
     return run_study(*args, **kwargs)
 
 

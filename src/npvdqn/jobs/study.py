@@ -413,8 +413,8 @@ DEFAULT_OUT = Path("results/study")
 @holds_folder("out")  # one process per folder (npvdqn.util.lock)
 def study(suite: Suite = "core", agents: tuple[str, ...] = (),
           out: Path = DEFAULT_OUT, quick: bool = False, pilot: bool = False,
-          address: str | None = None, overwrite: bool = False, spec: Path | None = None
-          ) -> Path:
+          address: str | None = None, overwrite: bool = False, spec: Path | None = None,
+          before_cells: bool = False) -> Path:
     """Train every agent on every environment of a suite (10 seeds a cell), then report.
 
     Args:
@@ -435,7 +435,13 @@ def study(suite: Suite = "core", agents: tuple[str, ...] = (),
         overwrite: Retrain finished cells, and replace a study of another suite or budget.
         spec: A study file (TOML: environments, agents, seeds, hypotheses; docs/studies.md)
             to run instead of a suite; give it its own --out.
+        before_cells: A staged suite (`powered`, `study3`): run the stages before the cells
+            (tuning, pilot, power analysis) and stop before any cell trains, so that a plan's
+            dated section can record what they gave; the same command without it goes on.
     """
+    if before_cells:
+        raise ConfigError("before_cells", True, "only for a staged suite: "
+                                                f"{', '.join(STAGED_SUITES)}")
     if spec is not None:
         given = [f"--{k}" for k, v in (("suite", suite != "core"), ("agents", agents),
                                        ("quick", quick), ("pilot", pilot)) if v]
@@ -511,12 +517,14 @@ def stop_ray() -> None:
 
 def staged_study(out: Path, kind: dict, title: str, stages: Callable[[Path, dict], list[Cell]],
                  report: Callable[[Path], Path], *, address: str | None, overwrite: bool,
-                 after_cells: Callable[[Path], object] | None = None) -> Path:
+                 after_cells: Callable[[Path], object] | None = None,
+                 before_cells: bool = False) -> Path:
     """A staged study's every stage in `out` (the powered study, study 3): `stages(out,
     record)` runs those before the cells (each run skipped once finished) and returns the
     cells, which train next; `after_cells(out)` records what is read off them (where given);
     `report(out)` writes the report. study.json records `kind`, the cells, the provenance and
-    the wall time; Ctrl-C says that the same command goes on where it stopped."""
+    the wall time; Ctrl-C says that the same command goes on where it stopped. With
+    `before_cells`, it stops once the stages before the cells are done, no cell trained."""
     start = time.perf_counter()
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -535,6 +543,10 @@ def staged_study(out: Path, kind: dict, title: str, stages: Callable[[Path, dict
                                        "path": str(c.path(out).relative_to(out))}
                              for c in cells}
         write_json(out / STUDY_MANIFEST, manifest)
+        if before_cells:
+            print(f"study: stopped before the cells (--before-cells): {len(cells)} cells to "
+                  "train; the same command without --before-cells trains them", flush=True)
+            return out
         run_stage(cells, out, record)
         if after_cells is not None:
             after_cells(out)
