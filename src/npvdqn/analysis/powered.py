@@ -13,6 +13,7 @@ the answer, the secondary tests, the admission and the provenance, from the stag
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -186,12 +187,19 @@ def compute_sentence(out: Path) -> str:
             f"{seconds / 3600:.1f} h ({parts}).")
 
 
-def write_powered_report(out: Path) -> Path:
-    """report.md and figures/ of the second study in `out`, from its files alone."""
+def write_staged_report(out: Path, build: Callable[[StudyData, list[TestRow]], str]
+                        ) -> Path:
+    """report.md and figures/ of a staged study in `out` (the second study, study 3), from its
+    files alone: `build(data, rows)` writes the text around the engine's test rows."""
     data = engine.load(out)
     rows = tests(data)
     folder = figures_folder(out)
     if rows:
         differences_figure(rows, folder / "differences.png")
     per_env_figure(data, folder / "per_env.png")
-    return write_report_file(out, build_powered_report(data, rows))
+    return write_report_file(out, build(data, rows))
+
+
+def write_powered_report(out: Path) -> Path:
+    """report.md and figures/ of the second study in `out`, from its files alone."""
+    return write_staged_report(out, build_powered_report)

@@ -16,8 +16,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from npvdqn.analysis import spec_report as engine
-from npvdqn.analysis.markdown import number, table, write_report_file
-from npvdqn.analysis.plots import FIGURES_DIR, figures_folder
+from npvdqn.analysis.markdown import number, table
+from npvdqn.analysis.plots import FIGURES_DIR
 from npvdqn.analysis.powered import (
     above_reference,
     hypothesis_sentences,
@@ -25,15 +25,13 @@ from npvdqn.analysis.powered import (
     powered_provenance_section,
     secondary_section,
     stage,
+    write_staged_report,
 )
 from npvdqn.analysis.spec_report import (
     StudyData,
     TestRow,
-    differences_figure,
     exploratory_section,
-    per_env_figure,
     per_env_section,
-    tests,
     tests_section,
 )
 from npvdqn.experiments.presets import (
@@ -184,10 +182,4 @@ def build_study3_report(data: StudyData, rows: list[TestRow]) -> str:
 
 def write_study3_report(out: Path) -> Path:
     """report.md and figures/ of study 3 in `out`, from its files alone."""
-    data = engine.load(out)
-    rows = tests(data)
-    folder = figures_folder(out)
-    if rows:
-        differences_figure(rows, folder / "differences.png")
-    per_env_figure(data, folder / "per_env.png")
-    return write_report_file(out, build_study3_report(data, rows))
+    return write_staged_report(out, build_study3_report)
