@@ -19,6 +19,7 @@ report (`npvdqn.analysis.study`) reads only these files. The hypotheses it tests
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -240,6 +241,28 @@ def run_stage(cells: list[Cell], out: Path, record: dict, stage: str = "") -> No
     if failed:
         raise RunFolderError(f"{len(failed)} {stage + ' ' if stage else ''}run(s) failed: "
                              f"{', '.join(failed)}; run the same command again to retry them")
+
+
+def cells_record(cells: list[Cell], out: Path) -> dict:
+    """study.json's record of the cells: each one's environment, agent and folder."""
+    return {c.label: {"env": c.env.name, "agent": c.agent,
+                      "path": str(c.path(out).relative_to(out))} for c in cells}
+
+
+@contextlib.contextmanager
+def ray_until_done(out: Path, manifest: dict, finished: Callable[[], str] | None = None):
+    """Ray stopped at the end whatever happens; on Ctrl-C (SIGTERM too, which the command turns
+    into it) study.json is written and Interrupted says that the same command goes on, with
+    `finished()` (how many cells are done) where given."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        write_json(out / STUDY_MANIFEST, manifest)
+        where = f": {finished()} in {out}" if finished is not None else f" in {out}"
+        raise Interrupted(f"study interrupted{where}; the same command goes on from "
+                          "there") from None
+    finally:
+        stop_ray()
 
 
 # ---- the job ----
@@ -471,23 +494,15 @@ def study(suite: Suite = "core", agents: tuple[str, ...] = (),
     except BaseException:
         stop_ray()
         raise
-    manifest.setdefault("cells", {}).update(
-        {c.label: {"env": c.env.name, "agent": c.agent,
-                   "path": str(c.path(out).relative_to(out))} for c in cells})
+    manifest.setdefault("cells", {}).update(cells_record(cells, out))
     manifest.update(provenance())
     write_json(out / STUDY_MANIFEST, manifest)
     record = manifest.setdefault("train_seconds", {})
     failed: list[str] = []
-    try:
+    with ray_until_done(out, manifest, lambda: f"{sum(is_finished(c, out) for c in cells)} "
+                                               f"of {len(cells)} cells finished"):
         if todo:
             failed = run_cells(todo, out, record=record)
-    except KeyboardInterrupt:
-        write_json(out / STUDY_MANIFEST, manifest)
-        done = sum(is_finished(c, out) for c in cells)
-        raise Interrupted(f"study interrupted: {done} of {len(cells)} cells finished in {out}; "
-                          "the same command goes on from there") from None
-    finally:
-        stop_ray()
     manifest["last_call"] = {"cells": len(cells), "trained": len(todo) - len(failed),
                              "failed": failed, "wall_seconds": time.perf_counter() - start,
                              "address": address}
@@ -537,11 +552,9 @@ def staged_study(out: Path, kind: dict, title: str, stages: Callable[[Path, dict
     start_ray(address, out)
     record = manifest.setdefault("train_seconds", {})
     manifest.update(provenance())
-    try:
+    with ray_until_done(out, manifest):
         cells = stages(out, record)
-        manifest["cells"] = {c.label: {"env": c.env.name, "agent": c.agent,
-                                       "path": str(c.path(out).relative_to(out))}
-                             for c in cells}
+        manifest["cells"] = cells_record(cells, out)
         write_json(out / STUDY_MANIFEST, manifest)
         if before_cells:
             print(f"study: stopped before the cells (--before-cells): {len(cells)} cells to "
@@ -550,12 +563,6 @@ def staged_study(out: Path, kind: dict, title: str, stages: Callable[[Path, dict
         run_stage(cells, out, record)
         if after_cells is not None:
             after_cells(out)
-    except KeyboardInterrupt:
-        write_json(out / STUDY_MANIFEST, manifest)
-        raise Interrupted(f"study interrupted in {out}; the same command goes on from "
-                          "there") from None
-    finally:
-        stop_ray()
     manifest["last_call"] = {"wall_seconds": time.perf_counter() - start, "address": address}
     write_json(out / STUDY_MANIFEST, manifest)
     path = report(out)
@@ -738,27 +745,19 @@ def _spec_study(spec: Path | dict | StudySpec, out: Path, *, address: str | None
     record = manifest.setdefault("train_seconds", {})
     manifest.update(provenance())
     failed: list[str] = []
-    try:
+    with ray_until_done(out, manifest):
         probes = _spec_cells(spec, 1)
         normalisation = _spec_normalisation(spec, probes, out)
         tuned = _spec_tuning(spec, out, normalisation, record)
         cells = _spec_cells(spec, _spec_seeds(spec, out, normalisation, record, tuned),
                             tuned=tuned)
-        manifest["cells"] = {c.label: {"env": c.env.name, "agent": c.agent,
-                                       "path": str(c.path(out).relative_to(out))}
-                             for c in cells}
+        manifest["cells"] = cells_record(cells, out)
         write_json(out / STUDY_MANIFEST, manifest)
         todo = [c for c in cells if not is_finished(c, out, overwrite=overwrite)]
         print(f"study: {len(cells)} cells, {len(cells) - len(todo)} finished already",
               flush=True)
         if todo:
             failed = run_cells(todo, out, record=record)
-    except KeyboardInterrupt:
-        write_json(out / STUDY_MANIFEST, manifest)
-        raise Interrupted(f"study interrupted in {out}; the same command goes on from "
-                          "there") from None
-    finally:
-        stop_ray()
     manifest["last_call"] = {"wall_seconds": time.perf_counter() - start, "address": address,
                              "failed": failed}
     write_json(out / STUDY_MANIFEST, manifest)
