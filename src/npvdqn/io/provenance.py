@@ -14,13 +14,20 @@ PACKAGES = ("npvdqn", "jax", "jaxlib", "flax", "optax", "numpy", "gymnasium", "g
             "scipy")
 
 
+OUTPUTS = "results"
+"""The checkout's folder of committed outputs: a change there is not a change of the code."""
+
+
 def git_commit() -> str | None:
-    """The commit of the checkout this package runs from, if it is one (with '+dirty')."""
+    """The commit of the checkout this package runs from, if it is one, with '+dirty' where a
+    tracked file outside `OUTPUTS` differs from it. A study rewrites its own committed record
+    (study.json) while its cells train; that must not mark the cells' code as changed."""
     root = Path(__file__).resolve().parent
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
                                 text=True, timeout=10, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
+                                ":/", f":(top,exclude){OUTPUTS}"],
                                cwd=root, capture_output=True, text=True, timeout=10).stdout
     except (OSError, subprocess.SubprocessError):
         return None
