@@ -14,6 +14,12 @@ GIT = {"GIT_AUTHOR_NAME": "t", "GIT_AUTHOR_EMAIL": "t@t", "GIT_COMMITTER_NAME": 
        "GIT_COMMITTER_EMAIL": "t@t"}
 
 
+def _git(checkout: Path, *args: str) -> str:
+    """`git ARGS` in `checkout`, its output."""
+    return subprocess.run(["git", *args], cwd=checkout, check=True, capture_output=True,
+                          text=True, env={**os.environ, **GIT}).stdout.strip()
+
+
 def _checkout(tmp_path: Path):
     """A git checkout holding a copy of provenance.py where the package keeps it and a
     results file; the copy loaded as a module, so that it looks at this checkout."""
@@ -22,16 +28,12 @@ def _checkout(tmp_path: Path):
     shutil.copy(provenance.__file__, module_path)
     (tmp_path / "results" / "study").mkdir(parents=True)
     (tmp_path / "results" / "study" / "study.json").write_text("{}\n")
-    env = {**os.environ, **GIT}
-    for command in (["git", "init", "-q"], ["git", "add", "-A"],
-                    ["git", "commit", "-q", "-m", "first"]):
-        subprocess.run(command, cwd=tmp_path, check=True, env=env)
+    for args in (("init", "-q"), ("add", "-A"), ("commit", "-q", "-m", "first")):
+        _git(tmp_path, *args)
     spec = importlib.util.spec_from_file_location("provenance_copy", module_path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=tmp_path, check=True,
-                          capture_output=True, text=True).stdout.strip()
-    return module, module_path, head
+    return module, module_path, _git(tmp_path, "rev-parse", "HEAD")
 
 
 def test_a_clean_checkout_is_its_commit(tmp_path):
@@ -55,10 +57,8 @@ def test_a_changed_file_beside_results_is_dirty(tmp_path):
     """Only the results folder itself is left out, not every path that starts with it."""
     module, _, head = _checkout(tmp_path)
     (tmp_path / "results_notes.md").write_text("a\n")
-    env = {**os.environ, **GIT}
-    subprocess.run(["git", "add", "results_notes.md"], cwd=tmp_path, check=True, env=env)
-    subprocess.run(["git", "commit", "-q", "-m", "notes"], cwd=tmp_path, check=True, env=env)
-    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=tmp_path, check=True,
-                          capture_output=True, text=True).stdout.strip()
+    _git(tmp_path, "add", "results_notes.md")
+    _git(tmp_path, "commit", "-q", "-m", "notes")
+    head = _git(tmp_path, "rev-parse", "HEAD")
     (tmp_path / "results_notes.md").write_text("b\n")
     assert module.git_commit() == head + "+dirty"
