@@ -16,7 +16,7 @@ from npvdqn.cli import main
 from npvdqn.config import Config, ConfigError
 from npvdqn.envs.gridworld import random_policy_return
 from npvdqn.experiments.presets import AGENTS, MIX_P, SUITES
-from npvdqn.jobs.study import greedy_share, plan
+from npvdqn.jobs.study import Cell, greedy_share, learner_of, next_fitting, plan
 from npvdqn.runners import env_for
 from npvdqn.runners.greedy import random_returns
 
@@ -158,6 +158,65 @@ def test_quick_study_end_to_end(tmp_path, capsys):
     assert main(["study", "--out", str(out), "--agents", "dqn"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "holds a study with" in err and "--overwrite" in err
+
+
+# ---- a time budget (--hours) ----
+
+def test_a_budget_starts_the_costliest_cell_that_fits_with_its_margin():
+    env = SUITES["core"][0]
+    small, large = (Cell(env, name, Config(env="catch", seeds=seeds, steps=10_000))
+                    for name, seeds in (("small", 10), ("large", 20)))
+    unknown = Cell(env, "unknown", Config(env="cartpole", seeds=10, steps=10_000))
+    rates = {learner_of(small.config): 0.001}  # s per seed-step: 100 s and 200 s
+    cells = [small, unknown, large]
+    assert next_fitting(cells, rates, left=250.0) is large  # 1.25 × 200 = 250
+    assert next_fitting(cells, rates, left=249.9) is small
+    assert next_fitting(cells, rates, left=124.9) is None  # 1.25 × 100 = 125
+    assert next_fitting([unknown], rates, left=1e9) is None  # no estimate never fits
+    twin = Cell(env, "twin", small.config)
+    assert next_fitting([small, twin], rates, left=200.0) is small  # the first of a tie
+
+
+def test_the_learner_of_a_run_is_its_env_kind_and_rainbow_parts():
+    base = Config(env="catch")
+    assert learner_of(base) == learner_of(Config(env="catch", algo="dqn", seeds=3, lr=1e-3))
+    assert learner_of(base) != learner_of(Config(env="cartpole"))
+    assert learner_of(base) != learner_of(Config(env="catch", algo="ppo"))
+    assert learner_of(base) != learner_of(Config(env="catch", distributional="c51", noisy=True,
+                                                 per=True))
+
+
+@needs_study
+def test_a_budget_trains_what_fits_and_the_same_command_goes_on(tmp_path, capsys):
+    out, agents = tmp_path / "study", ["--agents", "dqn", "npv"]
+    # A fresh folder: no finished run, so no estimate, so nothing starts; no report.
+    assert main(["study", "--quick", "--out", str(out), *agents, "--hours", "1"]) == 0
+    said = capsys.readouterr().out
+    assert "time budget (--hours) is spent: 4 of 4 cells wait; 4 have no estimate" in said
+    assert not (out / "runs").exists() and not (out / "report.md").exists()
+    assert "stopped" in json.loads((out / "study.json").read_text())["last_call"]
+    # One agent without a budget: its cells give each environment's estimate.
+    assert main(["study", "--quick", "--out", str(out), "--agents", "dqn"]) == 0
+    capsys.readouterr()
+    # A budget too short for any cell: nothing starts, and none lacks an estimate.
+    assert main(["study", "--quick", "--out", str(out), *agents, "--hours", "1e-7"]) == 0
+    said = capsys.readouterr().out
+    assert "spent: 2 of 2 cells wait; the same command goes on" in said and "done in" not in said
+    assert not (out / "runs" / "gridworld" / "npv").exists()
+    # Enough of it: the rest trains and the report is written.
+    assert main(["study", "--quick", "--out", str(out), *agents, "--hours", "1"]) == 0
+    said = capsys.readouterr().out
+    assert said.count("done in") == 2 and "spent" not in said and (out / "report.md").is_file()
+
+
+@pytest.mark.parametrize("hours", ["0", "-1", "nan", "inf"])
+def test_a_bad_budget_is_one_line(tmp_path, capsys, hours):
+    for suite in ("core", "study3"):
+        assert main(["study", "--suite", suite, "--out", str(tmp_path / "s"), "--hours",
+                     hours]) == 2
+        err = capsys.readouterr().err.strip()
+        assert "invalid hours=" in err and "positive number of hours" in err, err
+        assert err.count("\n") == 0 and not (tmp_path / "s").exists()
 
 
 @needs_study

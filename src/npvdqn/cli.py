@@ -165,7 +165,8 @@ def study(*args, **kwargs) -> Path:
                               f"{' '.join(unused)}")
         return _staged_study(suite)(kwargs["out"], quick=kwargs["quick"],
                                     address=kwargs["address"], overwrite=kwargs["overwrite"],
-                                    before_cells=kwargs.get("before_cells", False))
+                                    before_cells=kwargs.get("before_cells", False),
+                                    hours=kwargs.get("hours"))
     return run_study(*args, **kwargs)
 
 

@@ -247,11 +247,11 @@ def _stages(envs: list[SuiteEnv], quick: bool, out: Path, record: dict) -> list[
 @holds_folder("out")  # one process per folder (npvdqn.util.lock)
 def powered_study(out: Path, *, quick: bool = False, address: str | None = None,
                   overwrite: bool = False,
-                  before_cells: bool = False) -> Path:
+                  before_cells: bool = False, hours: float | None = None) -> Path:
     """Every stage of the second study in `out` (see the module's docstring)."""
     envs = suite(quick)
     return staged_study(out, {"suite": "powered", "quick": quick, "pilot": False},
                         f"powered suite, {len(envs)} candidate environments",
                         partial(_stages, envs, quick), analysis.write_powered_report,
                         address=address, overwrite=overwrite,
-                        before_cells=before_cells)
+                        before_cells=before_cells, hours=hours)

@@ -21,10 +21,12 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import shutil
 import time
 from collections.abc import Callable
+from contextvars import ContextVar
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -69,6 +71,9 @@ from npvdqn.util.cluster import reach
 from npvdqn.util.lock import holds_folder
 
 CELL_RETRIES = 3  # Ray task retries of a cell whose worker process or node died
+TIME_MARGIN = 1.25
+"""Under a time budget (--hours) a cell starts only where 1.25 × its estimated seconds fit the
+time left: the estimate scales another run's seconds per seed-step, which is not exact."""
 RUNS_DIR = "runs"
 Suite = Literal["core", "minatar", "powered", "study3"]
 
@@ -203,17 +208,119 @@ def start_ray(address: str | None, out: Path | None = None) -> None:
           log_file=Path(out) / "ray.log" if out is not None else None)
 
 
+_DEADLINE: ContextVar[float | None] = ContextVar("deadline", default=None)
+"""The `time.perf_counter()` by which this call's cells must be done (`time_budget`), or None."""
+
+
+class BudgetSpent(Exception):  # noqa: N818 (not an error: the call did what it was asked)
+    """The call's time budget (--hours) left cells waiting; the message says how many and
+    that the same command goes on."""
+
+
+@contextlib.contextmanager
+def time_budget(hours: float | None):
+    """Within it, `run_cells` starts a cell only while its estimate fits before `hours` from
+    now (None: no budget); one line (ConfigError) for a budget that is not a positive number."""
+    check_hours(hours)
+    token = _DEADLINE.set(None if hours is None else time.perf_counter() + 3600 * hours)
+    try:
+        yield
+    finally:
+        _DEADLINE.reset(token)
+
+
+def check_hours(hours: float | None) -> None:
+    """ConfigError (one line) for a time budget that is not a positive number of hours."""
+    if hours is not None and (isinstance(hours, bool) or not isinstance(hours, int | float)
+                              or not math.isfinite(hours) or hours <= 0):
+        raise ConfigError("hours", hours, "a positive number of hours (the time this call may "
+                                          "train for)")
+
+
+def budget_spent(out: Path, manifest: dict, spent: BudgetSpent, start: float) -> Path:
+    """The end of a call whose time budget left cells waiting: study.json written (no report,
+    which needs every cell), the line that says so printed; returns OUT."""
+    manifest["last_call"] = {"wall_seconds": time.perf_counter() - start, "stopped": str(spent)}
+    write_json(Path(out) / STUDY_MANIFEST, manifest)
+    print(spent, flush=True)
+    return Path(out)
+
+
+def learner_of(config: Config) -> tuple:
+    """What a run's cost per seed-step depends on most: its environment, its kind of learner
+    (PPO, PQN or one with a replay buffer) and the replay learner's Rainbow parts."""
+    kind = config.algo if config.algo in ("ppo", "pqn") else "replay"
+    return config.env, kind, config.distributional, config.noisy, config.per
+
+
+def measured_rates(out: Path) -> dict[tuple, float]:
+    """Seconds per seed-step (compile and run, from summary.json) of the slowest finished run
+    of each `learner_of` in OUT's folders of runs (`runs/`, `tuning/`, `pilot/`): the slowest,
+    so that a second head or another layout of the same learner is not underestimated."""
+    rates: dict[tuple, float] = {}
+    for summary in sorted(Path(out).glob("*/*/*/summary.json")):
+        try:
+            config = read_config(summary.parent)
+            record = json.loads(summary.read_text())
+            seconds = float(record["compile_seconds"]) + float(record["run_seconds"])
+        except (RunFolderError, ConfigError, OSError, ValueError, KeyError, TypeError):
+            continue  # a damaged folder estimates nothing (its cell is trained or refused)
+        key = learner_of(config)
+        rates[key] = max(rates.get(key, 0.0), seconds / (config.seeds * config.steps))
+    return rates
+
+
+def estimated_seconds(cell: Cell, rates: dict[tuple, float]) -> float | None:
+    """The cell's seconds by `measured_rates`, scaled to its seeds and steps; None where OUT
+    holds no finished run of its environment and learner."""
+    rate = rates.get(learner_of(cell.config))
+    return None if rate is None else rate * cell.config.seeds * cell.config.steps
+
+
+def next_fitting(waiting: list[Cell], rates: dict[tuple, float], left: float) -> Cell | None:
+    """The waiting cell with the largest estimate that fits `left` seconds with TIME_MARGIN,
+    or None; one with no estimate never fits."""
+    fitting = [(seconds, -i, cell) for i, cell in enumerate(waiting)
+               if (seconds := estimated_seconds(cell, rates)) is not None
+               and TIME_MARGIN * seconds <= left]
+    return max(fitting, key=lambda f: f[:2])[2] if fitting else None
+
+
+def _waiting_line(waiting: list[Cell], out: Path, total: int) -> str:
+    rates = measured_rates(out)
+    unknown = sum(estimated_seconds(c, rates) is None for c in waiting)
+    why = f"; {unknown} have no estimate yet (no finished run of their environment and " \
+          "learner in OUT: run one without --hours)" if unknown else ""
+    return (f"study: the time budget (--hours) is spent: {len(waiting)} of {total} cells wait"
+            f"{why}; the same command goes on")
+
+
 def run_cells(cells: list[Cell], out: Path, *, record: dict) -> list[str]:
     """Train the cells as Ray tasks (one CPU each) on the Ray that `start_ray` started,
     printing a line per finished cell with the cells done / left and the time left; returns
-    the labels of failed cells."""
+    the labels of failed cells. Under a `time_budget` the cells start one per free CPU, each
+    the costliest that fits the time left (`next_fitting`), and BudgetSpent (after the
+    started ones finish) says how many wait."""
     import ray
 
     failed: list[str] = []
     # A cell whose worker or node dies is trained again (it is deterministic and written
     # atomically); one that raises is not (retry_exceptions=False): it is reported FAILED.
     task = ray.remote(num_cpus=1, max_retries=CELL_RETRIES, retry_exceptions=False)(_train_cell)
-    pending = {task.remote(c.config.to_dict(), str(c.path(out).resolve())): c for c in cells}
+    deadline, waiting, pending = _DEADLINE.get(), list(cells), {}
+    slots = len(cells) if deadline is None else max(1, int(ray.cluster_resources().get("CPU", 1)))
+
+    def start_more() -> None:
+        while waiting and len(pending) < slots:
+            cell = waiting.pop(0) if deadline is None else next_fitting(
+                waiting, measured_rates(out), deadline - time.perf_counter())
+            if cell is None:
+                return
+            if deadline is not None:
+                waiting.remove(cell)
+            pending[task.remote(cell.config.to_dict(), str(cell.path(out).resolve()))] = cell
+
+    start_more()
     start, done_work, left_work = time.perf_counter(), 0, sum(c.work for c in cells)
     while pending:
         ready, _ = ray.wait(list(pending), num_returns=1)
@@ -227,9 +334,13 @@ def run_cells(cells: list[Cell], out: Path, *, record: dict) -> list[str]:
         except Exception as error:  # noqa: BLE001 (a cell's failure is reported, not fatal)
             failed.append(cell.label)
             what = f"{cell.label} FAILED: {str(error).strip().splitlines()[-1]}"
-        left = _remaining(done_work, left_work, time.perf_counter() - start) if pending else "done"
-        print(f"study: {len(cells) - len(pending)}/{len(cells)} cells, {len(pending)} left, "
-              f"{left} ({what})", flush=True)
+        start_more()
+        left = _remaining(done_work, left_work, time.perf_counter() - start) \
+            if pending or waiting else "done"
+        print(f"study: {len(cells) - len(pending) - len(waiting)}/{len(cells)} cells, "
+              f"{len(pending) + len(waiting)} left, {left} ({what})", flush=True)
+    if waiting and not failed:
+        raise BudgetSpent(_waiting_line(waiting, out, len(cells)))
     return failed
 
 
@@ -437,7 +548,7 @@ DEFAULT_OUT = Path("results/study")
 def study(suite: Suite = "core", agents: tuple[str, ...] = (),
           out: Path = DEFAULT_OUT, quick: bool = False, pilot: bool = False,
           address: str | None = None, overwrite: bool = False, spec: Path | None = None,
-          before_cells: bool = False) -> Path:
+          before_cells: bool = False, hours: float | None = None) -> Path:
     """Train every agent on every environment of a suite (10 seeds a cell), then report.
 
     Args:
@@ -461,7 +572,13 @@ def study(suite: Suite = "core", agents: tuple[str, ...] = (),
         before_cells: A staged suite (`powered`, `study3`): run the stages before the cells
             (tuning, pilot, power analysis) and stop before any cell trains, so that a plan's
             dated section can record what they gave; the same command without it goes on.
+        hours: A time budget for this call: a cell starts only while its estimate fits the
+            time left (the costliest first, from the seconds per seed-step of OUT's finished
+            runs of its environment and learner; one without such a run waits), and the call
+            ends when the started cells are done, without the report; the same command goes
+            on. For a session or a cluster job of fixed length: no cell is cut short.
     """
+    check_hours(hours)
     if before_cells:
         raise ConfigError("before_cells", True, "only for a staged suite: "
                                                 f"{', '.join(STAGED_SUITES)}")
@@ -470,7 +587,7 @@ def study(suite: Suite = "core", agents: tuple[str, ...] = (),
                                        ("quick", quick), ("pilot", pilot)) if v]
         if given:
             raise ConfigError("spec", str(spec), f"names its own study; drop {' '.join(given)}")
-        return _spec_study(spec, out, address=address, overwrite=overwrite)
+        return _spec_study(spec, out, address=address, overwrite=overwrite, hours=hours)
     if suite in STAGED_SUITES:
         raise ConfigError("suite", suite, f"is a staged study ({STAGED_SUITES[suite]}): run it "
                                           f"with `npvdqn study --suite {suite}`")
@@ -499,10 +616,14 @@ def study(suite: Suite = "core", agents: tuple[str, ...] = (),
     write_json(out / STUDY_MANIFEST, manifest)
     record = manifest.setdefault("train_seconds", {})
     failed: list[str] = []
-    with ray_until_done(out, manifest, lambda: f"{sum(is_finished(c, out) for c in cells)} "
-                                               f"of {len(cells)} cells finished"):
-        if todo:
-            failed = run_cells(todo, out, record=record)
+    try:
+        with ray_until_done(out, manifest, lambda: f"{sum(is_finished(c, out) for c in cells)} "
+                                                   f"of {len(cells)} cells finished"), \
+                time_budget(hours):
+            if todo:
+                failed = run_cells(todo, out, record=record)
+    except BudgetSpent as spent:
+        return budget_spent(out, manifest, spent, start)
     manifest["last_call"] = {"cells": len(cells), "trained": len(todo) - len(failed),
                              "failed": failed, "wall_seconds": time.perf_counter() - start,
                              "address": address}
@@ -533,14 +654,16 @@ def stop_ray() -> None:
 def staged_study(out: Path, kind: dict, title: str, stages: Callable[[Path, dict], list[Cell]],
                  report: Callable[[Path], Path], *, address: str | None, overwrite: bool,
                  after_cells: Callable[[Path], object] | None = None,
-                 before_cells: bool = False) -> Path:
+                 before_cells: bool = False, hours: float | None = None) -> Path:
     """A staged study's every stage in `out` (the powered study, study 3): `stages(out,
     record)` runs those before the cells (each run skipped once finished) and returns the
     cells, which train next; `after_cells(out)` records what is read off them (where given);
     `report(out)` writes the report. study.json records `kind`, the cells, the provenance and
     the wall time; Ctrl-C says that the same command goes on where it stopped. With
-    `before_cells`, it stops once the stages before the cells are done, no cell trained."""
+    `before_cells`, it stops once the stages before the cells are done, no cell trained;
+    `hours`, a time budget for this call's runs (the stages' and the cells', `time_budget`)."""
     start = time.perf_counter()
+    check_hours(hours)
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ConfigError("out", str(out), "is a file; give a folder path")
@@ -552,17 +675,21 @@ def staged_study(out: Path, kind: dict, title: str, stages: Callable[[Path, dict
     start_ray(address, out)
     record = manifest.setdefault("train_seconds", {})
     manifest.update(provenance())
-    with ray_until_done(out, manifest):
-        cells = stages(out, record)
-        manifest["cells"] = cells_record(cells, out)
-        write_json(out / STUDY_MANIFEST, manifest)
-        if before_cells:
-            print(f"study: stopped before the cells (--before-cells): {len(cells)} cells to "
-                  "train; the same command without --before-cells trains them", flush=True)
-            return out
-        run_stage(cells, out, record)
-        if after_cells is not None:
-            after_cells(out)
+    try:
+        with ray_until_done(out, manifest), time_budget(hours):
+            cells = stages(out, record)
+            manifest["cells"] = cells_record(cells, out)
+            write_json(out / STUDY_MANIFEST, manifest)
+            if before_cells:
+                print(f"study: stopped before the cells (--before-cells): {len(cells)} cells "
+                      "to train; the same command without --before-cells trains them",
+                      flush=True)
+                return out
+            run_stage(cells, out, record)
+            if after_cells is not None:
+                after_cells(out)
+    except BudgetSpent as spent:
+        return budget_spent(out, manifest, spent, start)
     manifest["last_call"] = {"wall_seconds": time.perf_counter() - start, "address": address}
     write_json(out / STUDY_MANIFEST, manifest)
     path = report(out)
@@ -714,9 +841,10 @@ def _check_environments(spec: StudySpec) -> None:
 
 
 def _spec_study(spec: Path | dict | StudySpec, out: Path, *, address: str | None = None,
-                overwrite: bool = False) -> Path:
+                overwrite: bool = False, hours: float | None = None) -> Path:
     """The body of `spec_study`, under the folder's lock."""
     start = time.perf_counter()
+    check_hours(hours)
     suite = spec.suite if isinstance(spec, StudySpec) else staged_suite_of(spec)
     if suite:  # before the file is read whole: study 3's takes its environments from another
         raise ConfigError("spec.suite", suite, f"the {suite} study's stages "
@@ -745,19 +873,11 @@ def _spec_study(spec: Path | dict | StudySpec, out: Path, *, address: str | None
     record = manifest.setdefault("train_seconds", {})
     manifest.update(provenance())
     failed: list[str] = []
-    with ray_until_done(out, manifest):
-        probes = _spec_cells(spec, 1)
-        normalisation = _spec_normalisation(spec, probes, out)
-        tuned = _spec_tuning(spec, out, normalisation, record)
-        cells = _spec_cells(spec, _spec_seeds(spec, out, normalisation, record, tuned),
-                            tuned=tuned)
-        manifest["cells"] = cells_record(cells, out)
-        write_json(out / STUDY_MANIFEST, manifest)
-        todo = [c for c in cells if not is_finished(c, out, overwrite=overwrite)]
-        print(f"study: {len(cells)} cells, {len(cells) - len(todo)} finished already",
-              flush=True)
-        if todo:
-            failed = run_cells(todo, out, record=record)
+    try:
+        with ray_until_done(out, manifest), time_budget(hours):
+            failed = _spec_stages_and_cells(spec, out, manifest, record, overwrite=overwrite)
+    except BudgetSpent as spent:
+        return budget_spent(out, manifest, spent, start)
     manifest["last_call"] = {"wall_seconds": time.perf_counter() - start, "address": address,
                              "failed": failed}
     write_json(out / STUDY_MANIFEST, manifest)
@@ -769,6 +889,21 @@ def _spec_study(spec: Path | dict | StudySpec, out: Path, *, address: str | None
         raise RunFolderError(f"{len(failed)} cell(s) failed: {', '.join(failed)}; run the "
                              "same command again to retry them")
     return out
+
+
+def _spec_stages_and_cells(spec: StudySpec, out: Path, manifest: dict, record: dict, *,
+                           overwrite: bool) -> list[str]:
+    """A spec study's stages and cells (under `_spec_study`'s Ray); the failed cells."""
+    probes = _spec_cells(spec, 1)
+    normalisation = _spec_normalisation(spec, probes, out)
+    tuned = _spec_tuning(spec, out, normalisation, record)
+    cells = _spec_cells(spec, _spec_seeds(spec, out, normalisation, record, tuned),
+                        tuned=tuned)
+    manifest["cells"] = cells_record(cells, out)
+    write_json(out / STUDY_MANIFEST, manifest)
+    todo = [c for c in cells if not is_finished(c, out, overwrite=overwrite)]
+    print(f"study: {len(cells)} cells, {len(cells) - len(todo)} finished already", flush=True)
+    return run_cells(todo, out, record=record) if todo else []
 
 
 spec_study = holds_folder("out")(_spec_study)

@@ -366,7 +366,7 @@ def _stages(envs: list[SuiteEnv], quick: bool, out: Path, record: dict) -> list[
 @holds_folder("out")  # one process per folder (npvdqn.util.lock)
 def study3_study(out: Path, *, quick: bool = False, address: str | None = None,
                  overwrite: bool = False,
-                 before_cells: bool = False) -> Path:
+                 before_cells: bool = False, hours: float | None = None) -> Path:
     """Every stage of study 3 in `out` (see the module's docstring)."""
     envs = suite(quick)
     for name in (TUNING_FILE, NORMALISATION):  # one line, before anything is written
@@ -375,5 +375,5 @@ def study3_study(out: Path, *, quick: bool = False, address: str | None = None,
                         f"study 3, {len(envs)} environments × {len(STUDY3_LEARNERS)} agents",
                         partial(_stages, envs, quick), analysis.write_study3_report,
                         address=address, overwrite=overwrite,
-                        before_cells=before_cells,
+                        before_cells=before_cells, hours=hours,
                         after_cells=partial(compare_with_powered, envs))
