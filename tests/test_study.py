@@ -201,12 +201,14 @@ def test_a_budget_trains_what_fits_and_the_same_command_goes_on(tmp_path, capsys
     # A budget too short for any cell: nothing starts, and none lacks an estimate.
     assert main(["study", "--quick", "--out", str(out), *agents, "--hours", "1e-7"]) == 0
     said = capsys.readouterr().out
-    assert "spent: 2 of 2 cells wait; the same command goes on" in said and "done in" not in said
+    assert "spent: 2 of 2 cells wait (about 0.0 core-hours by OUT's runs); the same command " \
+        "goes on" in said and "done in" not in said and "starting" not in said
     assert not (out / "runs" / "gridworld" / "npv").exists()
     # Enough of it: the rest trains and the report is written.
     assert main(["study", "--quick", "--out", str(out), *agents, "--hours", "1"]) == 0
     said = capsys.readouterr().out
     assert said.count("done in") == 2 and "spent" not in said and (out / "report.md").is_file()
+    assert said.count("study: starting ") == 2 and "min of the budget left)" in said
 
 
 @pytest.mark.parametrize("hours", ["0", "-1", "nan", "inf"])

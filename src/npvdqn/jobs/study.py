@@ -288,11 +288,14 @@ def next_fitting(waiting: list[Cell], rates: dict[tuple, float], left: float) ->
 
 def _waiting_line(waiting: list[Cell], out: Path, total: int) -> str:
     rates = measured_rates(out)
-    unknown = sum(estimated_seconds(c, rates) is None for c in waiting)
+    seconds = [estimated_seconds(c, rates) for c in waiting]
+    known = [s for s in seconds if s is not None]
+    unknown = len(seconds) - len(known)
+    work = f" (about {sum(known) / 3600:.1f} core-hours by OUT's runs)" if known else ""
     why = f"; {unknown} have no estimate yet (no finished run of their environment and " \
           "learner in OUT: run one without --hours)" if unknown else ""
     return (f"study: the time budget (--hours) is spent: {len(waiting)} of {total} cells wait"
-            f"{why}; the same command goes on")
+            f"{work}{why}; the same command goes on")
 
 
 def run_cells(cells: list[Cell], out: Path, *, record: dict) -> list[str]:
@@ -312,12 +315,17 @@ def run_cells(cells: list[Cell], out: Path, *, record: dict) -> list[str]:
 
     def start_more() -> None:
         while waiting and len(pending) < slots:
-            cell = waiting.pop(0) if deadline is None else next_fitting(
-                waiting, measured_rates(out), deadline - time.perf_counter())
-            if cell is None:
-                return
-            if deadline is not None:
+            if deadline is None:
+                cell = waiting.pop(0)
+            else:
+                rates, left = measured_rates(out), deadline - time.perf_counter()
+                cell = next_fitting(waiting, rates, left)
+                if cell is None:
+                    return
                 waiting.remove(cell)
+                print(f"study: starting {cell.label}, about "
+                      f"{estimated_seconds(cell, rates) / 60:.0f} min by OUT's runs "
+                      f"({left / 60:.0f} min of the budget left)", flush=True)
             pending[task.remote(cell.config.to_dict(), str(cell.path(out).resolve()))] = cell
 
     start_more()
