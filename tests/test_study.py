@@ -16,7 +16,7 @@ from npvdqn.cli import main
 from npvdqn.config import Config, ConfigError
 from npvdqn.envs.gridworld import random_policy_return
 from npvdqn.experiments.presets import AGENTS, MIX_P, SUITES
-from npvdqn.jobs.study import Cell, greedy_share, learner_of, next_fitting, plan
+from npvdqn.jobs.study import Cell, greedy_share, learner_of, next_fitting, plan, progress
 from npvdqn.runners import env_for
 from npvdqn.runners.greedy import random_returns
 
@@ -175,6 +175,18 @@ def test_a_budget_starts_the_costliest_cell_that_fits_with_its_margin():
     assert next_fitting([unknown], rates, left=1e9) is None  # no estimate never fits
     twin = Cell(env, "twin", small.config)
     assert next_fitting([small, twin], rates, left=200.0) is small  # the first of a tie
+
+
+def test_the_progress_line_counts_a_budget_s_waiting_cells_apart():
+    env = SUITES["core"][0]
+    a, b, c = (Cell(env, name, Config(env="catch", seeds=1, steps=10_000)) for name in "abc")
+    done = a.work  # one cell's work done in 60 s: another takes 60 s, two 120 s (2 min)
+    assert progress([a], [b], None, done, 60.0) == "2 left, about 2 min left"
+    assert progress([a], [b], 1.0, done, 60.0) == "1 running, 1 waiting, about 60 s left"
+    assert progress([a, b], [], None, 0, 5.0) == "2 left, time left unknown until a cell finishes"
+    assert progress([], [b, c], 1.0, done, 100.0) == "0 running, 2 waiting"
+    assert progress([], [], None, done, 100.0) == "0 left, done"
+    assert progress([], [], 1.0, done, 100.0) == "0 running, 0 waiting, done"
 
 
 def test_the_learner_of_a_run_is_its_env_kind_and_rainbow_parts():

@@ -189,11 +189,21 @@ def is_finished(cell: Cell, out: Path, *, overwrite: bool = False) -> bool:
                           whose="this study's cell", again=f"study: training {cell.label} again")
 
 
-def _remaining(done_work: int, left_work: int, elapsed: float) -> str:
+def progress(running, waiting: list[Cell], deadline: float | None, done_work: int,
+             elapsed: float) -> str:
+    """'N left, about T left' (T from the work done so far), 'N left, done' at the end; under a
+    time budget 'R running, W waiting', and T counts the started cells only."""
+    running = list(running)
+    count = (f"{len(running)} running, {len(waiting)} waiting" if deadline
+             else f"{len(running) + len(waiting)} left")
+    if not running:
+        return f"{count}, done" if not waiting else count
+    left_work = sum(c.work for c in running) + (0 if deadline else sum(c.work for c in waiting))
     if done_work == 0:
-        return "time left unknown until a cell finishes"
+        return f"{count}, time left unknown until a cell finishes"
     seconds = elapsed / done_work * left_work
-    return f"about {seconds / 60:.0f} min left" if seconds >= 90 else f"about {seconds:.0f} s left"
+    return count + (f", about {seconds / 60:.0f} min left" if seconds >= 90
+                    else f", about {seconds:.0f} s left")
 
 
 def start_ray(address: str | None, out: Path | None = None) -> None:
@@ -329,11 +339,10 @@ def run_cells(cells: list[Cell], out: Path, *, record: dict) -> list[str]:
             pending[task.remote(cell.config.to_dict(), str(cell.path(out).resolve()))] = cell
 
     start_more()
-    start, done_work, left_work = time.perf_counter(), 0, sum(c.work for c in cells)
+    start, done_work = time.perf_counter(), 0
     while pending:
         ready, _ = ray.wait(list(pending), num_returns=1)
         cell = pending.pop(ready[0])
-        left_work -= cell.work
         try:
             seconds = ray.get(ready[0])
             done_work += cell.work
@@ -343,10 +352,10 @@ def run_cells(cells: list[Cell], out: Path, *, record: dict) -> list[str]:
             failed.append(cell.label)
             what = f"{cell.label} FAILED: {str(error).strip().splitlines()[-1]}"
         start_more()
-        left = _remaining(done_work, left_work, time.perf_counter() - start) \
-            if pending or waiting else "done"
-        print(f"study: {len(cells) - len(pending) - len(waiting)}/{len(cells)} cells, "
-              f"{len(pending) + len(waiting)} left, {left} ({what})", flush=True)
+        state = progress(pending.values(), waiting, deadline, done_work,
+                         time.perf_counter() - start)
+        print(f"study: {len(cells) - len(pending) - len(waiting)}/{len(cells)} cells, {state} "
+              f"({what})", flush=True)
     if waiting and not failed:
         raise BudgetSpent(_waiting_line(waiting, out, len(cells)))
     return failed
