@@ -35,13 +35,24 @@ peer on the same game, which PureJaxRL's DQN and the zoo's DQN do not have.
 
 `--envs`, `--systems`, `--seeds` and `--threads` pick the rows and processes; `--target`
 and `--steps` replace every target and budget, to check the script on tiny settings (e.g.
-`--envs CartPole-v1 --seeds 1 --rounds 1 --target 30 --steps 40960`).
-Writes the markdown table to `--out` and the rounds' records beside it (.json).
+`--envs CartPole-v1 --seeds 1 --rounds 1 --target 30 --steps 40960`). `--fix-threads` runs,
+from round 2 on, only the setting that was the faster in round 1 (per environment, system
+and seed count), which halves the rounds' cost.
+
+Writes the markdown table to `--out` and the rounds' records beside it (.json), the record
+after every process (with its start time, the load average before it and the commit). The
+same command goes on from the record: a process it holds is not run again, so the rounds can
+be spread over several sittings, each stopped at any point (Ctrl-C, SIGTERM or SIGKILL: the
+child process is stopped with it and the record keeps every finished process). Only
+`--eval-episodes`, `--target` and `--steps` must be the record's; a record of other values, or
+a damaged one, is refused in one line.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import ctypes
 import dataclasses
 import json
 import os
@@ -52,8 +63,10 @@ import sys
 import tempfile
 import time
 from collections.abc import Sequence
+from datetime import UTC, datetime
 from pathlib import Path
 
+from npvdqn.io.provenance import git_commit
 from npvdqn.runners.threads import ONE_THREAD_XLA_FLAGS
 
 HERE = Path(__file__).resolve().parent
@@ -212,6 +225,14 @@ def child_environment(threads: str) -> dict:
     return env
 
 
+def _own_group() -> None:
+    """In the child before it starts: a process group of its own (so that stopping it stops
+    what it started) that the kernel kills if this process dies, even by SIGKILL (Linux)."""
+    os.setsid()
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+
+
 def run_process(command: list[str], *, threads: str, seeds: int, target: float) -> dict:
     """Start `command`, read its evaluation lines, stop it (its whole process group) once
     every seed has reached `target`; the curves with seconds from just before the start."""
@@ -219,18 +240,22 @@ def run_process(command: list[str], *, threads: str, seeds: int, target: float) 
     with tempfile.TemporaryFile("w+") as errors:
         start = time.time()
         proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=errors, text=True,
-                                env=child_environment(threads), start_new_session=True)
+                                env=child_environment(threads), preexec_fn=_own_group)
         stopped = False
-        for line in proc.stdout:
-            if not line.startswith("{"):
-                continue
-            record = json.loads(line)
-            curves.setdefault(record["seed"], []).append(
-                (record["time"] - start, record["step"], record["return"]))
-            if run_outcome(curves, seeds, target)["share"] == 1.0:
-                os.killpg(proc.pid, signal.SIGKILL)
-                stopped = True
-                break
+        try:
+            for line in proc.stdout:
+                if not line.startswith("{"):
+                    continue
+                record = json.loads(line)
+                curves.setdefault(record["seed"], []).append(
+                    (record["time"] - start, record["step"], record["return"]))
+                if run_outcome(curves, seeds, target)["share"] == 1.0:
+                    stopped = True
+                    break
+        finally:  # stopped at the target, or this process interrupted: the child goes too
+            if stopped or proc.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGKILL)
         code = proc.wait()
         total = time.time() - start
         if code and not stopped:
@@ -316,6 +341,9 @@ def parse(argv: Sequence[str]) -> argparse.Namespace:
     parser.add_argument("--seeds", default="1,10", help="comma-separated seed counts")
     parser.add_argument("--threads", default=",".join(THREADS),
                         help="thread settings tried, comma-separated, of one, default")
+    parser.add_argument("--fix-threads", action="store_true",
+                        help="from round 2 on, run only the thread setting that was the faster "
+                             "in round 1, for each environment, system and seed count")
     parser.add_argument("--eval-episodes", type=int, default=30)
     parser.add_argument("--target", type=float, default=None,
                         help="replace every environment's target (a check on tiny settings)")
@@ -384,30 +412,57 @@ def main(argv: Sequence[str] | None = None) -> None:
     }
     cases = [(env, system, seeds) for env in args.envs for system in args.systems
              for seeds in args.seeds]
+    request = {name: getattr(args, name) for name in RESUMED}
+    try:
+        records = recorded(args.out, request)
+    except OptionError as error:
+        print(error, file=sys.stderr)
+        sys.exit(2)
+    done = {key_of(r): r for r in records}
+    commit = git_commit()
     kept: dict[tuple, list] = {case: [] for case in cases}
-    records = []
+    first: dict[tuple, dict] = {}  # each case's faster variant in round 1 (--fix-threads)
     for index in range(args.rounds):
-        for env, system, seeds in cases:
+        for case in cases:
+            env, system, seeds = case
             if missing_peer(system, env, peers):
                 continue
             target = TARGETS[env] if args.target is None else args.target
+            tried = variants(system, seeds, args.threads)
+            if args.fix_threads and index > 0:
+                tried = [first[case]]
             outcomes = []
-            for variant in variants(system, seeds, args.threads):
+            for variant in tried:
                 name = label({**variant, "torch": system == "sb3-dqn"})
+                key = (index + 1, env, system, seeds, name)
                 print(f"round {index + 1}/{args.rounds}: {env} {system} {seeds} seeds, "
                       f"{name}", file=sys.stderr, flush=True)
-                command = command_for(system, env, variant, seeds=seeds, steps=args.steps,
-                                      eval_episodes=args.eval_episodes, target=target,
-                                      peers=peers)
-                run = run_process(command, threads=variant["threads"], seeds=seeds,
-                                  target=target)
-                print(f"  {run['total_seconds']:.1f} s", file=sys.stderr, flush=True)
+                run = done.get(key)
+                if run is None:
+                    command = command_for(system, env, variant, seeds=seeds, steps=args.steps,
+                                          eval_episodes=args.eval_episodes, target=target,
+                                          peers=peers)
+                    started, load = datetime.now(UTC).isoformat(timespec="seconds"), \
+                        os.getloadavg()[0]
+                    run = {"round": index + 1, "env": env, "system": system, "seeds": seeds,
+                           "variant": name, "target": target, "started": started,
+                           "load_before": load, "commit": commit,
+                           **run_process(command, threads=variant["threads"], seeds=seeds,
+                                         target=target)}
+                    records.append(run)
+                    done[key] = run
+                    write_json(args.out, {"request": request, "processes": records,
+                                          "finished": False})
+                    print(f"  {run['total_seconds']:.1f} s", file=sys.stderr, flush=True)
+                else:
+                    print(f"  {run['total_seconds']:.1f} s, recorded by an earlier call",
+                          file=sys.stderr, flush=True)
                 outcomes.append({**run_outcome(run["curves"], seeds, target),
-                                 "total_seconds": run["total_seconds"], "variant": name})
-                records.append({"round": index + 1, "env": env, "system": system,
-                                "seeds": seeds, "variant": name, "target": target, **run})
-                write_json(args.out, {"processes": records, "finished": False})
-            kept[(env, system, seeds)].append(faster(outcomes))
+                                 "total_seconds": run["total_seconds"], "variant": name,
+                                 "threads": variant})
+            if index == 0:
+                first[case] = faster(outcomes)["threads"]
+            kept[case].append({k: v for k, v in faster(outcomes).items() if k != "threads"})
     rows = []
     for env, system, seeds in cases:
         base = {"env": env, "system": system, "settings": SETTINGS[system], "seeds": seeds}
@@ -419,17 +474,58 @@ def main(argv: Sequence[str] | None = None) -> None:
     table = markdown(rows)
     print(table)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(table + "\n")
-    write_json(args.out, {"rows": rows, "processes": records, "evals": EVALS,
-                          "rounds": args.rounds, "load": list(os.getloadavg()),
-                          "cpu_count": os.cpu_count(), "finished": True})
+    args.out.with_suffix(".md.tmp").write_text(table + "\n")
+    args.out.with_suffix(".md.tmp").replace(args.out)
+    write_json(args.out, {"request": request, "rows": rows, "processes": records,
+                          "evals": EVALS, "rounds": args.rounds, "fix_threads": args.fix_threads,
+                          "load": list(os.getloadavg()), "cpu_count": os.cpu_count(),
+                          "commit": commit, "finished": True})
+
+
+KEY = ("round", "env", "system", "seeds", "variant")
+"""What names a process in the record: its round, its case and its thread setting."""
+
+RESUMED = ("eval_episodes", "target", "steps")
+"""The options that make an earlier call's processes this call's: the others (--rounds, --envs,
+--systems, --seeds, --threads, --fix-threads) may change from one call to the next."""
+
+
+def key_of(process: dict) -> tuple:
+    return tuple(process[k] for k in KEY)
+
+
+def recorded(out: Path, request: dict) -> list[dict]:
+    """The processes that earlier calls recorded beside `out` for the same `request` ([] where
+    there is no record yet), their seeds' curves keyed by int again; OptionError for a record
+    that is damaged or of other settings."""
+    path = out.with_suffix(".json")
+    if not path.exists():
+        return []
+    try:
+        record = json.loads(path.read_text())
+        processes = record["processes"]
+        for process in processes:
+            key_of(process)
+            process["curves"] = {int(seed): [tuple(e) for e in curve]
+                                 for seed, curve in process["curves"].items()}
+            float(process["total_seconds"])
+    except (OSError, ValueError, TypeError, KeyError, AttributeError):
+        raise OptionError("out", str(path), "is not a whole record of this script's processes "
+                          "(damaged?): give another --out, or remove it") from None
+    if record.get("request") != request:
+        raise OptionError("out", str(path), f"holds processes of other settings "
+                          f"({record.get('request')}, not {request}): give another --out")
+    return processes
 
 
 def write_json(out: Path, record: dict) -> None:
-    """The rounds' records beside the table (after every process, so a stopped run keeps
-    what it had measured)."""
+    """The rounds' records beside the table, after every process (through a temporary file
+    and a rename: a kill keeps the previous record whole), so that a stopped call keeps what
+    it measured and the same command goes on from there."""
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".json").write_text(json.dumps(record, indent=1))
+    tmp = out.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(record, indent=1))
+    tmp.replace(out.with_suffix(".json"))
 
 
 if __name__ == "__main__":

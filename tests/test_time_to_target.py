@@ -1,9 +1,11 @@
 """benchmarks/time_to_target.py's pure part: first crossings on literal curves, a run's
-outcome over its seeds, the faster process, the summary over rounds, and bad options."""
+outcome over its seeds, the faster process, the summary over rounds, the record an earlier
+call left (read back, refused when damaged or of other settings), and bad options."""
 
 from __future__ import annotations
 
 import importlib.util
+import json
 from pathlib import Path
 
 import pytest
@@ -76,3 +78,38 @@ def test_bad_options_are_one_line_and_exit_2(argv, says, capsys, tmp_path):
     assert stop.value.code == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith(f"invalid {says}")
+
+
+REQUEST = {"eval_episodes": 30, "target": None, "steps": None}
+
+
+def test_the_record_of_an_earlier_call_is_read_back_or_refused(tmp_path):
+    out = tmp_path / "t.md"
+    assert ttt.recorded(out, REQUEST) == []  # no record yet
+    process = {"round": 1, "env": "CartPole-v1", "system": "npvdqn-dqn", "seeds": 2,
+               "variant": "one XLA thread", "total_seconds": 20.0,
+               "curves": {0: RISES, 1: FALLS}}
+    ttt.write_json(out, {"request": REQUEST, "processes": [process], "finished": False})
+    [back] = ttt.recorded(out, REQUEST)
+    assert ttt.key_of(back) == (1, "CartPole-v1", "npvdqn-dqn", 2, "one XLA thread")
+    # JSON keys the seeds by strings: read back they are ints again, and the outcome the same
+    assert ttt.run_outcome(back["curves"], 2, 475.0) == {"share": 1.0, "seconds": 15.0,
+                                                         "steps": 3000}
+    with pytest.raises(ttt.OptionError, match="other settings"):
+        ttt.recorded(out, {**REQUEST, "steps": 40960})
+    whole = out.with_suffix(".json").read_text()
+    for damaged in (whole[: len(whole) // 2], json.dumps({"processes": [{"round": 1}]}), "[]"):
+        out.with_suffix(".json").write_text(damaged)
+        with pytest.raises(ttt.OptionError, match="is not a whole record"):
+            ttt.recorded(out, REQUEST)
+
+
+def test_a_damaged_record_is_one_line_and_exit_2(tmp_path, capsys):
+    out = tmp_path / "t.md"
+    out.with_suffix(".json").write_text('{"processes": [')
+    with pytest.raises(SystemExit) as stop:
+        ttt.main(["--out", str(out), "--purejaxql-python", "/nonexistent",
+                  "--purejaxrl-python", "/nonexistent", "--sb3-python", "/nonexistent"])
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "is not a whole record" in err
