@@ -6,6 +6,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from scipy import stats
 
 from npvdqn.config import PRIORITIES, Config
@@ -85,6 +86,48 @@ def test_importance_weights_are_relative_to_the_batch():
     buffer = filled(3, 3, prioritized=True).replace(priority=jnp.array([0.0, 1.0, 0.0]))
     _, weights = replay.sample_prioritized(buffer, jax.random.key(4), 50, 1, jnp.float32(1.0))
     np.testing.assert_array_equal(weights, np.ones(50, np.float32))
+
+
+def test_a_draw_never_lands_on_a_slot_without_mass():
+    """float32 cumulative sums round: an entry can be above the one before it although its
+    slot has no mass (a gap), and the last can be below the total the draws scale to. A draw in
+    such a gap goes to the nearest slot before it with mass; a draw on a slot with mass keeps
+    its slot. Literals: mass 1, 0, 2, 0 with a gap of 2^-23 after slot 0 and a total of 3.5."""
+    mass = jnp.array([1.0, 0.0, 2.0, 0.0], jnp.float32)
+    gap = 1.0 + 2.0 ** -23  # the float32 after 1.0
+    cumulative = jnp.array([1.0, gap, 3.0, 3.0], jnp.float32)
+    draws = jnp.array([0.5, 1.0, gap - 2.0 ** -24, 2.0, 3.2, 0.0], jnp.float32)
+    # 0.5 -> 0; 1.0 is in slot 1's gap (1 <= d < gap) -> 0; 2.0 -> 2; 3.2 is past every sum
+    # (the last slot, 3, has no mass) -> 2; 0.0 -> 0
+    np.testing.assert_array_equal(replay.slots_of(draws, mass, cumulative), [0, 0, 0, 2, 2, 0])
+    # No mass before the slot drawn: the first slot with mass.
+    np.testing.assert_array_equal(replay.slots_of(jnp.array([0.5]), jnp.array([0.0, 1.0]),
+                                                  jnp.array([1e-7, 1.0])), [1])
+    # No mass anywhere: the slot the search gives (the last one), as before.
+    np.testing.assert_array_equal(replay.slots_of(jnp.array([0.0]), jnp.zeros(3),
+                                                  jnp.zeros(3)), [2])
+
+
+def test_the_weights_stay_finite_where_the_cumulative_sum_rounds():
+    """A memory of 10,000 priorities whose float32 cumulative sum (as XLA computes it here)
+    ends below the plain sum: draws in between fell past the last slot, a slot of zero mass,
+    whose weight was infinite. Every weight is now finite and every slot drawn has mass."""
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        priority = (np.abs(rng.normal(size=10_000)) + 1e-6).astype(np.float32) ** 0.5
+        priority[-1] = 0.0
+        cumulative, total = jnp.cumsum(jnp.asarray(priority)), jnp.asarray(priority).sum()
+        if float(total) > float(cumulative[-1]):
+            break
+    else:
+        pytest.fail("no priorities whose cumulative sum ends below their sum")
+    buffer = filled(10_000, 10_000, prioritized=True).replace(priority=jnp.asarray(priority))
+    draws = jnp.array([float(cumulative[-1]), np.nextafter(float(total), 0)], jnp.float32)
+    index = replay.slots_of(draws, buffer.priority, cumulative)
+    assert (np.asarray(buffer.priority)[np.asarray(index)] > 0).all(), index
+    _, weights = replay.sample_prioritized(buffer, jax.random.key(5), 4096, 1,
+                                           jnp.float32(0.4))
+    assert np.isfinite(np.asarray(weights)).all()
 
 
 def test_prioritized_windows_never_start_at_the_newest():

@@ -18,7 +18,17 @@ session that made the choice). It is written here rather than taken
 from a library: flashbax's prioritised buffer (the JAX one that runs inside a compiled loop)
 would replace this buffer's layout with its own trajectory layout and sum tree, made for
 memories of millions; at this memory's size (10,000 by default) a cumulative sum over the
-priorities and a `searchsorted` are exact and a few lines.
+priorities and a `searchsorted` are a few lines.
+
+They are not exact, though: in float32 the cumulative sum rounds, each of its entries in its own
+order (on the CPU an entry can even be below the one before it, and the last one below the
+plain sum that scales the draws), so a draw could land on a slot of zero mass, one that cannot
+start a window. Its weight was then (0)^(−β) = ∞ and the minibatch's weights ∞/∞: NaN, and
+the run diverged (about one seed in ten over 200,000 steps of Rainbow on MountainCar, and 3
+of the 15 FrozenLake runs of study 3's tuning and pilot with an update every step).
+`slots_of` sends such a draw to the nearest slot before it that has mass; a draw that lands on
+a slot with mass keeps it, so a run that never drew a zero-mass slot is bit for bit what it
+was before this was fixed.
 """
 
 from __future__ import annotations
@@ -131,11 +141,24 @@ def sample_prioritized(buffer: ReplayBuffer, key: jax.Array, batch_size: int, n:
     total = mass.sum()
     cumulative = jnp.cumsum(mass)
     draws = jax.random.uniform(key, (batch_size,)) * total
-    index = jnp.searchsorted(cumulative, draws, side="right")
-    index = jnp.minimum(index, capacity_of(buffer) - 1)
+    index = slots_of(draws, mass, cumulative)
     count = jnp.maximum(can_start.sum(), 1)
     weights = (count * mass[index] / total) ** (-beta)
     return index, weights / weights.max()
+
+
+def slots_of(draws: jax.Array, mass: jax.Array, cumulative: jax.Array) -> jax.Array:
+    """The slot [B] each draw [B] falls in, by the cumulative sum of `mass` [C]: the first slot
+    whose cumulative sum is above it (the last slot for a draw past them all); a draw that
+    float rounding put on a slot of zero mass goes to the nearest slot before it with mass
+    (the first slot with mass if none is before it). With no mass anywhere, the first rule's
+    slot."""
+    capacity = mass.shape[0]
+    index = jnp.minimum(jnp.searchsorted(cumulative, draws, side="right"), capacity - 1)
+    has_mass = mass > 0
+    last_with_mass = jax.lax.cummax(jnp.where(has_mass, jnp.arange(capacity), -1))[index]
+    nearest = jnp.where(last_with_mass >= 0, last_with_mass, jnp.argmax(has_mass))
+    return jnp.where(has_mass[index] | ~has_mass.any(), index, nearest)
 
 
 def gather_windows(buffer: ReplayBuffer, starts: jax.Array, n: int) -> Window:
