@@ -66,6 +66,7 @@ from collections.abc import Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 
+from npvdqn.io.checkpoint import write_atomic
 from npvdqn.io.provenance import git_commit
 from npvdqn.runners.threads import ONE_THREAD_XLA_FLAGS
 
@@ -421,19 +422,19 @@ def main(argv: Sequence[str] | None = None) -> None:
     done = {key_of(r): r for r in records}
     commit = git_commit()
     kept: dict[tuple, list] = {case: [] for case in cases}
-    first: dict[tuple, dict] = {}  # each case's faster variant in round 1 (--fix-threads)
+    first: dict[tuple, str] = {}  # each case's faster setting in round 1 (--fix-threads)
     for index in range(args.rounds):
         for case in cases:
             env, system, seeds = case
             if missing_peer(system, env, peers):
                 continue
             target = TARGETS[env] if args.target is None else args.target
-            tried = variants(system, seeds, args.threads)
+            tried = {label({**v, "torch": system == "sb3-dqn"}): v
+                     for v in variants(system, seeds, args.threads)}
             if args.fix_threads and index > 0:
-                tried = [first[case]]
+                tried = {first[case]: tried[first[case]]}
             outcomes = []
-            for variant in tried:
-                name = label({**variant, "torch": system == "sb3-dqn"})
+            for name, variant in tried.items():
                 key = (index + 1, env, system, seeds, name)
                 print(f"round {index + 1}/{args.rounds}: {env} {system} {seeds} seeds, "
                       f"{name}", file=sys.stderr, flush=True)
@@ -442,11 +443,10 @@ def main(argv: Sequence[str] | None = None) -> None:
                     command = command_for(system, env, variant, seeds=seeds, steps=args.steps,
                                           eval_episodes=args.eval_episodes, target=target,
                                           peers=peers)
-                    started, load = datetime.now(UTC).isoformat(timespec="seconds"), \
-                        os.getloadavg()[0]
                     run = {"round": index + 1, "env": env, "system": system, "seeds": seeds,
-                           "variant": name, "target": target, "started": started,
-                           "load_before": load, "commit": commit,
+                           "variant": name, "target": target,
+                           "started": datetime.now(UTC).isoformat(timespec="seconds"),
+                           "load_before": os.getloadavg()[0], "commit": commit,
                            **run_process(command, threads=variant["threads"], seeds=seeds,
                                          target=target)}
                     records.append(run)
@@ -458,11 +458,10 @@ def main(argv: Sequence[str] | None = None) -> None:
                     print(f"  {run['total_seconds']:.1f} s, recorded by an earlier call",
                           file=sys.stderr, flush=True)
                 outcomes.append({**run_outcome(run["curves"], seeds, target),
-                                 "total_seconds": run["total_seconds"], "variant": name,
-                                 "threads": variant})
+                                 "total_seconds": run["total_seconds"], "variant": name})
+            kept[case].append(faster(outcomes))
             if index == 0:
-                first[case] = faster(outcomes)["threads"]
-            kept[case].append({k: v for k, v in faster(outcomes).items() if k != "threads"})
+                first[case] = kept[case][0]["variant"]
     rows = []
     for env, system, seeds in cases:
         base = {"env": env, "system": system, "settings": SETTINGS[system], "seeds": seeds}
@@ -473,9 +472,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             "budget": budget_of(system, env, args.steps)})
     table = markdown(rows)
     print(table)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.with_suffix(".md.tmp").write_text(table + "\n")
-    args.out.with_suffix(".md.tmp").replace(args.out)
+    write_atomic(args.out, (table + "\n").encode())
     write_json(args.out, {"request": request, "rows": rows, "processes": records,
                           "evals": EVALS, "rounds": args.rounds, "fix_threads": args.fix_threads,
                           "load": list(os.getloadavg()), "cpu_count": os.cpu_count(),
@@ -519,13 +516,10 @@ def recorded(out: Path, request: dict) -> list[dict]:
 
 
 def write_json(out: Path, record: dict) -> None:
-    """The rounds' records beside the table, after every process (through a temporary file
-    and a rename: a kill keeps the previous record whole), so that a stopped call keeps what
-    it measured and the same command goes on from there."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(record, indent=1))
-    tmp.replace(out.with_suffix(".json"))
+    """The rounds' records beside the table, after every process (atomically: a kill keeps the
+    previous record whole), so that a stopped call keeps what it measured and the same command
+    goes on from there."""
+    write_atomic(out.with_suffix(".json"), json.dumps(record, indent=1).encode())
 
 
 if __name__ == "__main__":
