@@ -42,6 +42,7 @@ def test_a_change_that_keeps_the_rule_has_no_problem(tmp_path):
 
 @pytest.mark.parametrize(("changes", "content", "problem"), [
     ({"subject": "A faster step"}, {}, "says it moves the bits"),
+    ({"subject": "A faster step", "says": "It is faster."}, {}, "says it moves the bits"),
     ({"runs": []}, {}, "no committed run"),
     ({"runs": ["results/study2/runs/nowhere/dqn"]}, {}, "nowhere/dqn: no config.json"),
     ({"checks": []}, {}, "no check"),
@@ -57,6 +58,21 @@ def test_a_change_that_breaks_the_rule_is_named(tmp_path, changes, content, prob
     assert any(problem in p for p in problems), problems
 
 
+def test_the_words_that_say_it_moves_bits_are_read_from_the_commit_itself():
+    # 9d1f96e (the prioritized-replay fix) says so in its body, not in its subject.
+    commit = "9d1f96efe99ca60dccdf1fe37bc912beacfb3f27"
+    here = subprocess.run(["git", "cat-file", "-e", f"{commit}^{{commit}}"], cwd=ROOT,
+                          capture_output=True).returncode == 0
+    subject = ("Prioritized replay: a draw never lands on a slot of zero mass (fixes NaN "
+               "divergence)")
+    base = {"commit": commit, "subject": subject, "runs": [RUN], "checks": []}
+    said = change_problems(dict(base, says="It moves the bits of the three committed diverged "
+                                           "runs above"))
+    assert not [p for p in said if "moves the bits" in p or "message" in p], said
+    made_up = change_problems(dict(base, says="It moves the bits of every run"))
+    assert any("does not say" in p for p in made_up) == here, made_up
+
+
 def test_every_registered_change_keeps_the_rule():
     for change in moved_changes():
         assert change_problems(change) == [], change["what"]
@@ -68,8 +84,12 @@ def test_the_paper_reproduction_was_trained_after_the_newest_change():
     if not moved_changes():
         return
     newest = moved_changes()[-1]["commit"]
+    in_history = subprocess.run(["git", "cat-file", "-e", f"{newest}^{{commit}}"], cwd=ROOT,
+                                capture_output=True).returncode == 0
     for commit in commits:
         assert commit and not commit.endswith("+dirty"), commit
+        if not in_history:  # a shallow clone: the order of commits cannot be read
+            continue
         ancestor = subprocess.run(["git", "merge-base", "--is-ancestor", newest, commit],
                                   cwd=ROOT, capture_output=True)
         assert commit == newest or ancestor.returncode == 0, (

@@ -91,18 +91,22 @@ def _git(*args: str, root: Path) -> subprocess.CompletedProcess:
 
 def change_problems(change: dict, root: Path = ROOT) -> list[str]:
     """What a registered change (an entry of moved_bits.json) lacks of the rule: its commit and
-    a subject that says it moves bits (checked against git where the history holds the
-    commit), committed runs that exist, checks made at its commit on at least
-    MIN_CHECK_CELLS cells of every seed that found both metrics equivalent within
-    EQUIVALENCE_MARGIN. Empty: it keeps the rule."""
+    the words of its message that say it moves bits (`says`, or else its subject; checked
+    against git where the history holds the commit), committed runs that exist, checks made at
+    its commit on at least MIN_CHECK_CELLS cells of every seed that found both metrics
+    equivalent within EQUIVALENCE_MARGIN. Empty: it keeps the rule."""
     problems, commit = [], change.get("commit", "")
-    if len(commit) != 40 or "moves the bits" not in change.get("subject", ""):
-        problems.append(f"commit {commit!r} with subject {change.get('subject')!r}: a commit "
-                        "whose subject says it moves the bits")
+    says = change.get("says", change.get("subject", ""))
+    if len(commit) != 40 or "moves the bits" not in says:
+        problems.append(f"commit {commit!r} saying {says!r}: a commit whose message says it "
+                        "moves the bits")
     elif _git("cat-file", "-e", f"{commit}^{{commit}}", root=root).returncode == 0:
         subject = _git("log", "-1", "--format=%s", commit, root=root).stdout.strip()
-        if subject != change["subject"]:
+        message = " ".join(_git("log", "-1", "--format=%B", commit, root=root).stdout.split())
+        if subject != change.get("subject"):
             problems.append(f"{commit[:12]}'s subject is {subject!r}, not the recorded one")
+        if " ".join(says.split()) not in message:
+            problems.append(f"{commit[:12]}'s message does not say {says!r}")
     if not change.get("runs"):
         problems.append("no committed run: a change that moved none needs no entry")
     problems += [f"run {run}: no config.json" for run in change.get("runs", ())
