@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from npvdqn.io.committed import ROOT, change_problems, moved_by, moved_changes
+from npvdqn.io.committed import ROOT, change_problems, in_history, moved_by, moved_changes
 
 PAPER = ROOT / "results" / "paper"
 RUN = "results/study2/runs/catch/dqn"  # a committed cell of 23 seeds
@@ -61,8 +61,7 @@ def test_a_change_that_breaks_the_rule_is_named(tmp_path, changes, content, prob
 def test_the_words_that_say_it_moves_bits_are_read_from_the_commit_itself():
     # 9d1f96e (the prioritized-replay fix) says so in its body, not in its subject.
     commit = "9d1f96efe99ca60dccdf1fe37bc912beacfb3f27"
-    here = subprocess.run(["git", "cat-file", "-e", f"{commit}^{{commit}}"], cwd=ROOT,
-                          capture_output=True).returncode == 0
+    here = in_history(commit)
     subject = ("Prioritized replay: a draw never lands on a slot of zero mass (fixes NaN "
                "divergence)")
     base = {"commit": commit, "subject": subject, "runs": [RUN], "checks": []}
@@ -84,11 +83,10 @@ def test_the_paper_reproduction_was_trained_after_the_newest_change():
     if not moved_changes():
         return
     newest = moved_changes()[-1]["commit"]
-    in_history = subprocess.run(["git", "cat-file", "-e", f"{newest}^{{commit}}"], cwd=ROOT,
-                                capture_output=True).returncode == 0
+    ordered = in_history(newest)
     for commit in commits:
         assert commit and not commit.endswith("+dirty"), commit
-        if not in_history:  # a shallow clone: the order of commits cannot be read
+        if not ordered:  # a shallow clone: the order of commits cannot be read
             continue
         ancestor = subprocess.run(["git", "merge-base", "--is-ancestor", newest, commit],
                                   cwd=ROOT, capture_output=True)

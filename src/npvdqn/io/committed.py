@@ -89,6 +89,11 @@ def _git(*args: str, root: Path) -> subprocess.CompletedProcess:
     return subprocess.run(["git", *args], cwd=root, capture_output=True, text=True)
 
 
+def in_history(commit: str, root: Path = ROOT) -> bool:
+    """Whether the checkout's git history holds `commit` (a shallow clone may not)."""
+    return _git("cat-file", "-e", f"{commit}^{{commit}}", root=root).returncode == 0
+
+
 def change_problems(change: dict, root: Path = ROOT) -> list[str]:
     """What a registered change (an entry of moved_bits.json) lacks of the rule: its commit and
     the words of its message that say it moves bits (`says`, or else its subject; checked
@@ -100,9 +105,10 @@ def change_problems(change: dict, root: Path = ROOT) -> list[str]:
     if len(commit) != 40 or "moves the bits" not in says:
         problems.append(f"commit {commit!r} saying {says!r}: a commit whose message says it "
                         "moves the bits")
-    elif _git("cat-file", "-e", f"{commit}^{{commit}}", root=root).returncode == 0:
-        subject = _git("log", "-1", "--format=%s", commit, root=root).stdout.strip()
-        message = " ".join(_git("log", "-1", "--format=%B", commit, root=root).stdout.split())
+    elif in_history(commit, root):
+        subject, _, body = _git("log", "-1", "--format=%s%n%b", commit,
+                                root=root).stdout.partition("\n")
+        message = " ".join(f"{subject} {body}".split())
         if subject != change.get("subject"):
             problems.append(f"{commit[:12]}'s subject is {subject!r}, not the recorded one")
         if " ".join(says.split()) not in message:
