@@ -96,8 +96,9 @@ def _environment(threads: str) -> dict:
 
 
 def purejaxrl(ppo: Path, python: Path, env: str, *, seeds: int, steps: int, mode: str,
-              threads: str = "default", repeats: int = 1) -> dict:
+              threads: str = "default", repeats: int = 1, warm_up: bool = False) -> dict:
     request = {"path": str(ppo), "seeds": seeds, "seed": 0, "mode": mode, "repeats": repeats,
+               "warm_up": warm_up,
                "config": {**PUREJAXRL_CONFIG, "ENV_NAME": env, "TOTAL_TIMESTEPS": steps}}
     return _run([str(python), str(CHILD), json.dumps(request)], _environment(threads))
 
@@ -207,7 +208,7 @@ def figure(found: dict, *, every: int, path: Path) -> None:
 
 def speed(ppo: Path, python: Path, rounds: int = 5, steps: int = 500_000,
           seed_counts: tuple[int, ...] = (1, 10), env: str = "CartPole-v1",
-          repeats: int = 1) -> None:
+          repeats: int = 1, purejaxrl_warm_up: bool = False) -> None:
     """Env steps/s of both sides, each at its best setting per round; same-round medians.
 
     Args:
@@ -218,6 +219,9 @@ def speed(ppo: Path, python: Path, rounds: int = 5, steps: int = 500_000,
         seed_counts: Seeds of the cases.
         env: The gymnax environment id.
         repeats: PureJaxRL's timed calls per case (their median).
+        purejaxrl_warm_up: One untimed call of PureJaxRL's compiled program before its timed
+            ones (the sittings before 2026-12-25). Off, both sides are timed on their
+            program's first call after its compile, as a training run is.
     """
     ratios = {n: [] for n in seed_counts}
     for r in range(rounds):
@@ -234,7 +238,8 @@ def speed(ppo: Path, python: Path, rounds: int = 5, steps: int = 500_000,
             theirs = {f"{threads} thread(s)": purejaxrl(ppo, python, env, seeds=seeds,
                                                         steps=steps, mode="speed",
                                                         threads=threads,
-                                                        repeats=repeats)["sps"]
+                                                        repeats=repeats,
+                                                        warm_up=purejaxrl_warm_up)["sps"]
                       for threads in ("one", "default")}
             best_ours, best_theirs = max(ours.values()), max(theirs.values())
             ratios[seeds].append(best_ours / best_theirs)

@@ -9,10 +9,12 @@ never touches, so empty stand-ins take their place where they are not installed 
 bench does for wandb), and `jax.tree_map` (gone from newer JAX) is pointed at `jax.tree.map`.
 
 REQUEST_JSON: {"path" (ppo.py), "config" (the dict its `make_train` takes), "seeds", "seed",
-"mode": "curves" | "speed", "repeats" (speed)}. Prints one JSON line:
+"mode": "curves" | "speed", "repeats" and "warm_up" (speed)}. Prints one JSON line:
 - curves: {"episodes": per seed, [[transitions so far, return], …] of every finished episode};
 - speed: {"sps": env steps per second of every seed together, the median of `repeats` timed
-  calls after one compiled call, "compile_seconds"}.
+  calls, "compile_seconds"}. The first timed call is the compiled program's first, as npvdqn's
+  runs and the DQN bench's PureJaxRL are timed; "warm_up" makes one untimed call before them
+  (how this benchmark timed PureJaxRL until 2026-12-25, docs/speed.md).
 
 Curves train one seed per call of `make_train` compiled once for one key, as `ppo.py`'s own
 `__main__` does, and not `ppo.py`'s vmap over keys: with jax/jaxlib 0.10.2 on this CPU and
@@ -83,7 +85,8 @@ def main(request: dict) -> dict:
     train = jax.jit(jax.vmap(module.make_train(config))).lower(keys).compile()
     compile_seconds = time.perf_counter() - start
     if request["mode"] == "speed":
-        jax.block_until_ready(train(keys))
+        if request.get("warm_up", False):
+            jax.block_until_ready(train(keys))
         times = []
         for _ in range(request["repeats"]):
             start = time.perf_counter()
