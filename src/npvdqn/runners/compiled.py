@@ -134,11 +134,19 @@ def make_train(config: Config) -> Callable[[jax.Array], TrainOutput]:
     return train
 
 
+INIT_COMPILER_OPTIONS = {"xla_backend_optimization_level": 1}
+"""XLA options of the seeds' starting-state program, which runs once: LLVM's first level of
+optimisation compiles it in about half the time of XLA's default, with the same bytes (checked
+on every kind of committed config: docs/speed.md, "Start-up")."""
+
+
 def init_runners(trainer: Trainer, keys: jax.Array) -> RunnerState:
     """Every seed's starting state, from a program compiled with straight-line Threefry
-    hashes (`threefry.py`: the same numbers; it compiles in about half the time)."""
+    hashes (`threefry.py`: the same numbers; it compiles in about half the time) and
+    `INIT_COMPILER_OPTIONS`."""
     with unrolled_threefry():
-        return jax.jit(trainer.init)(keys)
+        lowered = jax.jit(trainer.init).lower(keys)
+    return lowered.compile(compiler_options=INIT_COMPILER_OPTIONS)(keys)
 
 
 def compile_period(trainer: Trainer, runners: RunnerState, keys: jax.Array):
