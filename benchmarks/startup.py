@@ -14,6 +14,7 @@ and the medians.
 from __future__ import annotations
 
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -95,7 +96,7 @@ def main(rounds: int = 3, systems: tuple[str, ...] = SYSTEMS) -> None:
     """
     from npvdqn.runners.threads import with_one_thread_flags
 
-    env = {**__import__("os").environ, "XLA_FLAGS": with_one_thread_flags("")}
+    env = {**os.environ, "XLA_FLAGS": with_one_thread_flags("")}
     found = {s: [] for s in systems}
     for r in range(rounds):
         for system in systems:

@@ -136,8 +136,9 @@ def make_train(config: Config) -> Callable[[jax.Array], TrainOutput]:
 
 INIT_COMPILER_OPTIONS = {"xla_backend_optimization_level": 1}
 """XLA options of the seeds' starting-state program, which runs once: LLVM's first level of
-optimisation compiles it in about half the time of XLA's default, with the same bytes (checked
-on every kind of committed config: docs/speed.md, "Start-up")."""
+optimisation compiles it faster than XLA's default (DQN's CartPole init 2.5 -> 2.0 s on a quiet
+machine, 6.6 -> 2.8 s under load; the others about level), with the same bytes (checked on
+every kind of committed config: docs/speed.md, "Start-up")."""
 
 
 def init_runners(trainer: Trainer, keys: jax.Array) -> RunnerState:
